@@ -1,0 +1,27 @@
+<!--
+  Arena base: options, floor (visual only: planar robots need no floor
+  contact), light, overview camera.  Walls are attached by mjmarl.scene, sized
+  from the task config.
+-->
+<mujoco model="arena">
+  <option timestep="0.01" integrator="implicitfast" cone="pyramidal" iterations="4"
+          ls_iterations="6">
+    <flag gravity="disable" eulerdamp="disable"/>
+  </option>
+  <visual>
+    <global offwidth="640" offheight="640"/>
+    <quality shadowsize="1024"/>
+  </visual>
+  <asset>
+    <texture name="grid" type="2d" builtin="checker" width="256" height="256"
+             rgb1="0.82 0.82 0.80" rgb2="0.74 0.74 0.72"/>
+    <material name="floor" texture="grid" texrepeat="4 4" reflectance="0"/>
+    <material name="wall" rgba="0.45 0.45 0.5 1"/>
+  </asset>
+  <worldbody>
+    <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true" diffuse="0.8 0.8 0.8"/>
+    <geom name="floor" type="plane" size="10 10 0.1" material="floor"
+          contype="0" conaffinity="0" group="2"/>
+    <camera name="overview" pos="0 0 8" xyaxes="1 0 0 0 1 0" fovy="45"/>
+  </worldbody>
+</mujoco>

@@ -1,0 +1,94 @@
+"""CPU backend: MuJoCo's C engine steps every env of the batch.
+
+The physics state of env b is its ``mjSTATE_INTEGRATION`` row (float64):
+time, qpos, qvel, act, warm-start, ctrl, mocap poses, ...  An
+:class:`mujoco.batch.Batch` steps all rows on a thread pool per call (no
+Python loop over envs or substeps), bit-identical to stepping one ``MjData``
+per env.  The rows travel in the engine's state as a NumPy array, so
+``step(state, ...)`` is a function of its inputs: the same rows and controls
+give the same result whatever was stepped before.
+"""
+
+from __future__ import annotations
+
+import os
+
+import mujoco
+import numpy as np
+from mujoco import batch as mjbatch
+
+_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+class CpuPhysics:
+    """Steps ``num_envs`` copies of ``model`` with ``substeps`` mj_steps per call."""
+
+    def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int, threads: int | None):
+        self.model = model
+        self.num_envs = num_envs
+        self.substeps = substeps
+        self.threads = int(threads or os.cpu_count() or 1)
+        self.batch = mjbatch.Batch(model, num_envs, nthread=min(self.threads, num_envs))
+        self.rows = self.batch.state  # live (B, nstate) float64
+        comp = self.batch._b.state_component
+
+        def sl(bit):
+            off, size = comp(int(bit))
+            return slice(off, off + size)
+
+        S = mujoco.mjtState
+        self.sl_time = sl(S.mjSTATE_TIME)
+        self.sl_qpos = sl(S.mjSTATE_QPOS)
+        self.sl_qvel = sl(S.mjSTATE_QVEL)
+        self.sl_ctrl = sl(S.mjSTATE_CTRL)
+        self.sl_mocap = sl(S.mjSTATE_MOCAP_POS)
+        data = mujoco.MjData(model)
+        mujoco.mj_resetData(model, data)
+        self.default_row = np.empty(self.rows.shape[1], np.float64)
+        mujoco.mj_getState(model, data, self.default_row, _SPEC)
+        self._warn = np.zeros(num_envs, np.int64)
+
+    def initial(self, qpos: np.ndarray, mocap_pos: np.ndarray) -> np.ndarray:
+        """Rows (B, nstate) of envs at rest with the given qpos and mocap positions."""
+        rows = np.broadcast_to(self.default_row, self.rows.shape).copy()
+        rows[:, self.sl_qpos] = qpos
+        rows[:, self.sl_mocap] = mocap_pos.reshape(len(rows), -1)
+        return rows
+
+    def step(self, rows: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
+        """Rows after ``substeps`` physics steps with controls ``ctrl`` (B, nu)."""
+        self.rows[...] = rows
+        self.rows[:, self.sl_ctrl] = ctrl
+        self.batch.step(nstep=self.substeps)
+        return self.rows.copy()
+
+    def read(self, rows: np.ndarray):
+        """float32 (qpos, qvel) of every env, for the task logic."""
+        return (
+            rows[:, self.sl_qpos].astype(np.float32),
+            rows[:, self.sl_qvel].astype(np.float32),
+        )
+
+    def merge(self, rows, done, qpos_reset, mocap_pos) -> np.ndarray:
+        """Next rows: envs that are ``done`` restart at ``qpos_reset``; mocap updated."""
+        if done.any():
+            rows = rows.copy() if not rows.flags.writeable else rows
+            rows[done] = self.default_row
+            rows[done, self.sl_qpos] = qpos_reset[done]
+        rows[:, self.sl_mocap] = mocap_pos.reshape(len(rows), -1)
+        return rows
+
+    def replace(self, rows, env: int | slice, *, qpos=None, qvel=None) -> np.ndarray:
+        """A copy of ``rows`` with qpos/qvel of ``env`` replaced (for tests, tools)."""
+        rows = rows.copy()
+        if qpos is not None:
+            rows[env, self.sl_qpos] = qpos
+        if qvel is not None:
+            rows[env, self.sl_qvel] = qvel
+        return rows
+
+    def to_mjdata(self, rows: np.ndarray, env: int, data: mujoco.MjData) -> mujoco.MjData:
+        """Write env ``env``'s state into ``data`` and run mj_forward (for rendering)."""
+        mujoco.mj_setState(self.model, data, np.ascontiguousarray(rows[env]), _SPEC)
+        mujoco.mj_forward(self.model, data)
+        return data

@@ -1,0 +1,320 @@
+"""The batched functional environment (DESIGN §1).
+
+``make_batch(name, num_envs=B)`` returns a :class:`BatchEnv` with
+
+- ``reset(key) -> (state, obs)``
+- ``step(state, actions) -> (state, obs, reward, terminated, truncated, info)``
+
+over ``B`` envs of ``N`` agents: ``actions`` is ``(B, N, A)``, ``obs`` is
+``(B, N, D)``, ``reward``/``terminated`` are ``(B, N)``, ``truncated`` is
+``(B,)``.  The state is an immutable :class:`EnvState` pytree; ``step`` never
+modifies its inputs.
+
+**Auto-reset.**  An env whose episode ends in a step (every agent terminated,
+or ``max_steps`` reached) is reset inside that step: ``obs`` and the returned
+state belong to the new episode, and ``info["final_obs"]`` /
+``info["final_global_state"]`` hold the observation reached by the step
+*before* the reset (for envs that did not reset they equal ``obs`` /
+``state.global_state``), so trainers can bootstrap truncated episodes.
+``info["done"]`` (B,) flags the envs that reset and ``info["episode_return"]``
+(B, N) their finished episodes' returns.  ``info["reward_terms"]`` holds the
+named reward terms (they sum to ``reward``) and ``info["events"]`` the task's
+events of the step.
+
+**Randomness** comes only from the JAX PRNG keys in the state: ``reset(key)``
+with one key splits it into B env keys (``jax.random.split(key, B)``); a
+``(B, 2)`` array of keys is used as is, so env i of a batch equals a single env
+reset with key ``keys[i:i+1]``.
+
+**Validation.**  ``step`` checks ``actions`` (shape, numeric dtype, finite
+values) and raises ``ValueError`` naming the problem; values outside the action
+box are clipped.  ``step_unchecked`` is the fast path: it assumes a finite
+float32 array of shape (B, N, A) and performs no checks.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, NamedTuple
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .backends import BACKENDS, CpuPhysics
+from .config import suggest
+from .registry import make_task
+from .tasks import Phys, Task
+
+
+class EnvState(NamedTuple):
+    """State of B envs (leading axis B everywhere)."""
+
+    phys: Any  # backend physics state (cpu: (B, nstate) float64 rows)
+    task: Any  # the task's state pytree
+    t: jax.Array  # (B,) int32 control steps taken in the current episode
+    key: jax.Array  # (B, 2) uint32 PRNG keys
+    ret: jax.Array  # (B, N) float32 return of the current episode so far
+    global_state: jax.Array  # (B, S) float32 state for centralized critics
+
+
+def _reset_one(task: Task, key):
+    """A new episode of one env: (key, task state, qpos, mocap, obs, global state)."""
+    key, sub = jax.random.split(key)
+    ts, qpos, mocap = task.init(sub)
+    obs, gs = task.observe(ts, Phys(qpos, jnp.zeros((task.model.nv,), jnp.float32)))
+    return key, ts, qpos, mocap, obs, gs
+
+
+def _post_one(task: Task, ts, t, ret, action, qpos, qvel):
+    """Everything after the physics substeps of one env, before any auto-reset."""
+    phys = Phys(qpos, qvel)
+    upd = task.update(ts, action, phys)
+    obs, gs = task.observe(upd.state, phys)
+    reward = sum(upd.reward_terms.values())
+    t1 = (t + 1).astype(jnp.int32)
+    truncated = t1 >= task.max_steps
+    return dict(
+        task=upd.state,
+        t=t1,
+        ret=ret + reward,
+        obs=obs,
+        global_state=gs,
+        mocap_pos=upd.mocap_pos,
+        reward=reward,
+        terminated=upd.terminated,
+        truncated=truncated,
+        done=jnp.all(upd.terminated) | truncated,
+        reward_terms=upd.reward_terms,
+        events=upd.events,
+    )
+
+
+def _autoreset_one(task: Task, done, key, ts, t, ret, obs, gs, mocap):
+    """Replace an env that is ``done`` by a new episode drawn with its own key.
+
+    An env's key advances only when it resets, so each env's trajectory depends
+    on its own key and actions alone.
+    """
+    key_r, ts_r, qpos_r, mocap_r, obs_r, gs_r = _reset_one(task, key)
+
+    def sel(a, b):
+        return jax.tree.map(lambda x, y: jnp.where(done, x, y), a, b)
+
+    return dict(
+        key=sel(key_r, key),
+        task=sel(ts_r, ts),
+        t=jnp.where(done, 0, t).astype(jnp.int32),
+        ret=jnp.where(done, 0.0, ret),
+        obs=sel(obs_r, obs),
+        global_state=sel(gs_r, gs),
+        mocap_pos=sel(mocap_r, mocap),
+        qpos_reset=qpos_r,
+    )
+
+
+def _step_fused(task: Task, ts, t, key, ret, action, qpos, qvel):
+    """Post-physics logic with auto-reset computed unconditionally (for fused backends)."""
+    out = _post_one(task, ts, t, ret, action, qpos, qvel)
+    r = _autoreset_one(
+        task,
+        out["done"],
+        key,
+        out["task"],
+        out["t"],
+        out["ret"],
+        out["obs"],
+        out["global_state"],
+        out["mocap_pos"],
+    )
+    final = {
+        "final_obs": out["obs"],
+        "final_global_state": out["global_state"],
+        "episode_return": out["ret"],
+    }
+    return {**out, **final, **r}
+
+
+def _post_packed(task: Task, ts, t, ret, action, qpos, qvel):
+    """:func:`_post_one` with its small per-step outputs packed into one float32 row.
+
+    The row is [reward (N), terminated (N), truncated, done, terms (T x N)]: one
+    device-to-host transfer instead of 4 + T (it matters at B = 1).
+    """
+    out = _post_one(task, ts, t, ret, action, qpos, qvel)
+    f32 = jnp.float32
+    flat = jnp.concatenate(
+        [
+            out["reward"].astype(f32),
+            out["terminated"].astype(f32),
+            out["truncated"].astype(f32)[None],
+            out["done"].astype(f32)[None],
+        ]
+        + [v.astype(f32) for v in out["reward_terms"].values()]
+    )
+    keep = ("task", "t", "ret", "obs", "global_state", "mocap_pos", "events")
+    return {k: out[k] for k in keep}, flat
+
+
+class BatchEnv:
+    """B envs of one task on one physics backend (see the module docs)."""
+
+    def __init__(self, task: Task, num_envs: int, backend: str = "cpu", threads: int | None = None):
+        if (
+            not isinstance(num_envs, (int, np.integer))
+            or isinstance(num_envs, bool)
+            or num_envs < 1
+        ):
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        if backend not in BACKENDS:
+            raise ValueError(
+                f"unknown backend {backend!r}; choose one of {BACKENDS}."
+                f"{suggest(backend, BACKENDS)}"
+            )
+        self.task = task
+        self.num_envs = int(num_envs)
+        self.backend_name = backend
+        self.n_agents = task.n_agents
+        self.physics = CpuPhysics(task.model, self.num_envs, task.substeps, threads)
+        self.observation_space = gymnasium.spaces.Box(task.obs_low, task.obs_high, dtype=np.float32)
+        self.action_space = gymnasium.spaces.Box(
+            task.action_low, task.action_high, dtype=np.float32
+        )
+        self.global_state_space = gymnasium.spaces.Box(
+            task.state_low, task.state_high, dtype=np.float32
+        )
+        self.action_shape = (self.num_envs, self.n_agents, task.act_dim)
+        self._reset = jax.jit(jax.vmap(partial(_reset_one, task)))
+        self._act = jax.jit(jax.vmap(task.act))
+        self._post = jax.jit(jax.vmap(partial(_post_packed, task)))
+        self.reward_terms = self._term_names()
+        self._autoreset = jax.jit(jax.vmap(partial(_autoreset_one, task)))
+
+    # ------------------------------------------------------------------ API
+    def reset(self, key) -> tuple[EnvState, jax.Array]:
+        keys = self._keys(key)
+        key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
+        phys = self.physics.initial(np.asarray(qpos), np.asarray(mocap))
+        zeros = jnp.zeros((self.num_envs, self.n_agents), jnp.float32)
+        t = jnp.zeros((self.num_envs,), jnp.int32)
+        return EnvState(phys, ts, t, key_next, zeros, gs), obs
+
+    def step(self, state: EnvState, actions):
+        """Validated step: raises ValueError on a bad action array."""
+        return self.step_unchecked(state, self.check_actions(actions))
+
+    def step_unchecked(self, state: EnvState, actions):
+        """Fast path: ``actions`` must be a finite float32 (B, N, A) array."""
+        ctrl = self._act(state.task, actions)
+        rows = self.physics.step(state.phys, np.asarray(ctrl))
+        qpos, qvel = self.physics.read(rows)
+        out, flat = self._post(state.task, state.t, state.ret, actions, qpos, qvel)
+        flat = np.asarray(flat)
+        n = self.n_agents
+        reward = flat[:, :n]
+        terminated = flat[:, n : 2 * n] > 0.5
+        truncated = flat[:, 2 * n] > 0.5
+        done = flat[:, 2 * n + 1] > 0.5
+        terms = {
+            name: flat[:, 2 * n + 2 + k * n : 2 * n + 2 + (k + 1) * n]
+            for k, name in enumerate(self.reward_terms)
+        }
+        obs = np.asarray(out["obs"])
+        info = {
+            "final_obs": obs,
+            "final_global_state": out["global_state"],
+            "episode_return": out["ret"],
+            "reward_terms": terms,
+            "events": out["events"],
+            "done": done,
+        }
+        key, qpos_reset = state.key, None
+        if done.any():
+            # only steps in which an episode ends pay for drawing new episodes
+            r = self._autoreset(
+                done,
+                state.key,
+                out["task"],
+                out["t"],
+                out["ret"],
+                out["obs"],
+                out["global_state"],
+                out["mocap_pos"],
+            )
+            out = {**out, **r}
+            key, qpos_reset = r["key"], np.asarray(r["qpos_reset"])
+            obs = np.asarray(out["obs"])
+        phys = self.physics.merge(rows, done, qpos_reset, np.asarray(out["mocap_pos"]))
+        new = EnvState(phys, out["task"], out["t"], key, out["ret"], out["global_state"])
+        return new, obs, reward, terminated, truncated, info
+
+    def global_state(self, state: EnvState) -> jax.Array:
+        """(B, S) global state of the current step, for centralized critics."""
+        return state.global_state
+
+    # ------------------------------------------------------------ helpers
+    def _term_names(self) -> tuple[str, ...]:
+        """Names of the task's reward terms, in the order the task returns them."""
+        n, nq, nv = self.n_agents, self.task.model.nq, self.task.model.nv
+        ts = jax.eval_shape(lambda k: self.task.init(k)[0], jax.random.PRNGKey(0))
+        f32 = jnp.float32
+        upd = jax.eval_shape(
+            self.task.update,
+            ts,
+            jax.ShapeDtypeStruct((n, self.task.act_dim), f32),
+            Phys(jax.ShapeDtypeStruct((nq,), f32), jax.ShapeDtypeStruct((nv,), f32)),
+        )
+        return tuple(upd.reward_terms)
+
+    def _keys(self, key):
+        key = jnp.asarray(key)
+        if key.dtype != jnp.uint32 or key.shape[-1:] != (2,) or key.ndim not in (1, 2):
+            raise ValueError(
+                "reset(key) needs a jax.random.PRNGKey (shape (2,), uint32) or a (B, 2) "
+                f"array of them; got shape {key.shape} dtype {key.dtype}"
+            )
+        if key.ndim == 1:
+            return jax.random.split(key, self.num_envs)
+        if key.shape[0] != self.num_envs:
+            raise ValueError(f"reset got {key.shape[0]} keys for num_envs={self.num_envs}")
+        return key
+
+    def check_actions(self, actions) -> np.ndarray:
+        """``actions`` as a float32 (B, N, A) array, or ValueError naming the problem."""
+        a = np.asarray(actions)
+        if a.shape != self.action_shape:
+            raise ValueError(
+                f"actions must have shape (num_envs, n_agents, act_dim) = {self.action_shape}, "
+                f"got {a.shape}"
+            )
+        if a.dtype.kind not in "fiu":
+            raise ValueError(f"actions must be a real numeric array, got dtype {a.dtype}")
+        a = a.astype(np.float32)
+        bad = ~np.isfinite(a)
+        if bad.any():
+            b, n, c = np.argwhere(bad)[0]
+            raise ValueError(
+                f"actions contain non-finite values (NaN or inf), first at env {b}, agent {n}, "
+                f"channel {c}: {a[b, n, c]}"
+            )
+        return a
+
+    def replace_phys(self, state: EnvState, env, *, qpos=None, qvel=None) -> EnvState:
+        """``state`` with env ``env``'s qpos and/or qvel replaced (tests and tools)."""
+        return state._replace(phys=self.physics.replace(state.phys, env, qpos=qpos, qvel=qvel))
+
+    def qpos(self, state: EnvState) -> np.ndarray:
+        """(B, nq) float64 joint positions."""
+        return state.phys[:, self.physics.sl_qpos]
+
+
+def make_batch(
+    name: str, num_envs: int = 1, backend: str = "cpu", *, threads: int | None = None, **overrides
+) -> BatchEnv:
+    """Batched env of preset ``name`` (see :func:`mjmarl.list_tasks`).
+
+    ``overrides`` replace fields of the preset's Config (validated); ``threads``
+    is the CPU backend's thread count (default: all CPUs).
+    """
+    return BatchEnv(make_task(name, **overrides), num_envs, backend, threads)

@@ -1,0 +1,119 @@
+"""Ground robots: MJCF loading and the differential-drive kinematics.
+
+The default robot (``assets/diff_drive.xml``) is planar: slide x, slide y and
+hinge yaw joints, so its pose is read straight from ``qpos``.  Actions reach it
+as two velocity commands in the robot frame, forward speed ``v`` (m/s) and yaw
+rate ``w`` (rad/s), which its velocity actuators track.
+
+Action modes (``action_mode`` config field):
+
+- ``"unicycle"``: motion = (v, w), clipped to ``[-max_speed, max_speed]`` and
+  ``[-max_yaw_rate, max_yaw_rate]``.
+- ``"wheels"``: motion = (left, right) wheel angular speeds in rad/s, clipped to
+  ``[-max_wheel_speed, max_wheel_speed]`` where ``max_wheel_speed =
+  max_speed / wheel_radius``; then ``v = r (wl + wr) / 2`` and
+  ``w = r (wr - wl) / track_width``, with ``w`` clipped to ``max_yaw_rate``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from .paths import assets_dir
+
+#: collision bits shared by every scene
+ROBOT_BIT, WALL_BIT, ITEM_BIT, SHELF_BIT, DRONE_BIT = 1, 2, 4, 8, 16
+
+ROBOT_RADIUS = 0.15
+
+
+@dataclass(frozen=True)
+class DriveLimits:
+    """Velocity limits and wheel geometry of a differential drive."""
+
+    max_speed: float
+    max_yaw_rate: float
+    wheel_radius: float
+    track_width: float
+
+    @property
+    def max_wheel_speed(self) -> float:
+        return self.max_speed / self.wheel_radius
+
+
+def motion_bounds(mode: str, lim: DriveLimits) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bounds of the 2 motion channels of an action."""
+    if mode == "unicycle":
+        hi = np.array([lim.max_speed, lim.max_yaw_rate], np.float32)
+    elif mode == "wheels":
+        hi = np.full(2, lim.max_wheel_speed, np.float32)
+    else:
+        raise ValueError(f"unknown action_mode {mode!r}")
+    return -hi, hi
+
+
+def motion_to_twist(mode: str, lim: DriveLimits, motion):
+    """(..., 2) motion channels -> (v, w) arrays, clipped as documented."""
+    lo, hi = motion_bounds(mode, lim)
+    m = jnp.clip(motion, lo, hi)
+    if mode == "unicycle":
+        return m[..., 0], m[..., 1]
+    wl, wr = m[..., 0], m[..., 1]
+    v = lim.wheel_radius * (wl + wr) / 2.0
+    w = lim.wheel_radius * (wr - wl) / lim.track_width
+    return v, jnp.clip(w, -lim.max_yaw_rate, lim.max_yaw_rate)
+
+
+def diff_drive_spec(lim: DriveLimits, rgba=None) -> mujoco.MjSpec:
+    """The planar robot's MjSpec with ctrl ranges set from ``lim``."""
+    spec = mujoco.MjSpec.from_file(str(assets_dir() / "diff_drive.xml"))
+    spec.actuator("forward").ctrlrange = [-lim.max_speed, lim.max_speed]
+    spec.actuator("turn").ctrlrange = [-lim.max_yaw_rate, lim.max_yaw_rate]
+    if rgba is not None:
+        spec.geom("body_vis").rgba = rgba
+    return spec
+
+
+@dataclass(frozen=True)
+class PlanarRobotIds:
+    """Indices of N planar robots in a compiled model (resolved once)."""
+
+    qpos: np.ndarray  # (N, 3) x, y, yaw
+    dof: np.ndarray  # (N, 3)
+    ctrl: np.ndarray  # (N, 2) forward, turn
+    body: np.ndarray  # (N,)
+
+    @staticmethod
+    def resolve(model: mujoco.MjModel, prefixes) -> PlanarRobotIds:
+        qpos, dof, ctrl, body = [], [], [], []
+        for p in prefixes:
+            joints = [model.joint(f"{p}{j}") for j in ("x", "y", "yaw")]
+            qpos.append([int(j.qposadr[0]) for j in joints])
+            dof.append([int(j.dofadr[0]) for j in joints])
+            ctrl.append([model.actuator(f"{p}{a}").id for a in ("forward", "turn")])
+            body.append(model.body(f"{p}base").id)
+        return PlanarRobotIds(*(np.asarray(a, np.int32) for a in (qpos, dof, ctrl, body)))
+
+    def pose(self, qpos):
+        """(N, 2) positions and (N,) headings from a qpos vector."""
+        q = qpos[self.qpos]
+        return q[:, :2], q[:, 2]
+
+    def velocity(self, qvel):
+        """(N, 2) world-frame linear velocity and (N,) yaw rate."""
+        v = qvel[self.dof]
+        return v[:, :2], v[:, 2]
+
+    def write_pose(self, qpos, xy, yaw):
+        """qpos with robots placed at ``xy`` (N, 2) and ``yaw`` (N,)."""
+        qpos = qpos.at[self.qpos[:, 0]].set(xy[:, 0])
+        qpos = qpos.at[self.qpos[:, 1]].set(xy[:, 1])
+        return qpos.at[self.qpos[:, 2]].set(yaw)
+
+    def write_ctrl(self, ctrl, v, w):
+        ctrl = ctrl.at[self.ctrl[:, 0]].set(v)
+        return ctrl.at[self.ctrl[:, 1]].set(w)

@@ -1,0 +1,13 @@
+"""Tasks: pure array logic (JAX) plus scene building.  One module per task.
+
+Tasks never import a backend; backends never import a task.  The registry in
+:mod:`mjmarl.registry` maps preset names to tasks.
+"""
+
+from .base import Phys, Task
+from .picking import Picking
+
+#: task name (the ``task`` key of a preset) -> Task class
+TASKS: dict[str, type[Task]] = {Picking.name: Picking}
+
+__all__ = ["TASKS", "Phys", "Task", "Picking"]

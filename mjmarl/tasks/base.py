@@ -1,0 +1,212 @@
+"""The seam between a task and the engine, and helpers shared by tasks.
+
+A task is written once, as pure functions over the arrays of **one**
+environment; the engine ``vmap``s them over the batch and both physics
+backends call them unchanged:
+
+- ``init(key) -> (task_state, qpos, mocap_pos)``: a new episode.
+- ``act(task_state, action) -> ctrl``: actions (N, A) to actuator controls.
+- ``update(task_state, action, phys) -> Update``: events, rewards and
+  termination after the physics substeps, and where mocap bodies go next.
+- ``observe(task_state, phys) -> (obs (N, D), global_state (S,))``.
+
+``phys`` is a :class:`Phys`, the backend-neutral view of the physics state
+(float32 ``qpos``/``qvel``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from ..config import field
+from ..robots import ROBOT_RADIUS, DriveLimits, motion_bounds
+
+
+class Phys(NamedTuple):
+    """What a task may read of the physics state of one env."""
+
+    qpos: jax.Array
+    qvel: jax.Array
+
+
+class Update(NamedTuple):
+    """Result of :meth:`Task.update` for one env."""
+
+    state: Any
+    reward_terms: dict  # name -> (N,) float32; they sum to the reward
+    events: dict  # name -> array of per-entity booleans / counts
+    terminated: jax.Array  # (N,) bool
+    mocap_pos: jax.Array  # (nmocap, 3) float32
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundConfig:
+    """Fields shared by the tasks with ground robots."""
+
+    n_agents: int = field(4, "Number of robots (agents).", ge=1, le=64)
+    max_steps: int = field(250, "Episode length: truncated after this many control steps.", ge=1)
+    arena_size: tuple[float, float] = field(
+        (4.0, 4.0), "Arena (width, depth) in metres, walls around it.", gt=0.5
+    )
+    action_mode: str = field(
+        "unicycle",
+        "How motion channels are read: (v, w) or (left, right) wheel speeds.",
+        choices=("unicycle", "wheels"),
+    )
+    max_speed: float = field(1.0, "Forward speed limit in m/s.", gt=0.0, le=5.0)
+    max_yaw_rate: float = field(3.0, "Yaw-rate limit in rad/s.", gt=0.0, le=20.0)
+    wheel_radius: float = field(0.05, "Wheel radius in metres (wheels mode).", gt=0.0)
+    track_width: float = field(0.3, "Distance between the wheels in metres.", gt=0.0)
+    spawn_clearance: float = field(
+        0.6,
+        "Spawn grid cell size in metres: robots and items start in distinct cells, "
+        "so no two spawns overlap.",
+        ge=0.4,
+    )
+    agent_id_obs: bool = field(True, "Append a one-hot agent id to each observation.")
+    timestep: float = field(0.01, "Physics timestep in seconds.", gt=0.0, le=0.05)
+    substeps: int = field(
+        5, "Physics steps per control step (control dt = timestep*substeps).", ge=1
+    )
+    solver_iterations: int = field(4, "Constraint solver iterations (opt.iterations).", ge=1)
+    ls_iterations: int = field(6, "Line-search iterations (opt.ls_iterations).", ge=1)
+
+    @property
+    def limits(self) -> DriveLimits:
+        return DriveLimits(self.max_speed, self.max_yaw_rate, self.wheel_radius, self.track_width)
+
+
+class Task:
+    """Base class of tasks; subclasses set ``name``, ``Config`` and the four methods."""
+
+    name: ClassVar[str]
+    Config: ClassVar[type]
+    description: ClassVar[str] = ""
+
+    cfg: Any
+    model: mujoco.MjModel
+    n_agents: int
+    act_dim: int
+    obs_low: np.ndarray
+    obs_high: np.ndarray
+    state_low: np.ndarray
+    state_high: np.ndarray
+    action_low: np.ndarray
+    action_high: np.ndarray
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.obs_low.shape[0])
+
+    @property
+    def state_dim(self) -> int:
+        return int(self.state_low.shape[0])
+
+    @property
+    def max_steps(self) -> int:
+        return int(self.cfg.max_steps)
+
+    @property
+    def substeps(self) -> int:
+        return int(self.cfg.substeps)
+
+    @property
+    def control_dt(self) -> float:
+        return float(self.cfg.timestep * self.cfg.substeps)
+
+    def init(self, key):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def act(self, state, action):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def update(self, state, action, phys: Phys) -> Update:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def observe(self, state, phys: Phys):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+# ---------------------------------------------------------------- helpers
+
+
+def ground_action_bounds(cfg: GroundConfig, n_extra: int) -> tuple[np.ndarray, np.ndarray]:
+    """Motion bounds (2 channels) followed by ``n_extra`` channels in [-1, 1]."""
+    lo, hi = motion_bounds(cfg.action_mode, cfg.limits)
+    ones = np.ones(n_extra, np.float32)
+    return np.concatenate([lo, -ones]), np.concatenate([hi, ones])
+
+
+class SpawnGrid(NamedTuple):
+    """Candidate spawn cells of an arena (static numpy arrays)."""
+
+    centers: np.ndarray  # (C, 2)
+    jitter: float  # half-width of the uniform offset within a cell
+
+    @staticmethod
+    def make(arena_size, clearance: float, margin: float = ROBOT_RADIUS + 0.05) -> SpawnGrid:
+        axes = []
+        for extent in arena_size:
+            usable = extent - 2 * margin
+            n = max(int(math.floor(usable / clearance)), 0)
+            axes.append((np.arange(n) - (n - 1) / 2.0) * clearance)
+        if not all(len(a) for a in axes):
+            return SpawnGrid(np.zeros((0, 2), np.float32), 0.0)
+        gx, gy = np.meshgrid(axes[0], axes[1], indexing="ij")
+        centers = np.stack([gx.ravel(), gy.ravel()], -1).astype(np.float32)
+        # keep neighbours apart by at least two robot radii plus a little
+        jitter = max(0.0, (clearance - 2 * ROBOT_RADIUS - 0.04) / 2)
+        return SpawnGrid(centers, jitter)
+
+    @property
+    def size(self) -> int:
+        return int(self.centers.shape[0])
+
+    def sample(self, key, n: int):
+        """(n, 2) positions in n distinct cells."""
+        k1, k2 = jax.random.split(key)
+        # n distinct cells: the n largest of C uniform scores (cheaper than a
+        # permutation on XLA:CPU)
+        _, idx = jax.lax.top_k(jax.random.uniform(k1, (self.size,)), n)
+        off = jax.random.uniform(k2, (n, 2), minval=-self.jitter, maxval=self.jitter)
+        return jnp.asarray(self.centers)[idx] + off
+
+
+def to_frame(dxy, yaw):
+    """Rotate world offsets ``dxy`` (..., 2) into frames with heading ``yaw`` (...)."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([c * dxy[..., 0] + s * dxy[..., 1], -s * dxy[..., 0] + c * dxy[..., 1]], -1)
+
+
+def nearest(dist, visible, feats, k: int):
+    """Features of the k nearest visible entities, nearest first.
+
+    ``dist`` and ``visible`` are (..., M), ``feats`` (..., M, F).  Returns
+    (..., k, F) features (zero in empty slots) and the (..., k) slot mask.
+    Each entity's rank comes from pairwise comparisons (ties broken by index)
+    and selects its slot: a handful of fused kernels, which XLA:CPU runs much
+    faster than top_k + gather at these small sizes.
+    """
+    m = dist.shape[-1]
+    score = jnp.where(visible, dist, jnp.inf)
+    ids = jnp.arange(m)
+    before = (score[..., None, :] < score[..., :, None]) | (
+        (score[..., None, :] == score[..., :, None]) & (ids[None, :] < ids[:, None])
+    )
+    rank = jnp.sum(before, -1)  # (..., M)
+    slot = (rank[..., None, :] == jnp.arange(k)[:, None]) & visible[..., None, :]  # (..., k, M)
+    out = jnp.sum(jnp.where(slot[..., None], feats[..., None, :, :], 0.0), -2)
+    return out, jnp.any(slot, -1)
+
+
+def pairwise(a, b):
+    """Offsets b_j - a_i (Na, Nb, 2) and distances (Na, Nb)."""
+    d = b[None, :, :] - a[:, None, :]
+    return d, jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)

@@ -1,0 +1,340 @@
+"""Picking: level-based foraging in continuous space, with real robot physics.
+
+``n_agents`` differential-drive robots and ``n_items`` items share a walled
+arena.  Every robot and item has a level.  An item is **collected** when the
+robots that *pick* this step within ``pick_radius`` of it have summed level
+>= the item's level (each picking robot contributes to its nearest uncollected
+item within reach).  Collected items leave the arena (their mocap bodies are
+parked below the floor).
+
+**Actions** (per agent, ``Box(3)``, float32): ``[motion0, motion1, pick]``.
+Motion is (v [m/s], w [rad/s]) in ``unicycle`` mode or (left, right) wheel
+speeds [rad/s] in ``wheels`` mode (see :mod:`mjmarl.robots`); ``pick > 0``
+means "try to pick".  Values outside the box are clipped.
+
+**Observations** (per agent, float32, layout in order):
+
+==========================  =====  ===========================================
+slice                       size   content
+==========================  =====  ===========================================
+own                         7      x, y (m), cos yaw, sin yaw, forward speed
+                                   (m/s, clipped to +-2 max_speed), yaw rate
+                                   (rad/s, clipped to +-2 max_yaw_rate), level
+items (``obs_items`` slots) 4 each relative x, y in the robot frame (m), level,
+                                   mask (1 = an uncollected item within
+                                   ``sight``; nearest first; 0s otherwise)
+teammates (``obs_agents``)  6 each relative x, y in the robot frame, cos/sin of
+                                   relative heading, level, mask (within sight)
+agent id (``agent_id_obs``) N      one-hot
+==========================  =====  ===========================================
+
+**Global state** (``global_state``): per robot x, y, cos, sin, vx, vy, yaw
+rate, level (8 N values), then per item x, y, level, present (4 M values).
+
+**Rewards** (LBF): a robot that helps collect item j gets
+``level_j * level_i / (sum of collecting levels * total item level of the
+episode)``, so the team's return over an episode is at most 1.0 (reached by
+collecting everything).  ``reward="shared"`` gives every robot the team's sum
+of these.  ``step_penalty`` is subtracted from every robot every step.  The
+terms are in ``info["reward_terms"]`` (``collect``, ``step_penalty``) and sum
+to the reward.
+
+**Episode end**: terminated (every agent) when all items are collected;
+truncated after ``max_steps`` control steps.
+
+**Levels**: robot levels are uniform in ``[1, max_agent_level]``; item levels
+uniform in ``[1, min(max_item_level, team level sum)]`` so every item is
+collectable by the team.  With ``force_coop`` every item's level exceeds the
+highest robot level, so no robot can pick an item alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from ..config import field
+from ..robots import ITEM_BIT, PlanarRobotIds, diff_drive_spec, motion_to_twist
+from ..scene import PARK_Z, arena_spec, attach, load_part
+from .base import (
+    GroundConfig,
+    Phys,
+    SpawnGrid,
+    Task,
+    Update,
+    ground_action_bounds,
+    nearest,
+    pairwise,
+    to_frame,
+)
+
+ITEM_Z = 0.0
+
+_ROBOT_COLOURS = [
+    (0.20, 0.40, 0.90, 1),
+    (0.95, 0.55, 0.10, 1),
+    (0.20, 0.70, 0.30, 1),
+    (0.60, 0.30, 0.80, 1),
+    (0.10, 0.70, 0.75, 1),
+    (0.85, 0.75, 0.15, 1),
+    (0.55, 0.35, 0.20, 1),
+    (0.90, 0.40, 0.60, 1),
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class PickingConfig(GroundConfig):
+    """Configuration of the picking task (all fields validated)."""
+
+    n_items: int = field(4, "Number of items.", ge=1, le=64)
+    max_agent_level: int = field(2, "Robot levels are drawn from 1..max_agent_level.", ge=1)
+    max_item_level: int = field(
+        3, "Item levels are drawn from 1..min(max_item_level, team level sum).", ge=1
+    )
+    force_coop: bool = field(False, "Every item needs at least two robots.")
+    sight: float = field(2.0, "Radius (m) within which items and teammates are observed.", gt=0.0)
+    pick_radius: float = field(
+        0.45, "A robot within this distance (m, centre to centre) of an item can pick it.", gt=0.25
+    )
+    reward: str = field("individual", "Reward sharing.", choices=("individual", "shared"))
+    step_penalty: float = field(0.0, "Subtracted from every robot's reward each step.", ge=0.0)
+    obs_items: int = field(4, "Item slots in each observation (nearest first).", ge=0)
+    obs_agents: int = field(3, "Teammate slots in each observation (nearest first).", ge=0)
+
+    def validate(self) -> None:
+        if self.force_coop and self.n_agents < 2:
+            raise ValueError("PickingConfig.force_coop needs n_agents >= 2 (an item needs a team)")
+        if self.force_coop and self.max_item_level <= self.max_agent_level:
+            raise ValueError(
+                "PickingConfig.force_coop needs max_item_level > max_agent_level "
+                f"(got {self.max_item_level} <= {self.max_agent_level})"
+            )
+        grid = SpawnGrid.make(self.arena_size, self.spawn_clearance)
+        need = self.n_agents + self.n_items
+        if need > grid.size:
+            raise ValueError(
+                f"PickingConfig: {self.n_agents} agents + {self.n_items} items need {need} "
+                f"spawn cells but arena_size={self.arena_size} with spawn_clearance="
+                f"{self.spawn_clearance} fits only {grid.size}; enlarge the arena or "
+                "lower the counts"
+            )
+
+
+class PickingState(NamedTuple):
+    """Task arrays of one picking env."""
+
+    item_xy: jax.Array  # (M, 2) float32 spawn positions
+    item_level: jax.Array  # (M,) int32
+    present: jax.Array  # (M,) bool, not yet collected
+    agent_level: jax.Array  # (N,) int32
+    total_level: jax.Array  # () float32, sum of item levels this episode
+
+
+class Picking(Task):
+    """Level-based foraging with differential-drive robots (see module docs)."""
+
+    name = "picking"
+    Config = PickingConfig
+    description = "level-based foraging: robots with levels collect items together"
+
+    def __init__(self, cfg: PickingConfig):
+        self.cfg = cfg
+        n, m = cfg.n_agents, cfg.n_items
+        self.n_agents = n
+        self.k_items = min(cfg.obs_items, m)
+        self.k_agents = min(cfg.obs_agents, n - 1)
+        self.grid = SpawnGrid.make(cfg.arena_size, cfg.spawn_clearance)
+        self.model = self._build()
+        self.robots = PlanarRobotIds.resolve(self.model, [f"robot{i}/" for i in range(n)])
+        self.item_mocap = np.array(
+            [self.model.body_mocapid[self.model.body(f"item{j}/item").id] for j in range(m)],
+            np.int32,
+        )
+        self.nmocap = int(self.model.nmocap)
+        self.qpos0 = np.asarray(self.model.qpos0, np.float32)
+        self.act_dim = 3
+        self.action_low, self.action_high = ground_action_bounds(cfg, 1)
+        self._bounds()
+
+    # ------------------------------------------------------------ scene
+    def _build(self) -> mujoco.MjModel:
+        cfg = self.cfg
+        spec = arena_spec(
+            cfg.arena_size,
+            timestep=cfg.timestep,
+            iterations=cfg.solver_iterations,
+            ls_iterations=cfg.ls_iterations,
+        )
+        for i in range(cfg.n_agents):
+            rgba = _ROBOT_COLOURS[i % len(_ROBOT_COLOURS)]
+            attach(spec, diff_drive_spec(cfg.limits, rgba), f"robot{i}/")
+        item = load_part("item")
+        for j in range(cfg.n_items):
+            attach(spec, item, f"item{j}/", (0.0, 0.0, PARK_Z))
+        assert item.geom("ball").conaffinity == ITEM_BIT
+        return spec.compile()
+
+    def _bounds(self) -> None:
+        cfg = self.cfg
+        hw, hd = cfg.arena_size[0] / 2, cfg.arena_size[1] / 2
+        vmax, wmax = 2 * cfg.max_speed, 2 * cfg.max_yaw_rate
+        lmax = float(cfg.max_agent_level)
+        imax = float(cfg.max_item_level)
+        s = cfg.sight
+        own_lo = [-hw, -hd, -1, -1, -vmax, -wmax, 0]
+        own_hi = [hw, hd, 1, 1, vmax, wmax, lmax]
+        lo = own_lo + [-s, -s, 0, 0] * self.k_items + [-s, -s, -1, -1, 0, 0] * self.k_agents
+        hi = own_hi + [s, s, imax, 1] * self.k_items + [s, s, 1, 1, lmax, 1] * self.k_agents
+        if cfg.agent_id_obs:
+            lo += [0] * self.n_agents
+            hi += [1] * self.n_agents
+        self.obs_low, self.obs_high = np.array(lo, np.float32), np.array(hi, np.float32)
+        n, m = cfg.n_agents, cfg.n_items
+        rob_lo = [-hw, -hd, -1, -1, -vmax, -vmax, -wmax, 0] * n
+        rob_hi = [hw, hd, 1, 1, vmax, vmax, wmax, lmax] * n
+        item_lo = [-hw, -hd, 0, 0] * m
+        item_hi = [hw, hd, imax, 1] * m
+        self.state_low = np.array(rob_lo + item_lo, np.float32)
+        self.state_high = np.array(rob_hi + item_hi, np.float32)
+
+    # ------------------------------------------------------------ logic
+    def init(self, key):
+        cfg = self.cfg
+        n, m = cfg.n_agents, cfg.n_items
+        k_pos, k_yaw, k_al, k_il = jax.random.split(key, 4)
+        xy = self.grid.sample(k_pos, n + m)
+        yaw = jax.random.uniform(k_yaw, (n,), minval=-jnp.pi, maxval=jnp.pi)
+        agent_level = jax.random.randint(k_al, (n,), 1, cfg.max_agent_level + 1)
+        team = jnp.sum(agent_level)
+        hi = jnp.minimum(cfg.max_item_level, team)
+        lo = jnp.max(agent_level) + 1 if cfg.force_coop else 1
+        u = jax.random.uniform(k_il, (m,))
+        item_level = (lo + jnp.floor(u * (hi - lo + 1))).astype(jnp.int32)
+        item_level = jnp.clip(item_level, lo, hi)
+        state = PickingState(
+            item_xy=xy[n:],
+            item_level=item_level,
+            present=jnp.ones((m,), bool),
+            agent_level=agent_level.astype(jnp.int32),
+            total_level=jnp.sum(item_level).astype(jnp.float32),
+        )
+        qpos = self.robots.write_pose(jnp.asarray(self.qpos0), xy[:n], yaw)
+        return state, qpos, self._mocap(state)
+
+    def _mocap(self, state: PickingState):
+        m = self.cfg.n_items
+        park = jnp.stack([jnp.arange(m, dtype=jnp.float32), jnp.zeros(m), jnp.full(m, PARK_Z)], -1)
+        here = jnp.concatenate([state.item_xy, jnp.full((m, 1), ITEM_Z)], -1)
+        pos = jnp.where(state.present[:, None], here, park)
+        return jnp.zeros((self.nmocap, 3), jnp.float32).at[self.item_mocap].set(pos)
+
+    def act(self, state, action):
+        v, w = motion_to_twist(self.cfg.action_mode, self.cfg.limits, action[:, :2])
+        ctrl = jnp.zeros((self.model.nu,), jnp.float32)
+        return self.robots.write_ctrl(ctrl, v, w)
+
+    def collect(self, state: PickingState, xy, pick):
+        """Which items are collected and by whom, given positions and pick flags.
+
+        Returns (collected (M,) bool, collector (N, M) bool, level sums (M,)).
+        """
+        _, d = pairwise(xy, state.item_xy)
+        reach = state.present[None, :] & (d <= self.cfg.pick_radius)
+        target = jnp.argmin(jnp.where(reach, d, jnp.inf), axis=1)
+        active = pick & jnp.any(reach, axis=1)
+        contrib = jax.nn.one_hot(target, self.cfg.n_items, dtype=bool) & active[:, None]
+        lsum = jnp.sum(contrib * state.agent_level[:, None], axis=0)
+        collected = state.present & (lsum > 0) & (lsum >= state.item_level)
+        return collected, contrib & collected[None, :], lsum
+
+    def update(self, state: PickingState, action, phys: Phys) -> Update:
+        cfg = self.cfg
+        xy, _ = self.robots.pose(phys.qpos)
+        pick = action[:, 2] > 0
+        collected, collector, lsum = self.collect(state, xy, pick)
+        share = jnp.where(collected, state.item_level / jnp.maximum(lsum, 1), 0.0)
+        share = share / state.total_level
+        r = jnp.sum(collector * share[None, :], axis=1) * state.agent_level
+        if cfg.reward == "shared":
+            r = jnp.full_like(r, jnp.sum(r))
+        n = cfg.n_agents
+        terms = {
+            "collect": r.astype(jnp.float32),
+            "step_penalty": jnp.full((n,), -cfg.step_penalty, jnp.float32),
+        }
+        state = state._replace(present=state.present & ~collected)
+        done = ~jnp.any(state.present)
+        events = {"collected": collected, "collectors": collector}
+        return Update(state, terms, events, jnp.full((n,), done), self._mocap(state))
+
+    def observe(self, state: PickingState, phys: Phys):
+        cfg = self.cfg
+        n = cfg.n_agents
+        xy, yaw = self.robots.pose(phys.qpos)
+        vel, wz = self.robots.velocity(phys.qvel)
+        cos, sin = jnp.cos(yaw), jnp.sin(yaw)
+        fwd = jnp.clip(vel[:, 0] * cos + vel[:, 1] * sin, -2 * cfg.max_speed, 2 * cfg.max_speed)
+        wz_c = jnp.clip(wz, -2 * cfg.max_yaw_rate, 2 * cfg.max_yaw_rate)
+        hw, hd = cfg.arena_size[0] / 2, cfg.arena_size[1] / 2
+        pos = jnp.clip(xy, jnp.array([-hw, -hd]), jnp.array([hw, hd]))
+        lvl = state.agent_level.astype(jnp.float32)
+        own = jnp.stack([pos[:, 0], pos[:, 1], cos, sin, fwd, wz_c, lvl], -1)
+        parts = [own]
+
+        # items: relative position in the robot frame, level, mask
+        d_it, dist_it = pairwise(xy, state.item_xy)
+        rel = jnp.clip(to_frame(d_it, yaw[:, None]), -cfg.sight, cfg.sight)
+        ilvl = state.item_level.astype(jnp.float32)
+        feats = jnp.concatenate(
+            [
+                rel,
+                jnp.broadcast_to(ilvl[None, :, None], rel.shape[:2] + (1,)),
+                jnp.ones(rel.shape[:2] + (1,)),
+            ],
+            -1,
+        )
+        vis = state.present[None, :] & (dist_it <= cfg.sight)
+        slots, _ = nearest(dist_it, vis, feats, self.k_items)
+        parts.append(slots.reshape(n, -1))
+
+        # teammates: relative position, relative heading, level, mask
+        d_ag, dist_ag = pairwise(xy, xy)
+        rel = jnp.clip(to_frame(d_ag, yaw[:, None]), -cfg.sight, cfg.sight)
+        dyaw = yaw[None, :] - yaw[:, None]
+        feats = jnp.stack(
+            [
+                rel[..., 0],
+                rel[..., 1],
+                jnp.cos(dyaw),
+                jnp.sin(dyaw),
+                jnp.broadcast_to(lvl[None, :], dyaw.shape),
+                jnp.ones_like(dyaw),
+            ],
+            -1,
+        )
+        vis_ag = (dist_ag <= cfg.sight) & ~jnp.eye(n, dtype=bool)
+        slots, _ = nearest(dist_ag, vis_ag, feats, self.k_agents)
+        parts.append(slots.reshape(n, -1))
+        if cfg.agent_id_obs:
+            parts.append(jnp.eye(n, dtype=jnp.float32))
+        obs = jnp.concatenate(parts, -1).astype(jnp.float32)
+
+        vclip = jnp.clip(vel, -2 * cfg.max_speed, 2 * cfg.max_speed)
+        robots = jnp.concatenate(
+            [pos, cos[:, None], sin[:, None], vclip, wz_c[:, None], lvl[:, None]], -1
+        )
+        items = jnp.concatenate(
+            [
+                state.item_xy,
+                state.item_level.astype(jnp.float32)[:, None],
+                state.present[:, None].astype(jnp.float32),
+            ],
+            -1,
+        )
+        gs = jnp.concatenate([robots.reshape(-1), items.reshape(-1)]).astype(jnp.float32)
+        return obs, gs

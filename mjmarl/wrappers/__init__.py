@@ -1,0 +1,1 @@
+"""Interfaces over the batched core: PettingZoo (and later SB3)."""
