@@ -4,7 +4,7 @@
   from the task config.
 -->
 <mujoco model="arena">
-  <option timestep="0.01" integrator="implicitfast" cone="pyramidal" iterations="4"
+  <option timestep="0.0166666666667" integrator="implicitfast" cone="pyramidal" iterations="4"
           ls_iterations="6">
     <flag gravity="disable" eulerdamp="disable"/>
   </option>

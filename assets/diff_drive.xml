@@ -7,7 +7,7 @@
   a velocity actuator on the yaw hinge.  A stiff damper along the robot's y axis
   (a general actuator with affine velocity bias and no control gain) enforces the
   no-side-slip constraint of a differential drive; implicitfast integrates it
-  stably.
+  stably (see the note on the inertial below).
 
   Collision: one sphere (the chassis), contype 7 = robot|wall|item bits,
   conaffinity 1 = robot bit.  Static and mocap geoms in scenes use contype 0
@@ -26,7 +26,12 @@
   </default>
   <worldbody>
     <body name="base" pos="0 0 0">
-      <inertial pos="0 0 0" mass="2.0" diaginertia="0.02 0.02 0.03"/>
+      <!-- The centre of mass sits 1 mm ahead of the yaw axis on purpose: with it on the
+           axis the mass matrix is diagonal, MuJoCo marks the body "simple", and the
+           implicitfast integrator then keeps only the diagonal of the actuator damping,
+           dropping the x-y coupling of the robot-frame actuators (the robot sped up more
+           slowly at some headings than at others).  See tests/test_kinematics.py. -->
+      <inertial pos="0.001 0 0" mass="2.0" diaginertia="0.02 0.02 0.03"/>
       <joint name="x" type="slide" axis="1 0 0" armature="0.01" damping="0"/>
       <joint name="y" type="slide" axis="0 1 0" armature="0.01" damping="0"/>
       <joint name="yaw" type="hinge" axis="0 0 1" armature="0.005" damping="0"/>
@@ -37,20 +42,17 @@
             rgba="0.2 0.4 0.9 1"/>
       <geom name="nose_vis" class="visual" type="box" size="0.06 0.03 0.02" pos="0.09 0 0.17"
             rgba="1 1 1 1"/>
-      <geom name="wheel_l_vis" class="visual" type="cylinder" size="0.05 0.015"
-            pos="0 0.155 0.05" zaxis="0 1 0" rgba="0.1 0.1 0.1 1"/>
-      <geom name="wheel_r_vis" class="visual" type="cylinder" size="0.05 0.015"
-            pos="0 -0.155 0.05" zaxis="0 1 0" rgba="0.1 0.1 0.1 1"/>
       <site name="center" pos="0 0 0.15" size="0.01"/>
-      <camera name="track" mode="trackcom" pos="0 -1.5 2.0" xyaxes="1 0 0 0 0.8 0.6"/>
     </body>
   </worldbody>
   <actuator>
-    <!-- forward speed in the robot frame (m/s) -->
+    <!-- forward speed in the robot frame (m/s); at most 20 N (10 m/s^2), which also
+         bounds how hard robots push each other and the walls -->
     <velocity name="forward" site="center" gear="1 0 0 0 0 0" kv="60"
-              ctrllimited="true" ctrlrange="-1 1"/>
+              ctrllimited="true" ctrlrange="-1 1" forcelimited="true" forcerange="-20 20"/>
     <!-- yaw rate (rad/s) -->
-    <velocity name="turn" joint="yaw" kv="2" ctrllimited="true" ctrlrange="-3 3"/>
+    <velocity name="turn" joint="yaw" kv="2" ctrllimited="true" ctrlrange="-3 3"
+              forcelimited="true" forcerange="-1.5 1.5"/>
     <!-- lateral no-slip damper: force = -kd * lateral velocity, no control -->
     <general name="lateral" site="center" gear="0 1 0 0 0 0" gainprm="0" biastype="affine"
              biasprm="0 0 -600" ctrllimited="false"/>

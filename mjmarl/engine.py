@@ -44,6 +44,7 @@ import numpy as np
 
 from .backends import BACKENDS, CpuPhysics
 from .config import suggest
+from .packing import Packer
 from .registry import make_task
 from .tasks import Phys, Task
 
@@ -136,27 +137,6 @@ def _step_fused(task: Task, ts, t, key, ret, action, qpos, qvel):
     return {**out, **final, **r}
 
 
-def _post_packed(task: Task, ts, t, ret, action, qpos, qvel):
-    """:func:`_post_one` with its small per-step outputs packed into one float32 row.
-
-    The row is [reward (N), terminated (N), truncated, done, terms (T x N)]: one
-    device-to-host transfer instead of 4 + T (it matters at B = 1).
-    """
-    out = _post_one(task, ts, t, ret, action, qpos, qvel)
-    f32 = jnp.float32
-    flat = jnp.concatenate(
-        [
-            out["reward"].astype(f32),
-            out["terminated"].astype(f32),
-            out["truncated"].astype(f32)[None],
-            out["done"].astype(f32)[None],
-        ]
-        + [v.astype(f32) for v in out["reward_terms"].values()]
-    )
-    keep = ("task", "t", "ret", "obs", "global_state", "mocap_pos", "events")
-    return {k: out[k] for k in keep}, flat
-
-
 class BatchEnv:
     """B envs of one task on one physics backend (see the module docs)."""
 
@@ -187,8 +167,8 @@ class BatchEnv:
         self.action_shape = (self.num_envs, self.n_agents, task.act_dim)
         self._reset = jax.jit(jax.vmap(partial(_reset_one, task)))
         self._act = jax.jit(jax.vmap(task.act))
-        self._post = jax.jit(jax.vmap(partial(_post_packed, task)))
-        self.reward_terms = self._term_names()
+        self._packer = Packer(self._post_shapes())
+        self._post = jax.jit(jax.vmap(lambda *a: self._packer.pack(_post_one(task, *a))))
         self._autoreset = jax.jit(jax.vmap(partial(_autoreset_one, task)))
 
     # ------------------------------------------------------------------ API
@@ -209,23 +189,14 @@ class BatchEnv:
         ctrl = self._act(state.task, actions)
         rows = self.physics.step(state.phys, np.asarray(ctrl))
         qpos, qvel = self.physics.read(rows)
-        out, flat = self._post(state.task, state.t, state.ret, actions, qpos, qvel)
-        flat = np.asarray(flat)
-        n = self.n_agents
-        reward = flat[:, :n]
-        terminated = flat[:, n : 2 * n] > 0.5
-        truncated = flat[:, 2 * n] > 0.5
-        done = flat[:, 2 * n + 1] > 0.5
-        terms = {
-            name: flat[:, 2 * n + 2 + k * n : 2 * n + 2 + (k + 1) * n]
-            for k, name in enumerate(self.reward_terms)
-        }
-        obs = np.asarray(out["obs"])
+        out = self._packer.unpack(self._post(state.task, state.t, state.ret, actions, qpos, qvel))
+        done = out["done"]
+        obs = out["obs"]
         info = {
             "final_obs": obs,
             "final_global_state": out["global_state"],
             "episode_return": out["ret"],
-            "reward_terms": terms,
+            "reward_terms": out["reward_terms"],
             "events": out["events"],
             "done": done,
         }
@@ -242,30 +213,61 @@ class BatchEnv:
                 out["global_state"],
                 out["mocap_pos"],
             )
+            r = jax.tree.map(np.asarray, r)
             out = {**out, **r}
-            key, qpos_reset = r["key"], np.asarray(r["qpos_reset"])
-            obs = np.asarray(out["obs"])
-        phys = self.physics.merge(rows, done, qpos_reset, np.asarray(out["mocap_pos"]))
+            key, qpos_reset = r["key"], r["qpos_reset"]
+            obs = out["obs"]
+        phys = self.physics.merge(rows, done, qpos_reset, out["mocap_pos"])
         new = EnvState(phys, out["task"], out["t"], key, out["ret"], out["global_state"])
-        return new, obs, reward, terminated, truncated, info
+        return new, obs, out["reward"], out["terminated"], out["truncated"], info
+
+    def warmup(self) -> BatchEnv:
+        """Compile every jitted piece now (reset, act, post-physics, auto-reset).
+
+        Otherwise the auto-reset compiles at the first episode end, inside
+        whatever loop is running then (benchmarks call this first).
+        """
+        state, _ = self.reset(jax.random.PRNGKey(0))
+        zeros = np.zeros(self.action_shape, np.float32)
+        blobs = self._post(state.task, state.t, state.ret, zeros, *self.physics.read(state.phys))
+        out = self._packer.unpack(blobs)
+        done = np.ones((self.num_envs,), bool)
+        self._autoreset(
+            done,
+            state.key,
+            out["task"],
+            out["t"],
+            out["ret"],
+            out["obs"],
+            out["global_state"],
+            out["mocap_pos"],
+        )
+        self.step_unchecked(state, zeros)
+        return self
 
     def global_state(self, state: EnvState) -> jax.Array:
         """(B, S) global state of the current step, for centralized critics."""
         return state.global_state
 
     # ------------------------------------------------------------ helpers
-    def _term_names(self) -> tuple[str, ...]:
-        """Names of the task's reward terms, in the order the task returns them."""
+    def _post_shapes(self):
+        """Shapes of :func:`_post_one`'s outputs for one env (for the packer)."""
         n, nq, nv = self.n_agents, self.task.model.nq, self.task.model.nv
         ts = jax.eval_shape(lambda k: self.task.init(k)[0], jax.random.PRNGKey(0))
         f32 = jnp.float32
-        upd = jax.eval_shape(
-            self.task.update,
+
+        def spec(shape, dtype=f32):
+            return jax.ShapeDtypeStruct(shape, dtype)
+
+        return jax.eval_shape(
+            partial(_post_one, self.task),
             ts,
-            jax.ShapeDtypeStruct((n, self.task.act_dim), f32),
-            Phys(jax.ShapeDtypeStruct((nq,), f32), jax.ShapeDtypeStruct((nv,), f32)),
+            spec((), jnp.int32),
+            spec((n,)),
+            spec((n, self.task.act_dim)),
+            spec((nq,)),
+            spec((nv,)),
         )
-        return tuple(upd.reward_terms)
 
     def _keys(self, key):
         key = jnp.asarray(key)

@@ -68,7 +68,8 @@ def load_preset_file(path: Path) -> Preset:
 
 def presets() -> dict[str, Preset]:
     """All presets shipped with mjmarl, by name."""
-    return {p.stem: load_preset_file(p) for p in sorted(presets_dir().glob("*.toml"))}
+    files = sorted(presets_dir().glob("*.toml"), key=lambda p: p.stem)
+    return {p.stem: load_preset_file(p) for p in files}
 
 
 def list_tasks() -> list[str]:

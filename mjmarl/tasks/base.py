@@ -71,9 +71,16 @@ class GroundConfig:
         ge=0.4,
     )
     agent_id_obs: bool = field(True, "Append a one-hot agent id to each observation.")
-    timestep: float = field(0.01, "Physics timestep in seconds.", gt=0.0, le=0.05)
+    timestep: float = field(
+        1 / 60,
+        "Physics timestep in seconds.  With 3 substeps the control step is 0.05 s (20 Hz); "
+        "robots hitting a wall or each other head-on at full speed penetrate <= 0.8 cm "
+        "(0.01 s x 5 substeps: 0.7 cm for 1.6x the cost; 0.02 s: 3.8 cm).",
+        gt=0.0,
+        le=0.05,
+    )
     substeps: int = field(
-        5, "Physics steps per control step (control dt = timestep*substeps).", ge=1
+        3, "Physics steps per control step (control dt = timestep * substeps).", ge=1
     )
     solver_iterations: int = field(4, "Constraint solver iterations (opt.iterations).", ge=1)
     ls_iterations: int = field(6, "Line-search iterations (opt.ls_iterations).", ge=1)
@@ -179,20 +186,27 @@ class SpawnGrid(NamedTuple):
         return jnp.asarray(self.centers)[idx] + off
 
 
-def to_frame(dxy, yaw):
-    """Rotate world offsets ``dxy`` (..., 2) into frames with heading ``yaw`` (...)."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    return jnp.stack([c * dxy[..., 0] + s * dxy[..., 1], -s * dxy[..., 0] + c * dxy[..., 1]], -1)
+def relative(xy, cos, sin, targets):
+    """``targets`` (M, 2) seen from N robot frames at ``xy`` (N, 2) with heading (cos, sin).
+
+    Returns offsets in each robot's frame (N, M, 2) and squared distances
+    (N, M); no trigonometry or square roots (they are slow on XLA:CPU).
+    """
+    d = targets[None, :, :] - xy[:, None, :]
+    c, s = cos[:, None], sin[:, None]
+    rel = jnp.stack([c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]], -1)
+    return rel, jnp.sum(d * d, -1)
 
 
 def nearest(dist, visible, feats, k: int):
     """Features of the k nearest visible entities, nearest first.
 
-    ``dist`` and ``visible`` are (..., M), ``feats`` (..., M, F).  Returns
-    (..., k, F) features (zero in empty slots) and the (..., k) slot mask.
-    Each entity's rank comes from pairwise comparisons (ties broken by index)
-    and selects its slot: a handful of fused kernels, which XLA:CPU runs much
-    faster than top_k + gather at these small sizes.
+    ``dist`` (any increasing function of distance) and ``visible`` are
+    (..., M), ``feats`` (..., M, F).  Returns (..., k, F) features (zero in
+    empty slots) and the (..., k) slot mask.
+    Each entity's rank comes from pairwise comparisons (ties broken by index);
+    the entity of rank s fills slot s.  At these small sizes this runs several
+    times faster on XLA:CPU than ``top_k``.
     """
     m = dist.shape[-1]
     score = jnp.where(visible, dist, jnp.inf)
@@ -201,12 +215,8 @@ def nearest(dist, visible, feats, k: int):
         (score[..., None, :] == score[..., :, None]) & (ids[None, :] < ids[:, None])
     )
     rank = jnp.sum(before, -1)  # (..., M)
-    slot = (rank[..., None, :] == jnp.arange(k)[:, None]) & visible[..., None, :]  # (..., k, M)
-    out = jnp.sum(jnp.where(slot[..., None], feats[..., None, :, :], 0.0), -2)
-    return out, jnp.any(slot, -1)
-
-
-def pairwise(a, b):
-    """Offsets b_j - a_i (Na, Nb, 2) and distances (Na, Nb)."""
-    d = b[None, :, :] - a[:, None, :]
-    return d, jnp.sqrt(jnp.sum(d * d, -1) + 1e-12)
+    slot = rank[..., None, :] == jnp.arange(k)[:, None]  # (..., k, M)
+    idx = jnp.sum(jnp.where(slot, ids, 0), -1)  # entity in each slot
+    ok = jnp.any(slot & visible[..., None, :], -1)
+    out = jnp.take_along_axis(feats, idx[..., None], -2) * ok[..., None]
+    return out, ok

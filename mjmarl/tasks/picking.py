@@ -69,8 +69,7 @@ from .base import (
     Update,
     ground_action_bounds,
     nearest,
-    pairwise,
-    to_frame,
+    relative,
 )
 
 ITEM_Z = 0.0
@@ -243,9 +242,10 @@ class Picking(Task):
 
         Returns (collected (M,) bool, collector (N, M) bool, level sums (M,)).
         """
-        _, d = pairwise(xy, state.item_xy)
-        reach = state.present[None, :] & (d <= self.cfg.pick_radius)
-        target = jnp.argmin(jnp.where(reach, d, jnp.inf), axis=1)
+        d = xy[:, None, :] - state.item_xy[None, :, :]
+        d2 = jnp.sum(d * d, -1)
+        reach = state.present[None, :] & (d2 <= self.cfg.pick_radius**2)
+        target = jnp.argmin(jnp.where(reach, d2, jnp.inf), axis=1)
         active = pick & jnp.any(reach, axis=1)
         contrib = jax.nn.one_hot(target, self.cfg.n_items, dtype=bool) & active[:, None]
         lsum = jnp.sum(contrib * state.agent_level[:, None], axis=0)
@@ -287,38 +287,25 @@ class Picking(Task):
         parts = [own]
 
         # items: relative position in the robot frame, level, mask
-        d_it, dist_it = pairwise(xy, state.item_xy)
-        rel = jnp.clip(to_frame(d_it, yaw[:, None]), -cfg.sight, cfg.sight)
+        sight2 = cfg.sight**2
+        rel, d2 = relative(xy, cos, sin, state.item_xy)
+        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
+        ones = jnp.ones_like(d2)
         ilvl = state.item_level.astype(jnp.float32)
-        feats = jnp.concatenate(
-            [
-                rel,
-                jnp.broadcast_to(ilvl[None, :, None], rel.shape[:2] + (1,)),
-                jnp.ones(rel.shape[:2] + (1,)),
-            ],
-            -1,
-        )
-        vis = state.present[None, :] & (dist_it <= cfg.sight)
-        slots, _ = nearest(dist_it, vis, feats, self.k_items)
+        feats = jnp.stack([rel[..., 0], rel[..., 1], ones * ilvl[None, :], ones], -1)
+        vis = state.present[None, :] & (d2 <= sight2)
+        slots, _ = nearest(d2, vis, feats, self.k_items)
         parts.append(slots.reshape(n, -1))
 
-        # teammates: relative position, relative heading, level, mask
-        d_ag, dist_ag = pairwise(xy, xy)
-        rel = jnp.clip(to_frame(d_ag, yaw[:, None]), -cfg.sight, cfg.sight)
-        dyaw = yaw[None, :] - yaw[:, None]
-        feats = jnp.stack(
-            [
-                rel[..., 0],
-                rel[..., 1],
-                jnp.cos(dyaw),
-                jnp.sin(dyaw),
-                jnp.broadcast_to(lvl[None, :], dyaw.shape),
-                jnp.ones_like(dyaw),
-            ],
-            -1,
-        )
-        vis_ag = (dist_ag <= cfg.sight) & ~jnp.eye(n, dtype=bool)
-        slots, _ = nearest(dist_ag, vis_ag, feats, self.k_agents)
+        # teammates: relative position, relative heading (cos, sin), level, mask
+        rel, d2 = relative(xy, cos, sin, xy)
+        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
+        c_rel = cos[None, :] * cos[:, None] + sin[None, :] * sin[:, None]
+        s_rel = sin[None, :] * cos[:, None] - cos[None, :] * sin[:, None]
+        ones = jnp.ones_like(d2)
+        feats = jnp.stack([rel[..., 0], rel[..., 1], c_rel, s_rel, ones * lvl[None, :], ones], -1)
+        vis_ag = (d2 <= sight2) & ~jnp.eye(n, dtype=bool)
+        slots, _ = nearest(d2, vis_ag, feats, self.k_agents)
         parts.append(slots.reshape(n, -1))
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))

@@ -1,0 +1,293 @@
+"""Throughput benchmarks: ``mjmarl bench``.
+
+Every figure is **agent-steps per second** with uniformly random actions
+(agent-steps = env control steps x agents).  For the batched paths the same
+scene's *raw physics* is measured too: ``mujoco.rollout`` with the same thread
+count and substeps, random controls, no task logic, state carried from call
+to call like the env's; ``ratio`` = ours / raw.  The ``pettingzoo`` row is the
+``parallel_env`` path at B = 1 (its raw figure: one thread, B = 1).
+
+Peers (``--peers``, when importable) are measured in the same run with the
+same agent count: LBF ``Foraging-15x15-{N}p-4f-v3``, RWARE
+``rware-small-{N}ag-v2`` (gymnasium, one env), MPE2 ``simple_spread_v3``
+(PettingZoo parallel, one env) and VMAS ``simple_spread`` (CPU, the same B
+values).  Peer rows have ``backend`` = the peer's name and no raw figure.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import jax
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from .engine import make_batch
+
+
+@dataclass
+class Row:
+    preset: str
+    backend: str
+    path: str
+    num_envs: int
+    agent_steps_per_s: float
+    raw_agent_steps_per_s: float | None = None
+    ratio: float | None = None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _timed(step, n_steps: int, min_seconds: float) -> float:
+    """Steps per second of ``step()`` over at least n_steps calls and min_seconds."""
+    n = 0
+    t0 = time.perf_counter()
+    while True:
+        step()
+        n += 1
+        dt = time.perf_counter() - t0
+        if n >= n_steps and dt >= min_seconds:
+            return n / dt
+
+
+def raw_physics(env, n_steps: int, threads: int, min_seconds: float = 1.0) -> float:
+    """Agent-steps/s of ``mujoco.rollout`` on the env's scene, same B and substeps."""
+    model = env.task.model
+    B, sub = env.num_envs, env.task.substeps
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0, _ = env.reset(jax.random.PRNGKey(0))
+    data = mujoco.MjData(model)
+    rows = np.empty((B, mujoco.mj_stateSize(model, spec)))
+    for b in range(B):
+        env.physics.to_mjdata(state0.phys, b, data)
+        mujoco.mj_getState(model, data, rows[b], spec)
+    lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
+    rng = np.random.default_rng(0)
+    controls = [rng.uniform(lo, hi, (B, sub, model.nu)) for _ in range(8)]
+    nthread = min(threads, B)
+    datas = [mujoco.MjData(model) for _ in range(nthread)]
+    holder = {"state": rows, "i": 0}
+    with mj_rollout.Rollout(nthread=nthread if nthread > 1 else 0) as ro:
+
+        def step():
+            st, _ = ro.rollout(model, datas, holder["state"], controls[holder["i"] % 8], nstep=sub)
+            holder["state"] = st[:, -1]
+            holder["i"] += 1
+
+        step()
+        rate = _timed(step, n_steps, min_seconds)
+    return rate * B * env.n_agents
+
+
+def _random_actions(space, shape, rng, n=16):
+    lo = np.broadcast_to(space.low, shape)
+    hi = np.broadcast_to(space.high, shape)
+    return [rng.uniform(lo, hi).astype(np.float32) for _ in range(n)]
+
+
+def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides) -> Row:
+    env = make_batch(preset, num_envs, threads=threads, **overrides).warmup()
+    rng = np.random.default_rng(0)
+    acts = _random_actions(env.action_space, env.action_shape, rng)
+    holder = {"s": env.reset(jax.random.PRNGKey(1))[0], "i": 0}
+
+    def step():
+        holder["s"] = env.step(holder["s"], acts[holder["i"] % len(acts)])[0]
+        holder["i"] += 1
+
+    for _ in range(3):
+        step()
+    ours = _timed(step, steps, min_seconds) * num_envs * env.n_agents
+    raw = raw_physics(env, steps, threads, min_seconds)
+    return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw)
+
+
+def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
+    from . import parallel_env
+
+    env = parallel_env(preset, **overrides)
+    env.core.warmup()
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    space = env.action_space(env.possible_agents[0])
+    pool = _random_actions(space, (len(env.possible_agents),) + space.shape, rng)
+    holder = {"i": 0, "n": 0}
+
+    def step():
+        a = pool[holder["i"] % len(pool)]
+        holder["i"] += 1
+        holder["n"] += len(env.agents)
+        env.step({ag: a[j] for j, ag in enumerate(env.agents)})
+        if not env.agents:
+            env.reset()
+
+    for _ in range(10):
+        step()
+    holder["n"] = 0
+    t0 = time.perf_counter()
+    k = 0
+    while k < steps or time.perf_counter() - t0 < min_seconds:
+        step()
+        k += 1
+    ours = holder["n"] / (time.perf_counter() - t0)
+    raw = raw_physics(env.core, steps, 1, min_seconds)
+    return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw)
+
+
+# ------------------------------------------------------------------ peers
+
+
+def _gym_peer(env_id: str, steps: int, min_seconds: float) -> float:
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    counter = {"n": 0}
+
+    def step():
+        a = env.action_space.sample()
+        _, _, term, trunc, _ = env.step(a)
+        counter["n"] += len(a)
+        done = all(term) if isinstance(term, (list, tuple)) else bool(term)
+        if done or (all(trunc) if isinstance(trunc, (list, tuple)) else bool(trunc)):
+            env.reset()
+
+    t0 = time.perf_counter()
+    k = 0
+    while k < steps or time.perf_counter() - t0 < min_seconds:
+        step()
+        k += 1
+    return counter["n"] / (time.perf_counter() - t0)
+
+
+def _mpe_peer(n_agents: int, steps: int, min_seconds: float) -> float:
+    from mpe2 import simple_spread_v3
+
+    env = simple_spread_v3.parallel_env(N=n_agents, max_cycles=100, continuous_actions=False)
+    env.reset(seed=0)
+    for a in env.possible_agents:
+        env.action_space(a).seed(0)
+    n = 0
+    t0 = time.perf_counter()
+    k = 0
+    while k < steps or time.perf_counter() - t0 < min_seconds:
+        acts = {a: env.action_space(a).sample() for a in env.agents}
+        env.step(acts)
+        n += len(acts)
+        k += 1
+        if not env.agents:
+            env.reset()
+    return n / (time.perf_counter() - t0)
+
+
+def _vmas_peer(n_agents: int, num_envs: int, steps: int, min_seconds: float) -> float:
+    import torch
+    import vmas
+
+    env = vmas.make_env(
+        "simple_spread",
+        num_envs=num_envs,
+        device="cpu",
+        n_agents=n_agents,
+        continuous_actions=True,
+        seed=0,
+    )
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+
+    def step():
+        acts = [torch.rand((num_envs, 2), generator=gen) * 2 - 1 for _ in range(n_agents)]
+        env.step(acts)
+
+    step()
+    return _timed(step, steps, min_seconds) * num_envs * n_agents
+
+
+def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=print) -> list[Row]:
+    """Peer simulators that are importable, same agent count, random actions."""
+    rows: list[Row] = []
+    peers = [
+        ("lbforaging", f"Foraging-15x15-{n_agents}p-4f-v3", "lbforaging"),
+        ("rware", f"rware-small-{n_agents}ag-v2", "rware"),
+    ]
+    for module, env_id, name in peers:
+        try:
+            __import__(module)
+        except ImportError:
+            log(f"# {name} not installed: skipped (pip install 'mjmarl[bench]')")
+            continue
+        try:
+            rate = _gym_peer(env_id, steps, min_seconds)
+        except Exception as e:  # an id missing for this agent count
+            log(f"# {name} {env_id}: {e}")
+            continue
+        rows.append(Row(env_id, name, "gym", 1, rate))
+    try:
+        rows.append(
+            Row(
+                f"simple_spread_v3-{n_agents}ag",
+                "mpe2",
+                "pettingzoo",
+                1,
+                _mpe_peer(n_agents, steps, min_seconds),
+            )
+        )
+    except ImportError:
+        log("# mpe2 not installed: skipped")
+    try:
+        import vmas  # noqa: F401
+
+        for B in num_envs_list:
+            rows.append(
+                Row(
+                    f"simple_spread-{n_agents}ag",
+                    "vmas",
+                    "batched",
+                    B,
+                    _vmas_peer(n_agents, B, steps, min_seconds),
+                )
+            )
+    except ImportError:
+        log("# vmas not installed: skipped")
+    return rows
+
+
+def run(
+    presets, num_envs_list, steps, threads=None, peers=False, min_seconds=1.0, log=print
+) -> list[Row]:
+    """All rows of one ``mjmarl bench`` invocation."""
+    threads = int(threads or os.cpu_count() or 1)
+    rows: list[Row] = []
+    for preset in presets:
+        rows.append(bench_pettingzoo(preset, steps, min_seconds))
+        log(format_row(rows[-1]))
+        for B in num_envs_list:
+            rows.append(bench_batched(preset, B, steps, threads, min_seconds))
+            log(format_row(rows[-1]))
+    if peers:
+        agent_counts = sorted({make_batch(p, 1).n_agents for p in presets})
+        for n in agent_counts:
+            for row in bench_peers(n, num_envs_list, steps, min_seconds, log):
+                rows.append(row)
+                log(format_row(row))
+    return rows
+
+
+HEADER = (
+    f"{'preset':<28} {'backend':<10} {'path':<10} {'B':>6} {'agent-steps/s':>14} "
+    f"{'raw':>12} {'ratio':>6}"
+)
+
+
+def format_row(r: Row) -> str:
+    raw = f"{r.raw_agent_steps_per_s:12.0f}" if r.raw_agent_steps_per_s else f"{'-':>12}"
+    ratio = f"{r.ratio:6.2f}" if r.ratio else f"{'-':>6}"
+    return (
+        f"{r.preset:<28} {r.backend:<10} {r.path:<10} {r.num_envs:>6} "
+        f"{r.agent_steps_per_s:14.0f} {raw} {ratio}"
+    )

@@ -1,0 +1,117 @@
+"""The ``mjmarl`` command line: ``list``, ``demo``, ``bench``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _cmd_list(args) -> int:
+    from .registry import presets
+
+    table = presets()
+    width = max(len(n) for n in table)
+    for name, p in table.items():
+        print(f"{name:<{width}}  {p.task:<9} {p.description}")
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    import numpy as np
+
+    from . import parallel_env
+
+    env = parallel_env(args.preset)
+    obs, _ = env.reset(seed=args.seed)
+    rng = np.random.default_rng(args.seed)
+    returns = dict.fromkeys(env.possible_agents, 0.0)
+    steps = 0
+    while env.agents and steps < args.steps:
+        actions = {
+            a: rng.uniform(env.action_space(a).low, env.action_space(a).high).astype(np.float32)
+            for a in env.agents
+        }
+        obs, rew, term, trunc, info = env.step(actions)
+        for a, r in rew.items():
+            returns[a] += r
+        steps += 1
+    env.close()
+    print(f"{args.preset}: random policy, seed {args.seed}, {steps} steps")
+    for a, r in returns.items():
+        print(f"  {a}: return {r:.4f}")
+    print(f"  team return (sum): {sum(returns.values()):.4f}")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from . import bench
+    from .registry import get_preset
+
+    presets = args.presets or ["picking-4ag"]
+    for p in presets:
+        get_preset(p)  # clear error on a typo before any measuring
+    log = (lambda s: print(s, file=sys.stderr)) if args.json else print
+    if not args.json:
+        print(bench.HEADER)
+    rows = bench.run(
+        presets,
+        args.num_envs,
+        args.steps,
+        threads=args.threads,
+        peers=args.peers,
+        min_seconds=args.min_seconds,
+        log=log,
+    )
+    if args.json:
+        print(json.dumps([r.as_dict() for r in rows], indent=1))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mjmarl", description="Multi-robot MARL in MuJoCo.")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("list", help="list the task presets with one-line descriptions")
+    s.set_defaults(func=_cmd_list)
+
+    s = sub.add_parser("demo", help="run one random-policy episode and print the returns")
+    s.add_argument("preset", help="preset name (see `mjmarl list`)")
+    s.add_argument("--steps", type=int, default=10_000, help="stop after this many steps")
+    s.add_argument("--seed", type=int, default=0, help="episode seed")
+    s.set_defaults(func=_cmd_demo)
+
+    s = sub.add_parser("bench", help="agent-steps/s of presets, raw physics and peers")
+    s.add_argument("presets", nargs="*", help="preset names (default: picking-4ag)")
+    s.add_argument("--backend", choices=["cpu"], default="cpu", help="physics backend")
+    s.add_argument(
+        "--num-envs",
+        type=int,
+        nargs="+",
+        default=[1, 64, 1024],
+        help="batch sizes B of the batched path",
+    )
+    s.add_argument("--steps", type=int, default=200, help="control steps per measurement (min)")
+    s.add_argument(
+        "--min-seconds", type=float, default=1.0, help="minimum wall time per measurement"
+    )
+    s.add_argument("--threads", type=int, default=None, help="CPU threads (default: all)")
+    s.add_argument(
+        "--peers", action="store_true", help="also measure RWARE, LBF, MPE2, VMAS when installed"
+    )
+    s.add_argument("--json", action="store_true", help="print one JSON list of rows")
+    s.set_defaults(func=_cmd_bench)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as e:
+        print(f"mjmarl: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

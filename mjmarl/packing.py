@@ -1,0 +1,49 @@
+"""Pack a pytree of per-env arrays into one array per dtype, and back.
+
+Returning many small arrays from a jitted function costs a few microseconds
+per array on the CPU; at B = 1 that dominated a step.  The CPU engine packs
+its per-step outputs into one ``(B, P)`` blob per dtype inside ``jit`` and
+unpacks them on the host as NumPy views (no copies).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+class Packer:
+    """Layout of a pytree whose leaves are the arrays of one env."""
+
+    def __init__(self, example):
+        leaves, self.treedef = jax.tree.flatten(example)
+        self.dtypes: list[np.dtype] = []
+        self.slots: list[tuple[int, int, int, tuple]] = []  # (group, offset, size, shape)
+        sizes: dict[np.dtype, int] = {}
+        for leaf in leaves:
+            dt = np.dtype(leaf.dtype)
+            if dt not in sizes:
+                sizes[dt] = 0
+                self.dtypes.append(dt)
+            size = int(np.prod(leaf.shape, dtype=np.int64))
+            self.slots.append((self.dtypes.index(dt), sizes[dt], size, tuple(leaf.shape)))
+            sizes[dt] += size
+
+    def pack(self, tree):
+        """Inside jit, for one env: a tuple of 1-D arrays, one per dtype."""
+        leaves = jax.tree.leaves(tree)
+        parts: list[list] = [[] for _ in self.dtypes]
+        for leaf, (g, _, _, _) in zip(leaves, self.slots, strict=True):
+            parts[g].append(jnp.reshape(leaf, (-1,)))
+        return tuple(jnp.concatenate(p) for p in parts)
+
+    def unpack(self, blobs):
+        """On the host: the pytree with a leading batch axis, as NumPy views."""
+        blobs = [np.asarray(b) for b in blobs]
+        batch = blobs[0].shape[0]
+        leaves = [
+            blobs[g][:, off : off + size].reshape((batch,) + shape)
+            for g, off, size, shape in self.slots
+        ]
+        return jax.tree.unflatten(self.treedef, leaves)

@@ -1,0 +1,36 @@
+import jax
+import numpy as np
+import pytest
+
+import mjmarl
+
+
+def presets():
+    return mjmarl.list_tasks()
+
+
+@pytest.fixture(params=presets())
+def preset(request):
+    return request.param
+
+
+def random_actions(env, rng, n=None):
+    """Uniform random actions in the batched env's action box (B, N, A)."""
+    lo = np.broadcast_to(env.action_space.low, env.action_shape)
+    hi = np.broadcast_to(env.action_space.high, env.action_shape)
+    return rng.uniform(lo, hi).astype(np.float32)
+
+
+def key(seed=0):
+    return jax.random.PRNGKey(seed)
+
+
+_ENVS = {}
+
+
+def cached_batch(preset, num_envs=1, **overrides):
+    """A BatchEnv shared between tests (it is stateless: every step is a pure function)."""
+    k = (preset, num_envs, tuple(sorted(overrides.items())))
+    if k not in _ENVS:
+        _ENVS[k] = mjmarl.make_batch(preset, num_envs, **overrides)
+    return _ENVS[k]

@@ -1,0 +1,52 @@
+"""Scene surgery for rule tests: place robots and items, set levels."""
+
+import numpy as np
+
+
+def place(env, state, robots=None, items=None, item_level=None, agent_level=None, env_i=0):
+    """Copy of ``state`` with env ``env_i``'s robots at ``robots`` [(x, y, yaw)], etc."""
+    task = env.task
+    if robots is not None:
+        q = np.array(env.qpos(state)[env_i])
+        for i, pose in enumerate(robots):
+            q[task.robots.qpos[i]] = pose
+        state = env.replace_phys(state, env_i, qpos=q, qvel=np.zeros(task.model.nv))
+    ts = state.task
+    fields = {}
+    if items is not None:
+        xy = np.array(ts.item_xy)
+        xy[env_i, : len(items)] = items
+        fields["item_xy"] = xy
+    if item_level is not None:
+        lv = np.array(ts.item_level)
+        lv[env_i, : len(item_level)] = item_level
+        fields["item_level"] = lv
+        tot = np.array(ts.total_level)
+        tot[env_i] = lv[env_i].sum()
+        fields["total_level"] = tot
+    if agent_level is not None:
+        al = np.array(ts.agent_level)
+        al[env_i, : len(agent_level)] = agent_level
+        fields["agent_level"] = al
+    if fields:
+        state = state._replace(task=ts._replace(**fields))
+    if items is not None:
+        # move the item mocap bodies too, so physics sees them where the task does
+        mocap = np.asarray(env.task._mocap(_one(state.task, env_i)))
+        phys = np.array(state.phys)
+        phys[env_i, env.physics.sl_mocap] = mocap.reshape(-1)
+        state = state._replace(phys=phys)
+    return state
+
+
+def _one(ts, i):
+    return type(ts)(*(np.asarray(x)[i] for x in ts))
+
+
+def robot_xy(env, state):
+    q = env.qpos(state)
+    return q[:, env.task.robots.qpos[:, :2]]
+
+
+def robot_yaw(env, state):
+    return env.qpos(state)[:, env.task.robots.qpos[:, 2]]

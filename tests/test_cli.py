@@ -1,0 +1,53 @@
+"""The mjmarl command line: list, demo, bench --json."""
+
+import json
+
+from mjmarl import cli, list_tasks
+
+
+def test_list_shows_every_preset(capsys):
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in list_tasks():
+        assert name in out
+
+
+def test_demo_prints_returns(capsys):
+    assert cli.main(["demo", "picking-2ag-easy", "--steps", "20", "--seed", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "robot_0: return" in out and "20 steps" in out
+
+
+def test_unknown_preset_is_a_clear_error(capsys):
+    assert cli.main(["demo", "picking-4a"]) == 2
+    assert "Did you mean 'picking-4ag'" in capsys.readouterr().err
+
+
+def test_bench_json_rows(capsys):
+    argv = [
+        "bench",
+        "picking-2ag-easy",
+        "--num-envs",
+        "2",
+        "--steps",
+        "3",
+        "--min-seconds",
+        "0",
+        "--json",
+    ]
+    assert cli.main(argv) == 0
+    rows = json.loads(capsys.readouterr().out)
+    keys = {
+        "preset",
+        "backend",
+        "path",
+        "num_envs",
+        "agent_steps_per_s",
+        "raw_agent_steps_per_s",
+        "ratio",
+    }
+    assert [r["path"] for r in rows] == ["pettingzoo", "batched"]
+    for r in rows:
+        assert set(r) == keys
+        assert r["agent_steps_per_s"] > 0 and r["raw_agent_steps_per_s"] > 0
+        assert abs(r["ratio"] - r["agent_steps_per_s"] / r["raw_agent_steps_per_s"]) < 1e-9

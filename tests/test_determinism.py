@@ -1,0 +1,90 @@
+"""Same seed => same trajectories; different seeds differ; batch i == single env."""
+
+import jax
+import numpy as np
+import pytest
+
+import mjmarl
+
+from .conftest import key, random_actions
+
+
+def rollout(env, seed, steps, action_seed):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(action_seed)
+    space = env.action_space(env.possible_agents[0])
+    traj = [np.stack([obs[a] for a in env.possible_agents])]
+    for _ in range(steps):
+        if not env.agents:
+            obs, _ = env.reset()
+            traj.append(np.stack([obs[a] for a in env.possible_agents]))
+            continue
+        acts = {a: rng.uniform(space.low, space.high).astype(np.float32) for a in env.agents}
+        obs, rew, term, trunc, _ = env.step(acts)
+        traj.append(
+            np.concatenate(
+                [
+                    np.stack([obs[a] for a in sorted(obs)]).ravel(),
+                    [rew[a] for a in sorted(rew)],
+                    [term[a] for a in sorted(term)],
+                    [trunc[a] for a in sorted(trunc)],
+                ]
+            )
+        )
+    return traj
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_same_seed_same_500_steps(seed):
+    a = rollout(mjmarl.parallel_env("picking-4ag"), seed, 500, seed + 100)
+    b = rollout(mjmarl.parallel_env("picking-4ag"), seed, 500, seed + 100)
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_reset_with_seed_reproduces_within_one_env():
+    env = mjmarl.parallel_env("picking-4ag")
+    a = rollout(env, 7, 300, 1)
+    b = rollout(env, 7, 300, 1)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_different_seeds_different_spawns():
+    env = mjmarl.parallel_env("picking-4ag")
+    spawns = set()
+    for seed in range(5):
+        env.reset(seed=seed)
+        spawns.add(env.state().tobytes())
+    assert len(spawns) == 5
+
+
+def test_batch_env_i_equals_single_env_with_same_key():
+    keys = jax.random.split(key(42), 8)
+    batch = mjmarl.make_batch("picking-4ag", 8)
+    single = mjmarl.make_batch("picking-4ag", 1)
+    sb, ob = batch.reset(keys)
+    ss = [single.reset(keys[i : i + 1]) for i in range(8)]
+    rng = np.random.default_rng(0)
+    for _ in range(300):  # crosses the 250-step episode end: auto-reset included
+        acts = random_actions(batch, rng)
+        sb, ob, rb, tb, trb, ib = batch.step(sb, acts)
+        for i in range(8):
+            s, o, r, t, tr, inf = single.step(ss[i][0], acts[i : i + 1])
+            ss[i] = (s, o)
+            np.testing.assert_array_equal(o[0], ob[i])
+            np.testing.assert_array_equal(r[0], rb[i])
+            np.testing.assert_array_equal(inf["final_obs"][0], ib["final_obs"][i])
+            np.testing.assert_array_equal(s.phys[0], sb.phys[i])
+
+
+def test_step_is_a_function_of_its_inputs():
+    env = mjmarl.make_batch("picking-4ag", 2)
+    state, _ = env.reset(key(1))
+    acts = random_actions(env, np.random.default_rng(1))
+    out1 = env.step(state, acts)
+    env.step(out1[0], acts)  # stepping something else in between
+    out2 = env.step(state, acts)
+    np.testing.assert_array_equal(out1[1], out2[1])
+    np.testing.assert_array_equal(out1[0].phys, out2[0].phys)
