@@ -6,7 +6,7 @@
 <mujoco model="arena">
   <option timestep="0.0166666666667" integrator="implicitfast" cone="pyramidal" iterations="4"
           ls_iterations="6">
-    <flag gravity="disable" eulerdamp="disable"/>
+    <flag eulerdamp="disable"/>
   </option>
   <visual>
     <global offwidth="640" offheight="640"/>

@@ -68,8 +68,20 @@ def _reset_one(task: Task, key):
     return key, ts, qpos, mocap, obs, gs
 
 
+def _continuous(task: Task, action):
+    """Discrete actions (N,) -> their continuous commands (N, A); others unchanged."""
+    if task.discrete_table is None:
+        return action
+    return jnp.asarray(task.discrete_table)[action]
+
+
+def _act_one(task: Task, ts, action):
+    return task.act(ts, _continuous(task, action))
+
+
 def _post_one(task: Task, ts, t, ret, action, qpos, qvel):
     """Everything after the physics substeps of one env, before any auto-reset."""
+    action = _continuous(task, action)
     phys = Phys(qpos, qvel)
     upd = task.update(ts, action, phys)
     obs, gs = task.observe(upd.state, phys)
@@ -158,15 +170,22 @@ class BatchEnv:
         self.n_agents = task.n_agents
         self.physics = CpuPhysics(task.model, self.num_envs, task.substeps, threads)
         self.observation_space = gymnasium.spaces.Box(task.obs_low, task.obs_high, dtype=np.float32)
-        self.action_space = gymnasium.spaces.Box(
-            task.action_low, task.action_high, dtype=np.float32
-        )
+        self.discrete = task.discrete_table is not None
+        if self.discrete:
+            self.action_space = gymnasium.spaces.Discrete(len(task.discrete_table))
+            self.action_shape = (self.num_envs, self.n_agents)
+            self.action_dtype = np.int32
+        else:
+            self.action_space = gymnasium.spaces.Box(
+                task.action_low, task.action_high, dtype=np.float32
+            )
+            self.action_shape = (self.num_envs, self.n_agents, task.act_dim)
+            self.action_dtype = np.float32
         self.global_state_space = gymnasium.spaces.Box(
             task.state_low, task.state_high, dtype=np.float32
         )
-        self.action_shape = (self.num_envs, self.n_agents, task.act_dim)
         self._reset = jax.jit(jax.vmap(partial(_reset_one, task)))
-        self._act = jax.jit(jax.vmap(task.act))
+        self._act = jax.jit(jax.vmap(partial(_act_one, task)))
         self._packer = Packer(self._post_shapes())
         self._post = jax.jit(jax.vmap(lambda *a: self._packer.pack(_post_one(task, *a))))
         self._autoreset = jax.jit(jax.vmap(partial(_autoreset_one, task)))
@@ -185,7 +204,10 @@ class BatchEnv:
         return self.step_unchecked(state, self.check_actions(actions))
 
     def step_unchecked(self, state: EnvState, actions):
-        """Fast path: ``actions`` must be a finite float32 (B, N, A) array."""
+        """Fast path: a finite float32 (B, N, A) array, or int32 (B, N) in range if discrete.
+
+        Nothing is checked; NaN actions would reach the physics.
+        """
         ctrl = self._act(state.task, actions)
         rows = self.physics.step(state.phys, np.asarray(ctrl))
         qpos, qvel = self.physics.read(rows)
@@ -228,7 +250,7 @@ class BatchEnv:
         whatever loop is running then (benchmarks call this first).
         """
         state, _ = self.reset(jax.random.PRNGKey(0))
-        zeros = np.zeros(self.action_shape, np.float32)
+        zeros = np.zeros(self.action_shape, self.action_dtype)
         blobs = self._post(state.task, state.t, state.ret, zeros, *self.physics.read(state.phys))
         out = self._packer.unpack(blobs)
         done = np.ones((self.num_envs,), bool)
@@ -264,7 +286,7 @@ class BatchEnv:
             ts,
             spec((), jnp.int32),
             spec((n,)),
-            spec((n, self.task.act_dim)),
+            spec(self.action_shape[1:], self.action_dtype),
             spec((nq,)),
             spec((nv,)),
         )
@@ -283,13 +305,26 @@ class BatchEnv:
         return key
 
     def check_actions(self, actions) -> np.ndarray:
-        """``actions`` as a float32 (B, N, A) array, or ValueError naming the problem."""
+        """``actions`` as the fast path's array, or ValueError naming the problem.
+
+        Continuous tasks take a finite (B, N, A) array (cast to float32);
+        ``action_mode="discrete"`` takes integers in [0, k) of shape (B, N).
+        """
         a = np.asarray(actions)
+        what = "(num_envs, n_agents)" if self.discrete else "(num_envs, n_agents, act_dim)"
         if a.shape != self.action_shape:
-            raise ValueError(
-                f"actions must have shape (num_envs, n_agents, act_dim) = {self.action_shape}, "
-                f"got {a.shape}"
-            )
+            raise ValueError(f"actions must have shape {what} = {self.action_shape}, got {a.shape}")
+        if self.discrete:
+            if a.dtype.kind not in "iu":
+                raise ValueError(f"discrete actions must be integers, got dtype {a.dtype}")
+            k = self.action_space.n
+            bad = (a < 0) | (a >= k)
+            if bad.any():
+                b, n = np.argwhere(bad)[0]
+                raise ValueError(
+                    f"discrete action {a[b, n]} of env {b}, agent {n} is outside 0..{k - 1}"
+                )
+            return a.astype(np.int32)
         if a.dtype.kind not in "fiu":
             raise ValueError(f"actions must be a real numeric array, got dtype {a.dtype}")
         a = a.astype(np.float32)

@@ -9,6 +9,8 @@ Action modes (``action_mode`` config field):
 
 - ``"unicycle"``: motion = (v, w), clipped to ``[-max_speed, max_speed]`` and
   ``[-max_yaw_rate, max_yaw_rate]``.
+- ``"discrete"``: ``Discrete(k)`` actions looked up in the task's table of
+  unicycle commands (see :func:`mjmarl.tasks.base.ground_discrete_table`).
 - ``"wheels"``: motion = (left, right) wheel angular speeds in rad/s, clipped to
   ``[-max_wheel_speed, max_wheel_speed]`` where ``max_wheel_speed =
   max_speed / wheel_radius``; then ``v = r (wl + wr) / 2`` and
@@ -47,7 +49,7 @@ class DriveLimits:
 
 def motion_bounds(mode: str, lim: DriveLimits) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper bounds of the 2 motion channels of an action."""
-    if mode == "unicycle":
+    if mode in ("unicycle", "discrete"):  # discrete actions map to unicycle commands
         hi = np.array([lim.max_speed, lim.max_yaw_rate], np.float32)
     elif mode == "wheels":
         hi = np.full(2, lim.max_wheel_speed, np.float32)
@@ -60,7 +62,7 @@ def motion_to_twist(mode: str, lim: DriveLimits, motion):
     """(..., 2) motion channels -> (v, w) arrays, clipped as documented."""
     lo, hi = motion_bounds(mode, lim)
     m = jnp.clip(motion, lo, hi)
-    if mode == "unicycle":
+    if mode in ("unicycle", "discrete"):
         return m[..., 0], m[..., 1]
     wl, wr = m[..., 0], m[..., 1]
     v = lim.wheel_radius * (wl + wr) / 2.0
@@ -117,3 +119,51 @@ class PlanarRobotIds:
     def write_ctrl(self, ctrl, v, w):
         ctrl = ctrl.at[self.ctrl[:, 0]].set(v)
         return ctrl.at[self.ctrl[:, 1]].set(w)
+
+
+def drone_spec(max_speed: float, altitude: float, rgba=None) -> mujoco.MjSpec:
+    """The holonomic drone's MjSpec (``assets/drone.xml``) with limits from the config."""
+    spec = mujoco.MjSpec.from_file(str(assets_dir() / "drone.xml"))
+    for name in ("vx", "vy"):
+        spec.actuator(name).ctrlrange = [-max_speed, max_speed]
+    spec.actuator("alt").ctrlrange = [DRONE_PARK_Z - 1.0, altitude + 1.0]
+    if rgba is not None:
+        spec.geom("rotor_vis").rgba = rgba
+    return spec
+
+
+#: altitude a dead drone is sent to: below the floor, out of reach of every geom
+DRONE_PARK_Z = -2.0
+
+
+@dataclass(frozen=True)
+class DroneIds:
+    """Indices of N drones in a compiled model (resolved once)."""
+
+    qpos: np.ndarray  # (N, 3) x, y, z
+    dof: np.ndarray  # (N, 3)
+    ctrl: np.ndarray  # (N, 3) vx, vy, altitude
+    body: np.ndarray  # (N,)
+
+    @staticmethod
+    def resolve(model: mujoco.MjModel, prefixes) -> DroneIds:
+        qpos, dof, ctrl, body = [], [], [], []
+        for p in prefixes:
+            joints = [model.joint(f"{p}{j}") for j in ("x", "y", "z")]
+            qpos.append([int(j.qposadr[0]) for j in joints])
+            dof.append([int(j.dofadr[0]) for j in joints])
+            ctrl.append([model.actuator(f"{p}{a}").id for a in ("vx", "vy", "alt")])
+            body.append(model.body(f"{p}base").id)
+        return DroneIds(*(np.asarray(a, np.int32) for a in (qpos, dof, ctrl, body)))
+
+    def position(self, qpos):
+        """(N, 3) drone positions."""
+        return qpos[self.qpos]
+
+    def velocity(self, qvel):
+        return qvel[self.dof]
+
+    def write_position(self, qpos, xyz):
+        for k in range(3):
+            qpos = qpos.at[self.qpos[:, k]].set(xyz[:, k])
+        return qpos

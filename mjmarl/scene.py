@@ -26,7 +26,12 @@ def load_part(name: str) -> mujoco.MjSpec:
 
 
 def arena_spec(
-    size: tuple[float, float], *, timestep: float, iterations: int, ls_iterations: int
+    size: tuple[float, float],
+    *,
+    timestep: float,
+    iterations: int,
+    ls_iterations: int,
+    wall_height: float = 2 * WALL_HALF_HEIGHT,
 ) -> mujoco.MjSpec:
     """Arena of ``size`` = (width, depth) metres centred on the origin, with walls.
 
@@ -51,10 +56,12 @@ def arena_spec(
     for i, ((x, y), (sx, sy)) in enumerate(walls):
         frame = spec.worldbody.add_frame(pos=[x, y, 0.0])
         spec.attach(part, prefix=f"wall{i}/", frame=frame)
-        spec.geom(f"wall{i}/box").size = [sx, sy, WALL_HALF_HEIGHT]
+        geom = spec.geom(f"wall{i}/box")
+        geom.size = [sx, sy, wall_height / 2]
+        geom.pos = [0.0, 0.0, wall_height / 2]
     cam = spec.camera("overview")
     fovy = math.radians(cam.fovy)
-    height = 1.1 * max(hw, hd) / math.tan(fovy / 2) + 0.3
+    height = 1.1 * max(hw, hd) / math.tan(fovy / 2) + wall_height
     cam.pos = [0.0, 0.0, height]
     spec.visual.global_.offwidth = 640
     spec.visual.global_.offheight = 640

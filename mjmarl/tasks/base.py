@@ -47,26 +47,17 @@ class Update(NamedTuple):
 
 
 @dataclasses.dataclass(frozen=True)
-class GroundConfig:
-    """Fields shared by the tasks with ground robots."""
+class CommonConfig:
+    """Fields every task has."""
 
-    n_agents: int = field(4, "Number of robots (agents).", ge=1, le=64)
+    n_agents: int = field(4, "Number of agents.", ge=1, le=64)
     max_steps: int = field(250, "Episode length: truncated after this many control steps.", ge=1)
     arena_size: tuple[float, float] = field(
         (4.0, 4.0), "Arena (width, depth) in metres, walls around it.", gt=0.5
     )
-    action_mode: str = field(
-        "unicycle",
-        "How motion channels are read: (v, w) or (left, right) wheel speeds.",
-        choices=("unicycle", "wheels"),
-    )
-    max_speed: float = field(1.0, "Forward speed limit in m/s.", gt=0.0, le=5.0)
-    max_yaw_rate: float = field(3.0, "Yaw-rate limit in rad/s.", gt=0.0, le=20.0)
-    wheel_radius: float = field(0.05, "Wheel radius in metres (wheels mode).", gt=0.0)
-    track_width: float = field(0.3, "Distance between the wheels in metres.", gt=0.0)
     spawn_clearance: float = field(
         0.6,
-        "Spawn grid cell size in metres: robots and items start in distinct cells, "
+        "Spawn grid cell size in metres: agents and objects start in distinct cells, "
         "so no two spawns overlap.",
         ge=0.4,
     )
@@ -84,6 +75,28 @@ class GroundConfig:
     )
     solver_iterations: int = field(4, "Constraint solver iterations (opt.iterations).", ge=1)
     ls_iterations: int = field(6, "Line-search iterations (opt.ls_iterations).", ge=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class GroundConfig(CommonConfig):
+    """Fields shared by the tasks with ground robots."""
+
+    robot: str = field(
+        "planar",
+        "Robot model: 'planar' (slide/hinge base, MJX-friendly) or 'wheeled' (two hinge "
+        "wheels and a caster on the floor, higher fidelity, slower).",
+        choices=("planar", "wheeled"),
+    )
+    action_mode: str = field(
+        "unicycle",
+        "How actions are read: (v, w), (left, right) wheel speeds, or Discrete(6) "
+        "(no-op, forward, backward, rotate left, rotate right, task action).",
+        choices=("unicycle", "wheels", "discrete"),
+    )
+    max_speed: float = field(1.0, "Forward speed limit in m/s.", gt=0.0, le=5.0)
+    max_yaw_rate: float = field(3.0, "Yaw-rate limit in rad/s.", gt=0.0, le=20.0)
+    wheel_radius: float = field(0.05, "Wheel radius in metres (wheels mode).", gt=0.0)
+    track_width: float = field(0.3, "Distance between the wheels in metres.", gt=0.0)
 
     @property
     def limits(self) -> DriveLimits:
@@ -107,6 +120,10 @@ class Task:
     state_high: np.ndarray
     action_low: np.ndarray
     action_high: np.ndarray
+    #: (k, act_dim) continuous action of each discrete action, or None
+    discrete_table: np.ndarray | None = None
+    #: agent names are f"{agent_prefix}_{i}"
+    agent_prefix: ClassVar[str] = "robot"
 
     @property
     def obs_dim(self) -> int:
@@ -149,6 +166,24 @@ def ground_action_bounds(cfg: GroundConfig, n_extra: int) -> tuple[np.ndarray, n
     lo, hi = motion_bounds(cfg.action_mode, cfg.limits)
     ones = np.ones(n_extra, np.float32)
     return np.concatenate([lo, -ones]), np.concatenate([hi, ones])
+
+
+#: names of the discrete actions of ground robots, in order
+GROUND_DISCRETE = ("noop", "forward", "backward", "rotate_left", "rotate_right", "task")
+
+
+def ground_discrete_table(cfg: GroundConfig) -> np.ndarray | None:
+    """(6, 3) unicycle commands of :data:`GROUND_DISCRETE` (task channel last), or None.
+
+    forward/backward drive at ``max_speed``, rotations turn at ``max_yaw_rate``,
+    each held for one control step; ``task`` (pick / load-unload) stands still.
+    """
+    if cfg.action_mode != "discrete":
+        return None
+    v, w = cfg.max_speed, cfg.max_yaw_rate
+    return np.array(
+        [[0, 0, -1], [v, 0, -1], [-v, 0, -1], [0, w, -1], [0, -w, -1], [0, 0, 1]], np.float32
+    )
 
 
 class SpawnGrid(NamedTuple):

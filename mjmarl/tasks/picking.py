@@ -68,6 +68,7 @@ from .base import (
     Task,
     Update,
     ground_action_bounds,
+    ground_discrete_table,
     nearest,
     relative,
 )
@@ -158,6 +159,7 @@ class Picking(Task):
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
         self.action_low, self.action_high = ground_action_bounds(cfg, 1)
+        self.discrete_table = ground_discrete_table(cfg)
         self._bounds()
 
     # ------------------------------------------------------------ scene

@@ -44,7 +44,7 @@ class MjMarlParallelEnv(ParallelEnv):
             "name": f"mjmarl_{name}",
             "render_fps": int(round(1.0 / task.control_dt)),
         }
-        prefix = getattr(task, "agent_prefix", "robot")
+        prefix = task.agent_prefix
         self.possible_agents = [f"{prefix}_{i}" for i in range(task.n_agents)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
@@ -55,7 +55,7 @@ class MjMarlParallelEnv(ParallelEnv):
         self._state = None
         self._rng = np.random.default_rng()
         self._renderer = None
-        self._actions = np.zeros(self.core.action_shape, np.float32)
+        self._actions = np.zeros(self.core.action_shape, self.core.action_dtype)
 
     # spaces are the same objects on every call
     @functools.cache  # noqa: B019 - one env object, bounded by agent count
@@ -101,7 +101,14 @@ class MjMarlParallelEnv(ParallelEnv):
             stacked = np.asarray([actions[a] for a in agents])
         except (ValueError, TypeError):  # ragged shapes
             self._bad_values(actions)
-        if (
+        if self.core.discrete:
+            if (
+                stacked.shape != (len(agents),)
+                or stacked.dtype.kind not in "iu"
+                or not ((stacked >= 0) & (stacked < self._act_space.n)).all()
+            ):
+                self._bad_values(actions)
+        elif (
             stacked.shape != (len(agents),) + self._act_shape
             or stacked.dtype.kind not in "fiu"
             or not np.isfinite(stacked).all()
@@ -126,6 +133,13 @@ class MjMarlParallelEnv(ParallelEnv):
     def _bad_values(self, actions):
         for agent, act in actions.items():
             a = np.asarray(act)
+            if self.core.discrete:
+                n = self._act_space.n
+                if a.shape != () or a.dtype.kind not in "iu" or not 0 <= int(a) < n:
+                    raise ValueError(
+                        f"action for {agent!r} must be an integer in 0..{n - 1}, got {act!r}"
+                    )
+                continue
             if a.shape != self._act_shape:
                 raise ValueError(
                     f"action for {agent!r} must have shape {self._act_shape}, got {a.shape}"
