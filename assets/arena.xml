@@ -1,6 +1,5 @@
 <!--
-  Arena base: options, floor (visual only: planar robots need no floor
-  contact), light, overview camera.  Walls are attached by mjmarl.scene, sized
+  Arena base: options, floor, light, overview camera.  Walls are attached by mjmarl.scene, sized
   from the task config.
 -->
 <mujoco model="arena">
@@ -20,8 +19,10 @@
   </asset>
   <worldbody>
     <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true" diffuse="0.8 0.8 0.8"/>
+    <!-- the floor touches only geoms with the floor bit (32): the wheels and
+         casters of the wheeled robot; planar robots and drones never touch it -->
     <geom name="floor" type="plane" size="10 10 0.1" material="floor"
-          contype="0" conaffinity="0" group="2"/>
+          contype="0" conaffinity="32" group="2" friction="1 0.005 0.0001"/>
     <camera name="overview" pos="0 0 8" xyaxes="1 0 0 0 1 0" fovy="45"/>
   </worldbody>
 </mujoco>

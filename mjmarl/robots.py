@@ -28,7 +28,7 @@ import numpy as np
 from .paths import assets_dir
 
 #: collision bits shared by every scene
-ROBOT_BIT, WALL_BIT, ITEM_BIT, SHELF_BIT, DRONE_BIT = 1, 2, 4, 8, 16
+ROBOT_BIT, WALL_BIT, ITEM_BIT, SHELF_BIT, DRONE_BIT, FLOOR_BIT = 1, 2, 4, 8, 16, 32
 
 ROBOT_RADIUS = 0.15
 
@@ -88,9 +88,10 @@ class PlanarRobotIds:
     dof: np.ndarray  # (N, 3)
     ctrl: np.ndarray  # (N, 2) forward, turn
     body: np.ndarray  # (N,)
+    lim: DriveLimits | None = None
 
-    @staticmethod
-    def resolve(model: mujoco.MjModel, prefixes) -> PlanarRobotIds:
+    @classmethod
+    def resolve(cls, model: mujoco.MjModel, prefixes, lim: DriveLimits | None = None):
         qpos, dof, ctrl, body = [], [], [], []
         for p in prefixes:
             joints = [model.joint(f"{p}{j}") for j in ("x", "y", "yaw")]
@@ -98,7 +99,7 @@ class PlanarRobotIds:
             dof.append([int(j.dofadr[0]) for j in joints])
             ctrl.append([model.actuator(f"{p}{a}").id for a in ("forward", "turn")])
             body.append(model.body(f"{p}base").id)
-        return PlanarRobotIds(*(np.asarray(a, np.int32) for a in (qpos, dof, ctrl, body)))
+        return cls(*(np.asarray(a, np.int32) for a in (qpos, dof, ctrl, body)), lim)
 
     def pose(self, qpos):
         """(N, 2) positions and (N,) headings from a qpos vector."""
@@ -119,6 +120,108 @@ class PlanarRobotIds:
     def write_ctrl(self, ctrl, v, w):
         ctrl = ctrl.at[self.ctrl[:, 0]].set(v)
         return ctrl.at[self.ctrl[:, 1]].set(w)
+
+    @staticmethod
+    def twist(cfg, motion):
+        """(v, w) commands from the motion channels of a ground task's actions."""
+        return motion_to_twist(cfg.action_mode, cfg.limits, motion)
+
+    def kinematics(self, cfg, phys):
+        """xy, cos, sin, forward speed, yaw rate, world velocity (speeds clipped to 2x limits)."""
+        xy, yaw = self.pose(phys.qpos)
+        vel, wz = self.velocity(phys.qvel)
+        cos, sin = jnp.cos(yaw), jnp.sin(yaw)
+        vmax, wmax = 2 * cfg.max_speed, 2 * cfg.max_yaw_rate
+        fwd = jnp.clip(vel[:, 0] * cos + vel[:, 1] * sin, -vmax, vmax)
+        return xy, cos, sin, fwd, jnp.clip(wz, -wmax, wmax), jnp.clip(vel, -vmax, vmax)
+
+
+@dataclass(frozen=True)
+class WheeledRobotIds(PlanarRobotIds):
+    """Indices of N wheeled robots (free base, two wheel actuators)."""
+
+    @classmethod
+    def resolve(cls, model: mujoco.MjModel, prefixes, lim: DriveLimits | None = None):
+        qpos, dof, ctrl, body = [], [], [], []
+        for p in prefixes:
+            root = model.joint(f"{p}root")
+            qpos.append(int(root.qposadr[0]) + np.arange(7))
+            dof.append(int(root.dofadr[0]) + np.arange(6))
+            ctrl.append([model.actuator(f"{p}wheel_{s}").id for s in ("l", "r")])
+            body.append(model.body(f"{p}base").id)
+        return cls(*(np.asarray(a, np.int32) for a in (qpos, dof, ctrl, body)), lim)
+
+    def pose(self, qpos):
+        q = qpos[self.qpos]
+        w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
+        yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return q[:, :2], yaw
+
+    def velocity(self, qvel):
+        v = qvel[self.dof]
+        return v[:, :2], v[:, 5]  # free joint: world linear, body-frame angular velocity
+
+    def write_pose(self, qpos, xy, yaw):
+        n = xy.shape[0]
+        q = jnp.concatenate(
+            [
+                xy,
+                jnp.full((n, 1), WHEEL_AXLE_Z),
+                jnp.cos(yaw / 2)[:, None],
+                jnp.zeros((n, 2)),
+                jnp.sin(yaw / 2)[:, None],
+            ],
+            -1,
+        )
+        return qpos.at[self.qpos].set(q)
+
+    def write_ctrl(self, ctrl, v, w):
+        r = self.lim.wheel_radius
+        half = self.lim.track_width / 2
+        ctrl = ctrl.at[self.ctrl[:, 0]].set((v - w * half) / r)
+        return ctrl.at[self.ctrl[:, 1]].set((v + w * half) / r)
+
+
+#: height of the wheeled robot's base (its wheel axles) above the floor
+WHEEL_AXLE_Z = 0.05
+
+
+def wheeled_spec(lim: DriveLimits, rgba=None) -> mujoco.MjSpec:
+    """The wheeled robot's MjSpec; wheel geometry and speed limits from ``lim``."""
+    spec = mujoco.MjSpec.from_file(str(assets_dir() / "diff_drive_wheeled.xml"))
+    wmax = (
+        lim.max_speed / lim.wheel_radius + lim.max_yaw_rate * lim.track_width / 2 / lim.wheel_radius
+    )
+    for side, y in (("l", 1), ("r", -1)):
+        spec.actuator(f"wheel_{side}").ctrlrange = [-wmax, wmax]
+        spec.geom(f"wheel_{side}").size = [lim.wheel_radius, 0, 0]
+        spec.body(f"wheel_{side}").pos = [0, y * lim.track_width / 2, 0]
+    if rgba is not None:
+        spec.geom("body_vis").rgba = rgba
+    return spec
+
+
+def make_robot(cfg, index: int, rgba=None):
+    """(MjSpec, ids class) of the ground robot that ``cfg.robot`` selects."""
+    if rgba is None:
+        rgba = ROBOT_COLOURS[index % len(ROBOT_COLOURS)]
+    if cfg.robot == "wheeled":
+        if abs(cfg.wheel_radius - WHEEL_AXLE_Z) > 1e-9:
+            raise ValueError("robot='wheeled' has wheels of radius 0.05 m; keep wheel_radius=0.05")
+        return wheeled_spec(cfg.limits, rgba), WheeledRobotIds
+    return diff_drive_spec(cfg.limits, rgba), PlanarRobotIds
+
+
+ROBOT_COLOURS = [
+    (0.20, 0.40, 0.90, 1),
+    (0.95, 0.55, 0.10, 1),
+    (0.20, 0.70, 0.30, 1),
+    (0.60, 0.30, 0.80, 1),
+    (0.10, 0.70, 0.75, 1),
+    (0.85, 0.75, 0.15, 1),
+    (0.55, 0.35, 0.20, 1),
+    (0.90, 0.40, 0.60, 1),
+]
 
 
 def drone_spec(max_speed: float, altitude: float, rgba=None) -> mujoco.MjSpec:

@@ -2,7 +2,6 @@
 
 import jax
 import numpy as np
-import pytest
 
 import mjmarl
 
@@ -34,13 +33,14 @@ def rollout(env, seed, steps, action_seed):
     return traj
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
-def test_same_seed_same_500_steps(seed):
-    a = rollout(mjmarl.parallel_env("picking-4ag"), seed, 500, seed + 100)
-    b = rollout(mjmarl.parallel_env("picking-4ag"), seed, 500, seed + 100)
-    assert len(a) == len(b)
-    for x, y in zip(a, b, strict=True):
-        np.testing.assert_array_equal(x, y)
+def test_same_seed_same_500_steps(preset):
+    env_a, env_b = mjmarl.parallel_env(preset), mjmarl.parallel_env(preset)
+    for seed in range(5):
+        a = rollout(env_a, seed, 500, seed + 100)
+        b = rollout(env_b, seed, 500, seed + 100)
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_reset_with_seed_reproduces_within_one_env():
@@ -51,8 +51,8 @@ def test_reset_with_seed_reproduces_within_one_env():
         np.testing.assert_array_equal(x, y)
 
 
-def test_different_seeds_different_spawns():
-    env = mjmarl.parallel_env("picking-4ag")
+def test_different_seeds_different_spawns(preset):
+    env = mjmarl.parallel_env(preset)
     spawns = set()
     for seed in range(5):
         env.reset(seed=seed)

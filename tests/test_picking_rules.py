@@ -131,7 +131,8 @@ def test_full_clear_team_return_is_one_and_terminates():
 
 
 def test_reward_terms_sum_to_reward(preset):
-    env = mjmarl.make_batch(preset, 4, step_penalty=0.01)
+    extra = {} if preset.startswith("delivery") else {"step_penalty": 0.01}
+    env = mjmarl.make_batch(preset, 4, **extra)
     state, _ = env.reset(key(5))
     rng = np.random.default_rng(1)
     for _ in range(100):

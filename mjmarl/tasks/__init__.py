@@ -6,9 +6,10 @@ Tasks never import a backend; backends never import a task.  The registry in
 
 from .base import Phys, Task
 from .coverage import Coverage
+from .delivery import Delivery
 from .picking import Picking
 
 #: task name (the ``task`` key of a preset) -> Task class
-TASKS: dict[str, type[Task]] = {t.name: t for t in (Picking, Coverage)}
+TASKS: dict[str, type[Task]] = {t.name: t for t in (Picking, Delivery, Coverage)}
 
-__all__ = ["TASKS", "Phys", "Task", "Picking", "Coverage"]
+__all__ = ["TASKS", "Phys", "Task", "Picking", "Delivery", "Coverage"]

@@ -52,15 +52,6 @@ class CommonConfig:
 
     n_agents: int = field(4, "Number of agents.", ge=1, le=64)
     max_steps: int = field(250, "Episode length: truncated after this many control steps.", ge=1)
-    arena_size: tuple[float, float] = field(
-        (4.0, 4.0), "Arena (width, depth) in metres, walls around it.", gt=0.5
-    )
-    spawn_clearance: float = field(
-        0.6,
-        "Spawn grid cell size in metres: agents and objects start in distinct cells, "
-        "so no two spawns overlap.",
-        ge=0.4,
-    )
     agent_id_obs: bool = field(True, "Append a one-hot agent id to each observation.")
     timestep: float = field(
         1 / 60,
@@ -75,6 +66,21 @@ class CommonConfig:
     )
     solver_iterations: int = field(4, "Constraint solver iterations (opt.iterations).", ge=1)
     ls_iterations: int = field(6, "Line-search iterations (opt.ls_iterations).", ge=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArenaConfig:
+    """An open walled arena with random spawns on a grid (picking, coverage)."""
+
+    arena_size: tuple[float, float] = field(
+        (4.0, 4.0), "Arena (width, depth) in metres, walls around it.", gt=0.5
+    )
+    spawn_clearance: float = field(
+        0.6,
+        "Spawn grid cell size in metres: agents and objects start in distinct cells, "
+        "so no two spawns overlap.",
+        ge=0.4,
+    )
 
 
 @dataclasses.dataclass(frozen=True)

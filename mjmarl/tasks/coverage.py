@@ -71,7 +71,7 @@ import numpy as np
 from ..config import field
 from ..robots import DRONE_PARK_Z, DroneIds, drone_spec
 from ..scene import PARK_Z, arena_spec, attach, load_part
-from .base import CommonConfig, Phys, SpawnGrid, Task, Update, nearest
+from .base import ArenaConfig, CommonConfig, Phys, SpawnGrid, Task, Update, nearest
 
 _DRONE_COLOURS = [
     (0.20, 0.50, 0.95, 0.6),
@@ -85,7 +85,7 @@ HAZARD_RGBA = (0.25, 0.05, 0.3, 1)
 
 
 @dataclasses.dataclass(frozen=True)
-class CoverageConfig(CommonConfig):
+class CoverageConfig(CommonConfig, ArenaConfig):
     """Configuration of the coverage task (all fields validated)."""
 
     arena_size: tuple[float, float] = field(

@@ -59,9 +59,10 @@ import mujoco
 import numpy as np
 
 from ..config import field
-from ..robots import ITEM_BIT, PlanarRobotIds, diff_drive_spec, motion_to_twist
+from ..robots import ITEM_BIT, make_robot
 from ..scene import PARK_Z, arena_spec, attach, load_part
 from .base import (
+    ArenaConfig,
     GroundConfig,
     Phys,
     SpawnGrid,
@@ -75,20 +76,9 @@ from .base import (
 
 ITEM_Z = 0.0
 
-_ROBOT_COLOURS = [
-    (0.20, 0.40, 0.90, 1),
-    (0.95, 0.55, 0.10, 1),
-    (0.20, 0.70, 0.30, 1),
-    (0.60, 0.30, 0.80, 1),
-    (0.10, 0.70, 0.75, 1),
-    (0.85, 0.75, 0.15, 1),
-    (0.55, 0.35, 0.20, 1),
-    (0.90, 0.40, 0.60, 1),
-]
-
 
 @dataclasses.dataclass(frozen=True)
-class PickingConfig(GroundConfig):
+class PickingConfig(GroundConfig, ArenaConfig):
     """Configuration of the picking task (all fields validated)."""
 
     n_items: int = field(4, "Number of items.", ge=1, le=64)
@@ -150,7 +140,9 @@ class Picking(Task):
         self.k_agents = min(cfg.obs_agents, n - 1)
         self.grid = SpawnGrid.make(cfg.arena_size, cfg.spawn_clearance)
         self.model = self._build()
-        self.robots = PlanarRobotIds.resolve(self.model, [f"robot{i}/" for i in range(n)])
+        self.robots = self.robot_kind.resolve(
+            self.model, [f"robot{i}/" for i in range(n)], cfg.limits
+        )
         self.item_mocap = np.array(
             [self.model.body_mocapid[self.model.body(f"item{j}/item").id] for j in range(m)],
             np.int32,
@@ -172,8 +164,8 @@ class Picking(Task):
             ls_iterations=cfg.ls_iterations,
         )
         for i in range(cfg.n_agents):
-            rgba = _ROBOT_COLOURS[i % len(_ROBOT_COLOURS)]
-            attach(spec, diff_drive_spec(cfg.limits, rgba), f"robot{i}/")
+            robot_spec, self.robot_kind = make_robot(cfg, i)
+            attach(spec, robot_spec, f"robot{i}/")
         item = load_part("item")
         for j in range(cfg.n_items):
             attach(spec, item, f"item{j}/", (0.0, 0.0, PARK_Z))
@@ -235,7 +227,7 @@ class Picking(Task):
         return jnp.zeros((self.nmocap, 3), jnp.float32).at[self.item_mocap].set(pos)
 
     def act(self, state, action):
-        v, w = motion_to_twist(self.cfg.action_mode, self.cfg.limits, action[:, :2])
+        v, w = self.robots.twist(self.cfg, action[:, :2])
         ctrl = jnp.zeros((self.model.nu,), jnp.float32)
         return self.robots.write_ctrl(ctrl, v, w)
 
@@ -277,11 +269,7 @@ class Picking(Task):
     def observe(self, state: PickingState, phys: Phys):
         cfg = self.cfg
         n = cfg.n_agents
-        xy, yaw = self.robots.pose(phys.qpos)
-        vel, wz = self.robots.velocity(phys.qvel)
-        cos, sin = jnp.cos(yaw), jnp.sin(yaw)
-        fwd = jnp.clip(vel[:, 0] * cos + vel[:, 1] * sin, -2 * cfg.max_speed, 2 * cfg.max_speed)
-        wz_c = jnp.clip(wz, -2 * cfg.max_yaw_rate, 2 * cfg.max_yaw_rate)
+        xy, cos, sin, fwd, wz_c, vclip = self.robots.kinematics(cfg, phys)
         hw, hd = cfg.arena_size[0] / 2, cfg.arena_size[1] / 2
         pos = jnp.clip(xy, jnp.array([-hw, -hd]), jnp.array([hw, hd]))
         lvl = state.agent_level.astype(jnp.float32)
@@ -313,7 +301,6 @@ class Picking(Task):
             parts.append(jnp.eye(n, dtype=jnp.float32))
         obs = jnp.concatenate(parts, -1).astype(jnp.float32)
 
-        vclip = jnp.clip(vel, -2 * cfg.max_speed, 2 * cfg.max_speed)
         robots = jnp.concatenate(
             [pos, cos[:, None], sin[:, None], vclip, wz_c[:, None], lvl[:, None]], -1
         )

@@ -1,0 +1,437 @@
+"""Delivery: a multi-robot warehouse (RWARE-like) in continuous 3D physics.
+
+The floor is a grid of ``cell_size`` cells: blocks of shelves (2 shelves wide,
+``column_height`` deep; ``shelf_rows`` x ``shelf_columns`` blocks) separated by
+one-cell aisles, and a row at the bottom wall with ``n_stations`` delivery
+stations.  Every shelf cell is a *slot* and starts with a shelf in it.
+
+Each shelf is a table-like mocap body whose board sits above the robot chassis:
+an **unloaded robot drives under stored shelves**; a robot that carries a
+shelf raises its lift plate into the board's layer and **is stopped by stored
+shelves** through MuJoCo contacts (no grid check), so loaded robots must use
+the aisles.  A carried shelf rides above its robot.
+
+**Actions** (``Box(3)``): ``[motion0, motion1, load]`` (motion as in
+:mod:`mjmarl.robots`); or ``Discrete(6)`` with ``action_mode="discrete"`` (the
+task action is load/unload).  ``load > 0`` means:
+
+- not carrying: **load** the stored shelf whose centre is within
+  ``load_radius`` of the robot (the nearest one); otherwise nothing happens;
+- carrying: **unload** onto the free slot within ``load_radius`` (the nearest);
+  otherwise nothing happens (e.g. at a station or in an aisle).
+
+When several robots reach for the same shelf or slot in one step, the lowest
+robot index wins and the others do nothing.
+
+**Requests**: ``request_queue_size`` shelves (default ``n_agents``) are
+requested at any time.  A robot carrying a requested shelf within
+``station_radius`` of a station **delivers** it: the shelf is no longer
+requested, a new request is drawn uniformly from the stored, unrequested
+shelves, and the robot keeps carrying the shelf until it unloads it on a free
+slot.
+
+**Rewards** (terms ``deliver``, ``return``): ``individual``: +1 to the
+delivering robot; ``global``: +1 to every robot per delivery; ``two_stage``
+(RWARE): +0.5 to the deliverer and +0.5 to the robot that puts a delivered
+shelf back on a free slot.
+
+**Observations** (per robot, float32, in order):
+
+===========================  ======  ==========================================
+slice                        size    content
+===========================  ======  ==========================================
+own                          8       x, y, cos, sin, forward speed, yaw rate
+                                     (clipped to +-2x limits), carrying, carried
+                                     shelf requested
+stations                     2 each  offset x, y in the robot frame
+slots (``obs_slots``)        5 each  offset x, y (robot frame), occupied,
+                                     requested (the shelf on it), mask; slots
+                                     within ``sight``, nearest first
+robots (``obs_agents``)      6 each  offset x, y, cos/sin of relative heading,
+                                     carrying, mask (within sight)
+agent id (``agent_id_obs``)  N       one-hot
+===========================  ======  ==========================================
+
+**Global state**: per robot x, y, cos, sin, vx, vy, yaw rate, carrying, carried
+requested (9 N); per slot occupied, requested (2 S).
+
+**Episode end**: truncated after ``max_steps``; never terminated.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from ..config import field
+from ..robots import make_robot
+from ..scene import PARK_Z, arena_spec, attach, load_part
+from .base import (
+    GroundConfig,
+    Phys,
+    Task,
+    Update,
+    ground_action_bounds,
+    ground_discrete_table,
+    nearest,
+    relative,
+)
+
+#: lift plate height when carrying (m), and how high a carried shelf rides
+LIFT_UP = 0.30
+CARRY_Z = 0.22
+
+
+@dataclasses.dataclass(frozen=True)
+class DeliveryConfig(GroundConfig):
+    """Configuration of the delivery task (all fields validated)."""
+
+    shelf_rows: int = field(1, "Rows of shelf blocks.", ge=1, le=8)
+    shelf_columns: int = field(1, "Columns of shelf blocks (each 2 shelves wide).", ge=1, le=8)
+    column_height: int = field(4, "Shelves along a block column.", ge=1, le=16)
+    cell_size: float = field(0.5, "Grid cell size (m); aisles are one cell wide.", ge=0.45, le=1.0)
+    n_stations: int = field(1, "Delivery stations along the bottom wall.", ge=1, le=8)
+    station_radius: float = field(
+        0.3, "A robot within this distance of a station delivers.", gt=0.0
+    )
+    request_queue_size: int | None = field(
+        None, "Requested shelves at any time (None: n_agents, as in RWARE).", ge=1
+    )
+    load_radius: float = field(
+        0.2, "Load/unload only within this distance of a shelf or slot.", gt=0.0, le=0.5
+    )
+    reward: str = field(
+        "individual", "Reward scheme.", choices=("individual", "global", "two_stage")
+    )
+    sight: float = field(1.5, "Radius (m) within which slots and robots are observed.", gt=0.0)
+    obs_slots: int = field(6, "Slot entries in each observation (nearest first).", ge=0)
+    obs_agents: int = field(3, "Robot entries in each observation (nearest first).", ge=0)
+
+    @property
+    def queue(self) -> int:
+        return self.n_agents if self.request_queue_size is None else self.request_queue_size
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """(columns, rows) of grid cells."""
+        return 3 * self.shelf_columns + 1, 1 + self.shelf_rows * (self.column_height + 1) + 1
+
+    @property
+    def n_shelves(self) -> int:
+        return 2 * self.shelf_columns * self.shelf_rows * self.column_height
+
+    def validate(self) -> None:
+        w, h = self.grid_shape
+        free = w * h - self.n_shelves - self.n_stations
+        if self.n_stations > w:
+            raise ValueError(f"DeliveryConfig.n_stations={self.n_stations} > {w} bottom cells")
+        if self.n_agents > free:
+            raise ValueError(
+                f"DeliveryConfig: {self.n_agents} robots do not fit the {free} free cells of a "
+                f"{w}x{h} layout; add shelf blocks or lower n_agents"
+            )
+        if self.queue > self.n_shelves - self.n_agents:
+            raise ValueError(
+                f"DeliveryConfig.request_queue_size={self.queue} must be <= shelves - robots = "
+                f"{self.n_shelves} - {self.n_agents}, or a new request could not always be drawn"
+            )
+
+
+class Layout(NamedTuple):
+    slots: np.ndarray  # (S, 2) shelf slot centres
+    stations: np.ndarray  # (G, 2)
+    free: np.ndarray  # (F, 2) spawn cells (aisles, not stations)
+    size: tuple[float, float]  # arena (width, depth)
+
+
+def make_layout(cfg: DeliveryConfig) -> Layout:
+    w, h = cfg.grid_shape
+    c = cfg.cell_size
+
+    def centre(col, row):
+        return ((col - (w - 1) / 2) * c, ((h - 1) / 2 - row) * c)
+
+    shelf = np.zeros((w, h), bool)
+    for br in range(cfg.shelf_rows):
+        top = 1 + br * (cfg.column_height + 1)
+        for bc in range(cfg.shelf_columns):
+            left = 1 + 3 * bc
+            shelf[left : left + 2, top : top + cfg.column_height] = True
+    station_cols = np.round(np.linspace(0, w - 1, cfg.n_stations + 2)[1:-1]).astype(int)
+    station = np.zeros((w, h), bool)
+    station[station_cols, h - 1] = True
+    cells = [(x, y) for y in range(h) for x in range(w)]
+    slots = np.array([centre(x, y) for x, y in cells if shelf[x, y]], np.float32)
+    stations = np.array([centre(x, y) for x, y in cells if station[x, y]], np.float32)
+    free = np.array(
+        [centre(x, y) for x, y in cells if not shelf[x, y] and not station[x, y]], np.float32
+    )
+    return Layout(slots, stations, free, (w * c, h * c))
+
+
+class DeliveryState(NamedTuple):
+    """Task arrays of one delivery env (shelf j is stored at slot shelf_slot[j] or carried)."""
+
+    shelf_slot: jax.Array  # (S,) int32 slot of each shelf, -1 while carried
+    carried: jax.Array  # (N,) int32 shelf carried by each robot, -1 if none
+    requested: jax.Array  # (S,) bool per shelf
+    delivered: jax.Array  # (S,) bool: delivered, not yet put back (two_stage)
+    key: jax.Array  # (2,) uint32 for drawing new requests
+
+
+class Delivery(Task):
+    """Multi-robot warehouse delivery (see module docs)."""
+
+    name = "delivery"
+    Config = DeliveryConfig
+    description = "warehouse: fetch requested shelves, deliver them, put them back"
+
+    def __init__(self, cfg: DeliveryConfig):
+        self.cfg = cfg
+        self.n_agents = n = cfg.n_agents
+        self.layout = make_layout(cfg)
+        self.n_slots = len(self.layout.slots)
+        self.k_s = min(cfg.obs_slots, self.n_slots)
+        self.k_a = min(cfg.obs_agents, n - 1)
+        self.model = self._build()
+        self.robots = self.robot_kind.resolve(
+            self.model, [f"robot{i}/" for i in range(n)], cfg.limits
+        )
+        self.lift_ctrl = np.array(
+            [self.model.actuator(f"robot{i}/lift/lift").id for i in range(n)], np.int32
+        )
+        mocap = self.model.body_mocapid
+        self.shelf_mocap = np.array(
+            [mocap[self.model.body(f"shelf{j}/shelf").id] for j in range(self.n_slots)], np.int32
+        )
+        self.nmocap = int(self.model.nmocap)
+        self.qpos0 = np.asarray(self.model.qpos0, np.float32)
+        self.act_dim = 3
+        self.action_low, self.action_high = ground_action_bounds(cfg, 1)
+        self.discrete_table = ground_discrete_table(cfg)
+        self._bounds()
+
+    def _build(self) -> mujoco.MjModel:
+        cfg = self.cfg
+        spec = arena_spec(
+            self.layout.size,
+            timestep=cfg.timestep,
+            iterations=cfg.solver_iterations,
+            ls_iterations=cfg.ls_iterations,
+        )
+        lift = load_part("lift")
+        for i in range(cfg.n_agents):
+            robot_spec, self.robot_kind = make_robot(cfg, i)
+            robot_spec.copy_during_attach = True
+            frame = robot_spec.body("base").add_frame()
+            robot_spec.attach(lift, prefix="lift/", frame=frame)
+            attach(spec, robot_spec, f"robot{i}/")
+        shelf = load_part("shelf")
+        for j in range(len(self.layout.slots)):
+            attach(spec, shelf, f"shelf{j}/", (0.0, 0.0, PARK_Z))
+        for g, (x, y) in enumerate(self.layout.stations):
+            spec.worldbody.add_geom(
+                name=f"station{g}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[cfg.cell_size * 0.45, cfg.cell_size * 0.45, 0.004],
+                pos=[x, y, 0.004],
+                rgba=[0.15, 0.6, 0.9, 1],
+                contype=0,
+                conaffinity=0,
+                group=1,
+            )
+        return spec.compile()
+
+    def _bounds(self) -> None:
+        cfg = self.cfg
+        hw, hd = self.layout.size[0] / 2, self.layout.size[1] / 2
+        vmax, wmax = 2 * cfg.max_speed, 2 * cfg.max_yaw_rate
+        big = float(np.hypot(2 * hw, 2 * hd))
+        s = cfg.sight
+        g = len(self.layout.stations)
+        lo = [-hw, -hd, -1, -1, -vmax, -wmax, 0, 0] + [-big, -big] * g
+        hi = [hw, hd, 1, 1, vmax, wmax, 1, 1] + [big, big] * g
+        lo += [-s, -s, 0, 0, 0] * self.k_s + [-s, -s, -1, -1, 0, 0] * self.k_a
+        hi += [s, s, 1, 1, 1] * self.k_s + [s, s, 1, 1, 1, 1] * self.k_a
+        if cfg.agent_id_obs:
+            lo += [0] * self.n_agents
+            hi += [1] * self.n_agents
+        self.obs_low, self.obs_high = np.array(lo, np.float32), np.array(hi, np.float32)
+        n, S = cfg.n_agents, self.n_slots
+        self.state_low = np.array(
+            [-hw, -hd, -1, -1, -vmax, -vmax, -wmax, 0, 0] * n + [0, 0] * S, np.float32
+        )
+        self.state_high = np.array(
+            [hw, hd, 1, 1, vmax, vmax, wmax, 1, 1] * n + [1, 1] * S, np.float32
+        )
+
+    # ------------------------------------------------------------ logic
+    def init(self, key):
+        cfg = self.cfg
+        n, S = cfg.n_agents, self.n_slots
+        k_cells, k_yaw, k_req, k_next = jax.random.split(key, 4)
+        _, cells = jax.lax.top_k(jax.random.uniform(k_cells, (len(self.layout.free),)), n)
+        xy = jnp.asarray(self.layout.free)[cells]
+        yaw = jax.random.uniform(k_yaw, (n,), minval=-jnp.pi, maxval=jnp.pi)
+        _, req = jax.lax.top_k(jax.random.uniform(k_req, (S,)), cfg.queue)
+        state = DeliveryState(
+            shelf_slot=jnp.arange(S, dtype=jnp.int32),
+            carried=jnp.full((n,), -1, jnp.int32),
+            requested=jnp.zeros((S,), bool).at[req].set(True),
+            delivered=jnp.zeros((S,), bool),
+            key=k_next,
+        )
+        qpos = self.robots.write_pose(jnp.asarray(self.qpos0), xy, yaw)
+        return state, qpos, self._mocap(state, xy)
+
+    def _mocap(self, state: DeliveryState, robot_xy):
+        slots = jnp.asarray(self.layout.slots)
+        stored = jnp.concatenate(
+            [slots[jnp.maximum(state.shelf_slot, 0)], jnp.zeros((self.n_slots, 1))], -1
+        )
+        # carried shelves ride above their robot
+        onehot = state.carried[:, None] == jnp.arange(self.n_slots)[None, :]  # (N, S)
+        carrier_xy = jnp.sum(onehot[..., None] * robot_xy[:, None, :], axis=0)
+        carried = jnp.concatenate([carrier_xy, jnp.full((self.n_slots, 1), CARRY_Z)], -1)
+        pos = jnp.where((state.shelf_slot >= 0)[:, None], stored, carried)
+        return jnp.zeros((self.nmocap, 3), jnp.float32).at[self.shelf_mocap].set(pos)
+
+    def act(self, state: DeliveryState, action):
+        v, w = self.robots.twist(self.cfg, action[:, :2])
+        ctrl = jnp.zeros((self.model.nu,), jnp.float32)
+        ctrl = self.robots.write_ctrl(ctrl, v, w)
+        return ctrl.at[self.lift_ctrl].set(jnp.where(state.carried >= 0, LIFT_UP, 0.0))
+
+    @staticmethod
+    def _first_claims(target, valid, size):
+        """(N,) bool: robot i gets ``target[i]`` (lowest index wins each target)."""
+        want = valid[:, None] & (target[:, None] == jnp.arange(size)[None, :])  # (N, size)
+        prior = jnp.cumsum(want, axis=0) - want
+        return jnp.any(want & (prior == 0), axis=1)
+
+    def update(self, state: DeliveryState, action, phys: Phys) -> Update:
+        cfg = self.cfg
+        n, S = cfg.n_agents, self.n_slots
+        xy, _ = self.robots.pose(phys.qpos)
+        press = action[:, 2] > 0
+        carrying = state.carried >= 0
+        shelf = jnp.maximum(state.carried, 0)
+        slots = jnp.asarray(self.layout.slots)
+
+        # 1. deliveries: a carried requested shelf near a station
+        d_st = xy[:, None, :] - jnp.asarray(self.layout.stations)[None, :, :]
+        at_station = jnp.any(jnp.sum(d_st * d_st, -1) <= cfg.station_radius**2, axis=1)
+        deliver = carrying & state.requested[shelf] & at_station
+        delivered_shelves = jnp.zeros((S,), bool).at[shelf].max(deliver)
+        requested = state.requested & ~delivered_shelves
+        key, sub = jax.random.split(state.key)
+
+        def draw(i, req):
+            stored_free = (state.shelf_slot >= 0) & ~req
+            score = jnp.where(
+                stored_free, jax.random.uniform(jax.random.fold_in(sub, i), (S,)), -1.0
+            )
+            return jnp.where(deliver[i], req.at[jnp.argmax(score)].set(True), req)
+
+        requested = jax.lax.fori_loop(0, n, draw, requested)
+        delivered = state.delivered | delivered_shelves
+
+        # 2. unload onto the nearest free slot within load_radius
+        d_slot = xy[:, None, :] - slots[None, :, :]
+        d2 = jnp.sum(d_slot * d_slot, -1)  # (N, S)
+        occupied = jnp.zeros((S,), bool).at[state.shelf_slot].max(state.shelf_slot >= 0)
+        r2 = cfg.load_radius**2
+        free_near = ~occupied[None, :] & (d2 <= r2)
+        slot_t = jnp.argmin(jnp.where(free_near, d2, jnp.inf), axis=1)
+        unload = carrying & press & jnp.any(free_near, axis=1)
+        unload = unload & self._first_claims(slot_t, unload, S)
+        shelf_slot = state.shelf_slot.at[jnp.where(unload, shelf, S)].set(
+            slot_t.astype(jnp.int32), mode="drop"
+        )
+        returned = unload & delivered[shelf]
+        delivered = delivered & ~jnp.zeros((S,), bool).at[shelf].max(unload)
+
+        # 3. load the nearest stored shelf within load_radius (robots not carrying)
+        stored_near = occupied[None, :] & (d2 <= r2)  # slots holding a shelf (before unloads)
+        load_slot = jnp.argmin(jnp.where(stored_near, d2, jnp.inf), axis=1)
+        load = ~carrying & press & jnp.any(stored_near, axis=1)
+        load = load & self._first_claims(load_slot, load, S)
+        shelf_of_slot = (
+            jnp.full((S,), -1, jnp.int32)
+            .at[state.shelf_slot]
+            .set(jnp.arange(S, dtype=jnp.int32), mode="drop")
+        )
+        new_shelf = shelf_of_slot[load_slot]
+        carried = jnp.where(unload, -1, state.carried)
+        carried = jnp.where(load, new_shelf, carried)
+        shelf_slot = shelf_slot.at[jnp.where(load, new_shelf, S)].set(-1, mode="drop")
+
+        # rewards
+        f32 = jnp.float32
+        if cfg.reward == "individual":
+            r_del, r_ret = deliver.astype(f32), jnp.zeros((n,), f32)
+        elif cfg.reward == "global":
+            r_del, r_ret = jnp.full((n,), jnp.sum(deliver), f32), jnp.zeros((n,), f32)
+        else:
+            r_del, r_ret = 0.5 * deliver.astype(f32), 0.5 * returned.astype(f32)
+        new = DeliveryState(shelf_slot, carried, requested, delivered, key)
+        events = {"delivered": deliver, "loaded": load, "unloaded": unload, "returned": returned}
+        terms = {"deliver": r_del, "return": r_ret}
+        return Update(new, terms, events, jnp.zeros((n,), bool), self._mocap(new, xy))
+
+    def observe(self, state: DeliveryState, phys: Phys):
+        cfg = self.cfg
+        n, S = cfg.n_agents, self.n_slots
+        xy, cos, sin, fwd, wz, vel = self.robots.kinematics(cfg, phys)
+        hw, hd = self.layout.size[0] / 2, self.layout.size[1] / 2
+        pos = jnp.clip(xy, jnp.array([-hw, -hd]), jnp.array([hw, hd]))
+        carrying = (state.carried >= 0).astype(jnp.float32)
+        creq = (carrying > 0) & state.requested[jnp.maximum(state.carried, 0)]
+        creq = creq.astype(jnp.float32)
+        parts = [jnp.stack([pos[:, 0], pos[:, 1], cos, sin, fwd, wz, carrying, creq], -1)]
+        rel_st, _ = relative(xy, cos, sin, jnp.asarray(self.layout.stations))
+        parts.append(rel_st.reshape(n, -1))
+
+        occupied = jnp.zeros((S,), bool).at[state.shelf_slot].max(state.shelf_slot >= 0)
+        req_slot = (
+            jnp.zeros((S,), bool)
+            .at[state.shelf_slot]
+            .max((state.shelf_slot >= 0) & state.requested)
+        )
+        rel, d2 = relative(xy, cos, sin, jnp.asarray(self.layout.slots))
+        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
+        ones = jnp.ones_like(d2)
+        feats = jnp.stack(
+            [rel[..., 0], rel[..., 1], ones * occupied[None, :], ones * req_slot[None, :], ones], -1
+        )
+        slots, _ = nearest(d2, d2 <= cfg.sight**2, feats, self.k_s)
+        parts.append(slots.reshape(n, -1))
+
+        rel, d2 = relative(xy, cos, sin, xy)
+        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
+        c_rel = cos[None, :] * cos[:, None] + sin[None, :] * sin[:, None]
+        s_rel = sin[None, :] * cos[:, None] - cos[None, :] * sin[:, None]
+        ones = jnp.ones_like(d2)
+        feats = jnp.stack(
+            [rel[..., 0], rel[..., 1], c_rel, s_rel, ones * carrying[None, :], ones], -1
+        )
+        vis = (d2 <= cfg.sight**2) & ~jnp.eye(n, dtype=bool)
+        mates, _ = nearest(d2, vis, feats, self.k_a)
+        parts.append(mates.reshape(n, -1))
+        if cfg.agent_id_obs:
+            parts.append(jnp.eye(n, dtype=jnp.float32))
+        obs = jnp.clip(jnp.concatenate(parts, -1), self.obs_low, self.obs_high)
+
+        robots = jnp.concatenate(
+            [pos, cos[:, None], sin[:, None], vel, wz[:, None], carrying[:, None], creq[:, None]],
+            -1,
+        )
+        gs = jnp.concatenate(
+            [robots.reshape(-1), occupied.astype(jnp.float32), req_slot.astype(jnp.float32)]
+        )
+        return obs.astype(jnp.float32), gs.astype(jnp.float32)

@@ -1,0 +1,148 @@
+"""Delivery rules: loading, unloading, blocking by contacts, requests, rewards."""
+
+import numpy as np
+import pytest
+
+from .conftest import cached_batch, key, random_actions
+
+
+def env_state(**kw):
+    env = cached_batch("delivery-tiny-2ag", 1, **kw)
+    state, _ = env.reset(key(0))
+    return env, state
+
+
+def put(env, state, poses):
+    q = np.array(env.qpos(state)[0])
+    for i, pose in enumerate(poses):
+        q[env.task.robots.qpos[i]] = pose
+    return env.replace_phys(state, 0, qpos=q, qvel=np.zeros(env.task.model.nv))
+
+
+def act(env, load=(), motion=None):
+    a = np.zeros(env.action_shape, np.float32)
+    a[0, :, 2] = -1.0
+    for i in load:
+        a[0, i, 2] = 1.0
+    if motion is not None:
+        for i, m in motion.items():
+            a[0, i, :2] = m
+    return a
+
+
+def slot(env, j):
+    return env.task.layout.slots[j]
+
+
+def aisle(env):
+    return env.task.layout.free
+
+
+def test_load_only_under_a_shelf_and_unload_only_on_a_free_slot():
+    env, state = env_state()
+    free = aisle(env)
+    s = put(env, state, [(*free[0], 0.0), (*free[-1], 0.0)])
+    s1, *_, info = env.step(s, act(env, load=[0]))
+    assert not np.asarray(info["events"]["loaded"])[0, 0]  # in an aisle: nothing
+    assert np.all(np.asarray(s1.task.carried) == -1)
+    s = put(env, state, [(*slot(env, 3), 0.0), (*free[-1], 0.0)])
+    s2, *_, info = env.step(s, act(env, load=[0]))
+    assert np.asarray(info["events"]["loaded"])[0, 0]
+    assert int(np.asarray(s2.task.carried)[0, 0]) == 3
+    assert int(np.asarray(s2.task.shelf_slot)[0, 3]) == -1
+    # unloading on an occupied slot or in an aisle does nothing ...
+    s3 = put(env, s2, [(*slot(env, 2), 0.0), (*free[-1], 0.0)])
+    s4, *_, info = env.step(s3, act(env, load=[0]))
+    assert not np.asarray(info["events"]["unloaded"])[0, 0]
+    assert int(np.asarray(s4.task.carried)[0, 0]) == 3
+    # ... on a free slot it stores the shelf there
+    s5 = put(env, s4, [(*slot(env, 3), 0.0), (*free[-1], 0.0)])
+    s6, *_, info = env.step(s5, act(env, load=[0]))
+    assert np.asarray(info["events"]["unloaded"])[0, 0]
+    assert int(np.asarray(s6.task.shelf_slot)[0, 3]) == 3
+    assert int(np.asarray(s6.task.carried)[0, 0]) == -1
+
+
+def drive_into_block(env, state, steps=40):
+    """Robot 0 starts in the aisle left of slot 0 and drives +x into the block."""
+    x0, y0 = slot(env, 0)
+    start = (x0 - env.task.cfg.cell_size, y0, 0.0)
+    free = aisle(env)
+    s = put(env, state, [start, (*free[-1], 0.0)])
+    for _ in range(steps):
+        s, *_ = env.step(s, act(env, motion={0: (0.5, 0.0)}))
+    return s, x0
+
+
+def test_unloaded_robot_passes_under_loaded_robot_is_stopped():
+    env, state = env_state()
+    s, x0 = drive_into_block(env, state)
+    x_unloaded = env.qpos(s)[0][env.task.robots.qpos[0, 0]]
+    assert x_unloaded > x0 + 0.3  # drove under both shelves of the row
+    # now carry a shelf (taken from another slot) and try again
+    loaded = state._replace(
+        task=state.task._replace(
+            carried=np.array([[7, -1]], np.int32),
+            shelf_slot=np.where(np.arange(8) == 7, -1, np.asarray(state.task.shelf_slot)),
+        )
+    )
+    s, x0 = drive_into_block(env, loaded)
+    x_loaded = env.qpos(s)[0][env.task.robots.qpos[0, 0]]
+    # stopped by the contact between its raised plate and shelf 0's board
+    assert x_loaded < x0 - 0.3
+    assert x_loaded > x0 - 0.4
+
+
+@pytest.mark.parametrize(
+    "mode,expect", [("individual", [1.0, 0.0]), ("global", [1.0, 1.0]), ("two_stage", [0.5, 0.0])]
+)
+def test_delivery_rewards_and_request_replacement(mode, expect):
+    env, state = env_state(reward=mode)
+    req = np.asarray(state.task.requested)[0]
+    j = int(np.flatnonzero(req)[0])
+    ts = state.task._replace(
+        carried=np.array([[j, -1]], np.int32),
+        shelf_slot=np.where(np.arange(8) == j, -1, np.asarray(state.task.shelf_slot)),
+    )
+    st = env.task.layout.stations[0]
+    s = put(env, state._replace(task=ts), [(*st, 0.0), (*aisle(env)[0], 0.0)])
+    s1, _, r, *_, info = env.step(s, act(env))
+    assert np.asarray(info["events"]["delivered"])[0, 0]
+    np.testing.assert_allclose(r[0], expect)
+    new_req = np.asarray(s1.task.requested)[0]
+    assert not new_req[j] and new_req.sum() == req.sum()  # replaced, queue size constant
+    stored = np.asarray(s1.task.shelf_slot)[0] >= 0
+    assert np.all(stored[new_req])  # new requests are stored shelves
+    if mode == "two_stage":  # putting the delivered shelf back earns the other half
+        s2 = put(env, s1, [(*slot(env, j), 0.0), (*aisle(env)[0], 0.0)])
+        _, _, r2, *_, info = env.step(s2, act(env, load=[0]))
+        assert np.asarray(info["events"]["returned"])[0, 0]
+        np.testing.assert_allclose(r2[0], [0.5, 0.0])
+
+
+def test_shelves_conserved_and_requests_constant_under_random_play():
+    env = cached_batch("delivery-small-4ag", 8)
+    state, _ = env.reset(key(4))
+    rng = np.random.default_rng(0)
+    S = env.task.n_slots
+    for _ in range(300):
+        a = random_actions(env, rng)
+        state, *_ = env.step(state, a)
+        slot_of = np.asarray(state.task.shelf_slot)
+        carried = np.asarray(state.task.carried)
+        for b in range(8):
+            stored = slot_of[b][slot_of[b] >= 0]
+            held = carried[b][carried[b] >= 0]
+            assert len(stored) + len(held) == S  # every shelf in exactly one place
+            assert len(set(stored)) == len(stored)  # one shelf per slot
+            assert set(held).isdisjoint(np.flatnonzero(slot_of[b] >= 0))
+        assert np.all(np.asarray(state.task.requested).sum(axis=1) == env.task.cfg.queue)
+
+
+def test_bad_delivery_configs():
+    from mjmarl import make_task
+
+    with pytest.raises(ValueError, match="request_queue_size"):
+        make_task("delivery-tiny-2ag", request_queue_size=7)
+    with pytest.raises(ValueError, match="robots do not fit"):
+        make_task("delivery-tiny-2ag", n_agents=40)
