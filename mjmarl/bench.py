@@ -258,20 +258,30 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
 
 
 def run(
-    presets, num_envs_list, steps, threads=None, peers=False, min_seconds=1.0, log=print
+    presets,
+    num_envs_list,
+    steps,
+    threads=None,
+    peers=False,
+    min_seconds=1.0,
+    log=print,
+    **overrides,
 ) -> list[Row]:
     """All rows of one ``mjmarl bench`` invocation."""
     threads = int(threads or os.cpu_count() or 1)
     rows: list[Row] = []
     for preset in presets:
-        rows.append(bench_pettingzoo(preset, steps, min_seconds))
+        rows.append(bench_pettingzoo(preset, steps, min_seconds, **overrides))
         log(format_row(rows[-1]))
         for B in num_envs_list:
-            rows.append(bench_batched(preset, B, steps, threads, min_seconds))
+            rows.append(bench_batched(preset, B, steps, threads, min_seconds, **overrides))
             log(format_row(rows[-1]))
     if peers:
         agent_counts = sorted({make_batch(p, 1).n_agents for p in presets})
         for n in agent_counts:
+            if n > 16:
+                log(f"# peers skipped for {n} agents (no LBF/RWARE layout of that size)")
+                continue
             for row in bench_peers(n, num_envs_list, steps, min_seconds, log):
                 rows.append(row)
                 log(format_row(row))

@@ -46,7 +46,7 @@ def _cmd_demo(args) -> int:
 
 def _cmd_bench(args) -> int:
     from . import bench
-    from .registry import get_preset
+    from .registry import get_preset, make_task
 
     presets = args.presets or ["picking-4ag"]
     for p in presets:
@@ -54,6 +54,9 @@ def _cmd_bench(args) -> int:
     log = (lambda s: print(s, file=sys.stderr)) if args.json else print
     if not args.json:
         print(bench.HEADER)
+    overrides = _parse_overrides(args.set)
+    for p in presets:
+        make_task(p, **overrides)  # a bad override fails before any measuring
     rows = bench.run(
         presets,
         args.num_envs,
@@ -62,10 +65,26 @@ def _cmd_bench(args) -> int:
         peers=args.peers,
         min_seconds=args.min_seconds,
         log=log,
+        **overrides,
     )
     if args.json:
         print(json.dumps([r.as_dict() for r in rows], indent=1))
     return 0
+
+
+def _parse_overrides(items) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+        if isinstance(out[k], list):
+            out[k] = tuple(out[k])
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,6 +117,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--threads", type=int, default=None, help="CPU threads (default: all)")
     s.add_argument(
         "--peers", action="store_true", help="also measure RWARE, LBF, MPE2, VMAS when installed"
+    )
+    s.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="config override for every preset, e.g. --set robot=wheeled "
+        "(values parsed as JSON when possible)",
     )
     s.add_argument("--json", action="store_true", help="print one JSON list of rows")
     s.set_defaults(func=_cmd_bench)
