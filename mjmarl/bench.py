@@ -37,9 +37,12 @@ class Row:
     agent_steps_per_s: float
     raw_agent_steps_per_s: float | None = None
     ratio: float | None = None
+    n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        del d["n_agents"]
+        return d
 
 
 def _timed(step, n_steps: int, min_seconds: float) -> float:
@@ -103,7 +106,7 @@ def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides
         step()
     ours = _timed(step, steps, min_seconds) * num_envs * env.n_agents
     raw = raw_physics(env, steps, threads, min_seconds)
-    return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw)
+    return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw, env.n_agents)
 
 
 def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
@@ -135,7 +138,7 @@ def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
         k += 1
     ours = holder["n"] / (time.perf_counter() - t0)
     raw = raw_physics(env.core, steps, 1, min_seconds)
-    return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw)
+    return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw, env.core.n_agents)
 
 
 # ------------------------------------------------------------------ peers
@@ -226,7 +229,7 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
         except Exception as e:  # an id missing for this agent count
             log(f"# {name} {env_id}: {e}")
             continue
-        rows.append(Row(env_id, name, "gym", 1, rate))
+        rows.append(Row(env_id, name, "gym", 1, rate, n_agents=n_agents))
     try:
         rows.append(
             Row(
@@ -235,6 +238,7 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
                 "pettingzoo",
                 1,
                 _mpe_peer(n_agents, steps, min_seconds),
+                n_agents=n_agents,
             )
         )
     except ImportError:
@@ -250,6 +254,7 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
                     "batched",
                     B,
                     _vmas_peer(n_agents, B, steps, min_seconds),
+                    n_agents=n_agents,
                 )
             )
     except ImportError:
@@ -289,15 +294,16 @@ def run(
 
 
 HEADER = (
-    f"{'preset':<28} {'backend':<10} {'path':<10} {'B':>6} {'agent-steps/s':>14} "
-    f"{'raw':>12} {'ratio':>6}"
+    f"{'preset':<28} {'backend':<10} {'path':<10} {'B':>6} {'env-steps/s':>12} "
+    f"{'agent-steps/s':>14} {'raw agent-st/s':>14} {'ratio':>6}"
 )
 
 
 def format_row(r: Row) -> str:
-    raw = f"{r.raw_agent_steps_per_s:12.0f}" if r.raw_agent_steps_per_s else f"{'-':>12}"
+    raw = f"{r.raw_agent_steps_per_s:14.0f}" if r.raw_agent_steps_per_s else f"{'-':>14}"
     ratio = f"{r.ratio:6.2f}" if r.ratio else f"{'-':>6}"
+    env_rate = f"{r.agent_steps_per_s / r.n_agents:12.0f}" if r.n_agents else f"{'-':>12}"
     return (
-        f"{r.preset:<28} {r.backend:<10} {r.path:<10} {r.num_envs:>6} "
+        f"{r.preset:<28} {r.backend:<10} {r.path:<10} {r.num_envs:>6} {env_rate} "
         f"{r.agent_steps_per_s:14.0f} {raw} {ratio}"
     )

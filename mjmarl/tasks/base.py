@@ -245,12 +245,17 @@ def nearest(dist, visible, feats, k: int):
     ``dist`` (any increasing function of distance) and ``visible`` are
     (..., M), ``feats`` (..., M, F).  Returns (..., k, F) features (zero in
     empty slots) and the (..., k) slot mask.
-    Each entity's rank comes from pairwise comparisons (ties broken by index);
-    the entity of rank s fills slot s.  At these small sizes this runs several
-    times faster on XLA:CPU than ``top_k``.
+    Up to 16 entities, each entity's rank comes from pairwise comparisons
+    (ties broken by index) and the entity of rank s fills slot s: at these
+    sizes that runs several times faster on XLA:CPU than ``top_k``, which
+    serves larger M.
     """
     m = dist.shape[-1]
     score = jnp.where(visible, dist, jnp.inf)
+    if m > 16:  # the pairwise ranks cost O(M^2): top_k wins for many entities
+        vals, idx = jax.lax.top_k(-score, k)
+        ok = jnp.isfinite(vals)
+        return jnp.take_along_axis(feats, idx[..., None], -2) * ok[..., None], ok
     ids = jnp.arange(m)
     before = (score[..., None, :] < score[..., :, None]) | (
         (score[..., None, :] == score[..., :, None]) & (ids[None, :] < ids[:, None])

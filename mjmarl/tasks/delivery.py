@@ -330,15 +330,17 @@ class Delivery(Task):
         delivered_shelves = jnp.zeros((S,), bool).at[shelf].max(deliver)
         requested = state.requested & ~delivered_shelves
         key, sub = jax.random.split(state.key)
+        # one random score per shelf; each delivering robot in turn requests the
+        # best-scoring stored, unrequested shelf: a uniform draw without
+        # replacement, with one random vector per step instead of one per robot
+        score = jax.random.uniform(sub, (S,))
 
         def draw(i, req):
-            stored_free = (state.shelf_slot >= 0) & ~req
-            score = jnp.where(
-                stored_free, jax.random.uniform(jax.random.fold_in(sub, i), (S,)), -1.0
-            )
-            return jnp.where(deliver[i], req.at[jnp.argmax(score)].set(True), req)
+            free = (state.shelf_slot >= 0) & ~req
+            pick = jnp.argmax(jnp.where(free, score, -1.0))
+            return jnp.where(deliver[i], req.at[pick].set(True), req)
 
-        requested = jax.lax.fori_loop(0, n, draw, requested)
+        requested = jax.lax.fori_loop(0, n, draw, requested, unroll=n <= 16)
         delivered = state.delivered | delivered_shelves
 
         # 2. unload onto the nearest free slot within load_radius
