@@ -225,23 +225,26 @@ class BatchEnv:
         key, qpos_reset = state.key, None
         if done.any():
             # only steps in which an episode ends pay for drawing new episodes
-            r = self._autoreset(
-                done,
-                state.key,
-                out["task"],
-                out["t"],
-                out["ret"],
-                out["obs"],
-                out["global_state"],
-                out["mocap_pos"],
-            )
-            r = jax.tree.map(np.asarray, r)
+            r = jax.tree.map(np.asarray, self._autoreset_all(done, state.key, out))
             out = {**out, **r}
             key, qpos_reset = r["key"], r["qpos_reset"]
             obs = out["obs"]
         phys = self.physics.merge(rows, done, qpos_reset, out["mocap_pos"])
         new = EnvState(phys, out["task"], out["t"], key, out["ret"], out["global_state"])
         return new, obs, out["reward"], out["terminated"], out["truncated"], info
+
+    def _autoreset_all(self, done, key, out):
+        """New episodes for the envs that are ``done``, given the post-physics ``out``."""
+        return self._autoreset(
+            done,
+            key,
+            out["task"],
+            out["t"],
+            out["ret"],
+            out["obs"],
+            out["global_state"],
+            out["mocap_pos"],
+        )
 
     def warmup(self) -> BatchEnv:
         """Compile every jitted piece now (reset, act, post-physics, auto-reset).
@@ -254,16 +257,7 @@ class BatchEnv:
         blobs = self._post(state.task, state.t, state.ret, zeros, *self.physics.read(state.phys))
         out = self._packer.unpack(blobs)
         done = np.ones((self.num_envs,), bool)
-        self._autoreset(
-            done,
-            state.key,
-            out["task"],
-            out["t"],
-            out["ret"],
-            out["obs"],
-            out["global_state"],
-            out["mocap_pos"],
-        )
+        self._autoreset_all(done, state.key, out)
         self.step_unchecked(state, zeros)
         return self
 

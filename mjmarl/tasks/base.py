@@ -167,6 +167,24 @@ class Task:
 # ---------------------------------------------------------------- helpers
 
 
+def scene_spec(cfg: CommonConfig, size, **kw) -> mujoco.MjSpec:
+    """The arena MjSpec of a task: walls around ``size``, solver options from ``cfg``."""
+    from ..scene import arena_spec
+
+    return arena_spec(
+        size,
+        timestep=cfg.timestep,
+        iterations=cfg.solver_iterations,
+        ls_iterations=cfg.ls_iterations,
+        **kw,
+    )
+
+
+def mocap_ids(model: mujoco.MjModel, bodies) -> np.ndarray:
+    """Mocap indices of the named bodies."""
+    return np.array([model.body_mocapid[model.body(b).id] for b in bodies], np.int32)
+
+
 def ground_action_bounds(cfg: GroundConfig, n_extra: int) -> tuple[np.ndarray, np.ndarray]:
     """Motion bounds (2 channels) followed by ``n_extra`` channels in [-1, 1]."""
     lo, hi = motion_bounds(cfg.action_mode, cfg.limits)

@@ -70,8 +70,18 @@ import numpy as np
 
 from ..config import field
 from ..robots import DRONE_PARK_Z, DroneIds, drone_spec
-from ..scene import PARK_Z, arena_spec, attach, load_part
-from .base import ArenaConfig, CommonConfig, Phys, SpawnGrid, Task, Update, nearest
+from ..scene import PARK_Z, attach, load_part
+from .base import (
+    ArenaConfig,
+    CommonConfig,
+    Phys,
+    SpawnGrid,
+    Task,
+    Update,
+    mocap_ids,
+    nearest,
+    scene_spec,
+)
 
 _DRONE_COLOURS = [
     (0.20, 0.50, 0.95, 0.6),
@@ -182,12 +192,9 @@ class Coverage(Task):
         self.grid = SpawnGrid.make(cfg.arena_size, cfg.spawn_clearance)
         self.model = self._build()
         self.drones = DroneIds.resolve(self.model, [f"drone{i}/" for i in range(n)])
-        mocap = self.model.body_mocapid
 
         def mids(prefix, count):
-            return np.array(
-                [mocap[self.model.body(f"{prefix}{j}/marker").id] for j in range(count)], np.int32
-            )
+            return mocap_ids(self.model, [f"{prefix}{j}/marker" for j in range(count)])
 
         self.target_mocap = mids("target", cfg.n_targets)
         self.covered_mocap = mids("covered", cfg.n_targets)
@@ -204,13 +211,7 @@ class Coverage(Task):
 
     def _build(self) -> mujoco.MjModel:
         cfg = self.cfg
-        spec = arena_spec(
-            cfg.arena_size,
-            timestep=cfg.timestep,
-            iterations=cfg.solver_iterations,
-            ls_iterations=cfg.ls_iterations,
-            wall_height=cfg.cruise_altitude + 0.6,
-        )
+        spec = scene_spec(cfg, cfg.arena_size, wall_height=cfg.cruise_altitude + 0.6)
         for i in range(cfg.n_agents):
             rgba = _DRONE_COLOURS[i % len(_DRONE_COLOURS)]
             attach(spec, drone_spec(cfg.max_speed, cfg.cruise_altitude, rgba), f"drone{i}/")

@@ -70,7 +70,7 @@ import numpy as np
 
 from ..config import field
 from ..robots import make_robot
-from ..scene import PARK_Z, arena_spec, attach, load_part
+from ..scene import PARK_Z, attach, load_part
 from .base import (
     GroundConfig,
     Phys,
@@ -78,8 +78,10 @@ from .base import (
     Update,
     ground_action_bounds,
     ground_discrete_table,
+    mocap_ids,
     nearest,
     relative,
+    scene_spec,
 )
 
 #: lift plate height when carrying (m), and how high a carried shelf rides
@@ -205,10 +207,7 @@ class Delivery(Task):
         self.lift_ctrl = np.array(
             [self.model.actuator(f"robot{i}/lift/lift").id for i in range(n)], np.int32
         )
-        mocap = self.model.body_mocapid
-        self.shelf_mocap = np.array(
-            [mocap[self.model.body(f"shelf{j}/shelf").id] for j in range(self.n_slots)], np.int32
-        )
+        self.shelf_mocap = mocap_ids(self.model, [f"shelf{j}/shelf" for j in range(self.n_slots)])
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
@@ -218,12 +217,7 @@ class Delivery(Task):
 
     def _build(self) -> mujoco.MjModel:
         cfg = self.cfg
-        spec = arena_spec(
-            self.layout.size,
-            timestep=cfg.timestep,
-            iterations=cfg.solver_iterations,
-            ls_iterations=cfg.ls_iterations,
-        )
+        spec = scene_spec(cfg, self.layout.size)
         lift = load_part("lift")
         for i in range(cfg.n_agents):
             robot_spec, self.robot_kind = make_robot(cfg, i)

@@ -60,7 +60,7 @@ import numpy as np
 
 from ..config import field
 from ..robots import ITEM_BIT, make_robot
-from ..scene import PARK_Z, arena_spec, attach, load_part
+from ..scene import PARK_Z, attach, load_part
 from .base import (
     ArenaConfig,
     GroundConfig,
@@ -70,8 +70,10 @@ from .base import (
     Update,
     ground_action_bounds,
     ground_discrete_table,
+    mocap_ids,
     nearest,
     relative,
+    scene_spec,
 )
 
 ITEM_Z = 0.0
@@ -143,10 +145,7 @@ class Picking(Task):
         self.robots = self.robot_kind.resolve(
             self.model, [f"robot{i}/" for i in range(n)], cfg.limits
         )
-        self.item_mocap = np.array(
-            [self.model.body_mocapid[self.model.body(f"item{j}/item").id] for j in range(m)],
-            np.int32,
-        )
+        self.item_mocap = mocap_ids(self.model, [f"item{j}/item" for j in range(m)])
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
@@ -157,12 +156,7 @@ class Picking(Task):
     # ------------------------------------------------------------ scene
     def _build(self) -> mujoco.MjModel:
         cfg = self.cfg
-        spec = arena_spec(
-            cfg.arena_size,
-            timestep=cfg.timestep,
-            iterations=cfg.solver_iterations,
-            ls_iterations=cfg.ls_iterations,
-        )
+        spec = scene_spec(cfg, cfg.arena_size)
         for i in range(cfg.n_agents):
             robot_spec, self.robot_kind = make_robot(cfg, i)
             attach(spec, robot_spec, f"robot{i}/")
