@@ -127,28 +127,6 @@ def _autoreset_one(task: Task, done, key, ts, t, ret, obs, gs, mocap):
     )
 
 
-def _step_fused(task: Task, ts, t, key, ret, action, qpos, qvel):
-    """Post-physics logic with auto-reset computed unconditionally (for fused backends)."""
-    out = _post_one(task, ts, t, ret, action, qpos, qvel)
-    r = _autoreset_one(
-        task,
-        out["done"],
-        key,
-        out["task"],
-        out["t"],
-        out["ret"],
-        out["obs"],
-        out["global_state"],
-        out["mocap_pos"],
-    )
-    final = {
-        "final_obs": out["obs"],
-        "final_global_state": out["global_state"],
-        "episode_return": out["ret"],
-    }
-    return {**out, **final, **r}
-
-
 class BatchEnv:
     """B envs of one task on one physics backend (see the module docs)."""
 

@@ -304,7 +304,6 @@ class Coverage(Task):
 
     def update(self, state: CoverageState, action, phys: Phys) -> Update:
         cfg = self.cfg
-        n = cfg.n_agents
         xy = self.drones.position(phys.qpos)[:, :2]
         was_alive = state.alive
         _, d2h = _d2(xy, state.hazard_xy)
@@ -331,7 +330,6 @@ class Coverage(Task):
         done = jnp.all(covered) | ~jnp.any(alive)
         terminated = ~alive | done
         events = {"covered": new, "died": died}
-        del n
         return Update(state, terms, events, terminated, self._mocap(state))
 
     def observe(self, state: CoverageState, phys: Phys):
