@@ -146,3 +146,19 @@ def test_bad_delivery_configs():
         make_task("delivery-tiny-2ag", request_queue_size=7)
     with pytest.raises(ValueError, match="robots do not fit"):
         make_task("delivery-tiny-2ag", n_agents=40)
+
+
+def test_loading_takes_the_shelf_on_that_slot_while_another_is_carried():
+    # shelf 3 is carried (slot 3 free); robot 1 loads at the last slot, which holds shelf 7:
+    # a carried shelf's slot index (-1) must never alias the last slot
+    env, state = env_state()
+    ts = state.task._replace(
+        carried=np.array([[3, -1]], np.int32),
+        shelf_slot=np.where(np.arange(8) == 3, -1, np.asarray(state.task.shelf_slot)),
+    )
+    s = put(env, state._replace(task=ts), [(*aisle(env)[0], 0.0), (*slot(env, 7), 0.0)])
+    s1, *_, info = env.step(s, act(env, load=[1]))
+    assert np.asarray(info["events"]["loaded"])[0, 1]
+    np.testing.assert_array_equal(np.asarray(s1.task.carried)[0], [3, 7])
+    assert int(np.asarray(s1.task.shelf_slot)[0, 7]) == -1
+    assert int(np.asarray(s1.task.shelf_slot)[0, 3]) == -1

@@ -304,68 +304,76 @@ class Delivery(Task):
     @staticmethod
     def _first_claims(target, valid, size):
         """(N,) bool: robot i gets ``target[i]`` (lowest index wins each target)."""
+        n = target.shape[0]
         want = valid[:, None] & (target[:, None] == jnp.arange(size)[None, :])  # (N, size)
-        prior = jnp.cumsum(want, axis=0) - want
-        return jnp.any(want & (prior == 0), axis=1)
+        earlier = jnp.tril(jnp.ones((n, n), bool), -1)  # earlier[i, j]: j < i
+        taken = jnp.any(earlier[:, :, None] & want[None, :, :], axis=1)
+        return jnp.any(want & ~taken, axis=1)
+
+    def _placement(self, state: DeliveryState):
+        """(S shelves, S slots) one-hot of where stored shelves are, and slot occupancy.
+
+        One-hot matrices instead of scatters: XLA:CPU runs these small boolean
+        products much faster, and a carried shelf (slot -1) matches no slot.
+        """
+        at = state.shelf_slot[:, None] == jnp.arange(self.n_slots)[None, :]
+        return at, jnp.any(at, axis=0)
 
     def update(self, state: DeliveryState, action, phys: Phys) -> Update:
         cfg = self.cfg
         n, S = cfg.n_agents, self.n_slots
+        ids = jnp.arange(S)
         xy, _ = self.robots.pose(phys.qpos)
         press = action[:, 2] > 0
         carrying = state.carried >= 0
-        shelf = jnp.maximum(state.carried, 0)
-        slots = jnp.asarray(self.layout.slots)
+        carry = state.carried[:, None] == ids[None, :]  # (N, S shelves)
+        at, occupied = self._placement(state)
+        earlier = jnp.tril(jnp.ones((n, n), bool), -1)
 
         # 1. deliveries: a carried requested shelf near a station
         d_st = xy[:, None, :] - jnp.asarray(self.layout.stations)[None, :, :]
         at_station = jnp.any(jnp.sum(d_st * d_st, -1) <= cfg.station_radius**2, axis=1)
-        deliver = carrying & state.requested[shelf] & at_station
-        delivered_shelves = jnp.zeros((S,), bool).at[shelf].max(deliver)
+        deliver = jnp.any(carry & state.requested[None, :], axis=1) & at_station
+        delivered_shelves = jnp.any(carry & deliver[:, None], axis=0)
         requested = state.requested & ~delivered_shelves
+        # new requests: one random score per shelf; the k-th delivering robot (by
+        # index) requests the k-th best-scoring stored, unrequested shelf -- a
+        # uniform draw without replacement, one random vector per step
         key, sub = jax.random.split(state.key)
-        # one random score per shelf; each delivering robot in turn requests the
-        # best-scoring stored, unrequested shelf: a uniform draw without
-        # replacement, with one random vector per step instead of one per robot
-        score = jax.random.uniform(sub, (S,))
-
-        def draw(i, req):
-            free = (state.shelf_slot >= 0) & ~req
-            pick = jnp.argmax(jnp.where(free, score, -1.0))
-            return jnp.where(deliver[i], req.at[pick].set(True), req)
-
-        requested = jax.lax.fori_loop(0, n, draw, requested, unroll=n <= 16)
+        cand = (state.shelf_slot >= 0) & ~requested
+        sc = jnp.where(cand, jax.random.uniform(sub, (S,)), -1.0)
+        better = (sc[None, :] > sc[:, None]) | ((sc[None, :] == sc[:, None]) & (ids < ids[:, None]))
+        rank = jnp.sum(better, axis=1)  # (S,) 0 = best
+        order = jnp.sum(earlier & deliver[None, :], axis=1)  # deliverers before robot i
+        pick = deliver[:, None] & cand[None, :] & (rank[None, :] == order[:, None])
+        requested = requested | jnp.any(pick, axis=0)
         delivered = state.delivered | delivered_shelves
 
         # 2. unload onto the nearest free slot within load_radius
-        d_slot = xy[:, None, :] - slots[None, :, :]
-        d2 = jnp.sum(d_slot * d_slot, -1)  # (N, S)
-        occupied = jnp.zeros((S,), bool).at[state.shelf_slot].max(state.shelf_slot >= 0)
+        d_slot = xy[:, None, :] - jnp.asarray(self.layout.slots)[None, :, :]
+        d2 = jnp.sum(d_slot * d_slot, -1)  # (N, S slots)
         r2 = cfg.load_radius**2
         free_near = ~occupied[None, :] & (d2 <= r2)
         slot_t = jnp.argmin(jnp.where(free_near, d2, jnp.inf), axis=1)
         unload = carrying & press & jnp.any(free_near, axis=1)
         unload = unload & self._first_claims(slot_t, unload, S)
-        shelf_slot = state.shelf_slot.at[jnp.where(unload, shelf, S)].set(
-            slot_t.astype(jnp.int32), mode="drop"
-        )
-        returned = unload & delivered[shelf]
-        delivered = delivered & ~jnp.zeros((S,), bool).at[shelf].max(unload)
+        put = carry & unload[:, None]  # (N, S shelves): shelf put down by robot i
+        new_slot = jnp.sum(put * slot_t[:, None], axis=0).astype(jnp.int32)
+        shelf_slot = jnp.where(jnp.any(put, axis=0), new_slot, state.shelf_slot)
+        returned = unload & jnp.any(carry & delivered[None, :], axis=1)
+        delivered = delivered & ~jnp.any(put, axis=0)
 
         # 3. load the nearest stored shelf within load_radius (robots not carrying)
         stored_near = occupied[None, :] & (d2 <= r2)  # slots holding a shelf (before unloads)
         load_slot = jnp.argmin(jnp.where(stored_near, d2, jnp.inf), axis=1)
         load = ~carrying & press & jnp.any(stored_near, axis=1)
         load = load & self._first_claims(load_slot, load, S)
-        shelf_of_slot = (
-            jnp.full((S,), -1, jnp.int32)
-            .at[state.shelf_slot]
-            .set(jnp.arange(S, dtype=jnp.int32), mode="drop")
-        )
-        new_shelf = shelf_of_slot[load_slot]
+        take = (load_slot[:, None] == ids[None, :]) & load[:, None]  # (N, S slots)
+        taken = jnp.any(take[:, None, :] & at[None, :, :], axis=-1)  # (N, S shelves)
+        new_shelf = jnp.sum(taken * ids[None, :], axis=1).astype(jnp.int32)
         carried = jnp.where(unload, -1, state.carried)
         carried = jnp.where(load, new_shelf, carried)
-        shelf_slot = shelf_slot.at[jnp.where(load, new_shelf, S)].set(-1, mode="drop")
+        shelf_slot = jnp.where(jnp.any(taken, axis=0), -1, shelf_slot)
 
         # rewards
         f32 = jnp.float32
@@ -387,18 +395,14 @@ class Delivery(Task):
         hw, hd = self.layout.size[0] / 2, self.layout.size[1] / 2
         pos = jnp.clip(xy, jnp.array([-hw, -hd]), jnp.array([hw, hd]))
         carrying = (state.carried >= 0).astype(jnp.float32)
-        creq = (carrying > 0) & state.requested[jnp.maximum(state.carried, 0)]
-        creq = creq.astype(jnp.float32)
+        carry = state.carried[:, None] == jnp.arange(S)[None, :]
+        creq = jnp.any(carry & state.requested[None, :], axis=1).astype(jnp.float32)
         parts = [jnp.stack([pos[:, 0], pos[:, 1], cos, sin, fwd, wz, carrying, creq], -1)]
         rel_st, _ = relative(xy, cos, sin, jnp.asarray(self.layout.stations))
         parts.append(rel_st.reshape(n, -1))
 
-        occupied = jnp.zeros((S,), bool).at[state.shelf_slot].max(state.shelf_slot >= 0)
-        req_slot = (
-            jnp.zeros((S,), bool)
-            .at[state.shelf_slot]
-            .max((state.shelf_slot >= 0) & state.requested)
-        )
+        at, occupied = self._placement(state)
+        req_slot = jnp.any(at & state.requested[:, None], axis=0)
         rel, d2 = relative(xy, cos, sin, jnp.asarray(self.layout.slots))
         rel = jnp.clip(rel, -cfg.sight, cfg.sight)
         ones = jnp.ones_like(d2)
