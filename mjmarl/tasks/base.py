@@ -265,15 +265,31 @@ def nearest(dist, visible, feats, k: int):
     empty slots) and the (..., k) slot mask.
     Up to 16 entities, each entity's rank comes from pairwise comparisons
     (ties broken by index) and the entity of rank s fills slot s: at these
-    sizes that runs several times faster on XLA:CPU than ``top_k``, which
-    serves larger M.
+    sizes that runs several times faster on XLA:CPU than ``top_k``; larger M
+    use k rounds of min reductions.
     """
     m = dist.shape[-1]
     score = jnp.where(visible, dist, jnp.inf)
-    if m > 16:  # the pairwise ranks cost O(M^2): top_k wins for many entities
-        vals, idx = jax.lax.top_k(-score, k)
-        ok = jnp.isfinite(vals)
-        return jnp.take_along_axis(feats, idx[..., None], -2) * ok[..., None], ok
+    if m > 16:
+        # the pairwise ranks cost O(M^2); instead k rounds of min -> lowest index
+        # at the min -> mask it out.  Plain min reductions: 3x faster on XLA:CPU
+        # than top_k (and argmin, a two-operand reduction) at 64 x 64.
+        ids = jnp.arange(m)
+        picks, oks = [], []
+        for _ in range(k):
+            low = jnp.min(score, -1, keepdims=True)
+            idx = jnp.min(jnp.where(score == low, ids, m), -1, keepdims=True)
+            picks.append(jnp.minimum(idx[..., 0], m - 1))
+            oks.append(jnp.isfinite(low[..., 0]))
+            score = jnp.where(ids == idx, jnp.inf, score)
+        if not picks:
+            shape = dist.shape[:-1]
+            return jnp.zeros(shape + (0, feats.shape[-1]), feats.dtype), jnp.zeros(
+                shape + (0,), bool
+            )
+        ok = jnp.stack(oks, -1)
+        out = jnp.take_along_axis(feats, jnp.stack(picks, -1)[..., None], -2)
+        return out * ok[..., None], ok
     ids = jnp.arange(m)
     before = (score[..., None, :] < score[..., :, None]) | (
         (score[..., None, :] == score[..., :, None]) & (ids[None, :] < ids[:, None])
