@@ -10,6 +10,7 @@
   <visual>
     <global offwidth="640" offheight="640"/>
     <quality shadowsize="1024"/>
+    <headlight ambient="0.25 0.25 0.25" diffuse="0.3 0.3 0.3" specular="0.05 0.05 0.05"/>
   </visual>
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="256" height="256"
@@ -18,7 +19,8 @@
     <material name="wall" rgba="0.45 0.45 0.5 1"/>
   </asset>
   <worldbody>
-    <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true" diffuse="0.8 0.8 0.8"/>
+    <light name="sun" pos="0 0 6" dir="0 0 -1" directional="true" diffuse="0.5 0.5 0.5"
+           specular="0.1 0.1 0.1"/>
     <!-- the floor touches only geoms with the floor bit (32): the wheels and
          casters of the wheeled robot; planar robots and drones never touch it -->
     <geom name="floor" type="plane" size="10 10 0.1" material="floor"

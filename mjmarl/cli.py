@@ -1,4 +1,4 @@
-"""The ``mjmarl`` command line: ``list``, ``demo``, ``bench``."""
+"""The ``mjmarl`` command line: ``list``, ``demo``, ``bench``, ``record``, ``view``."""
 
 from __future__ import annotations
 
@@ -72,6 +72,53 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_record(args) -> int:
+    from .record import record
+    from .registry import make_task
+
+    if args.video is None and args.rerun is None:
+        raise ValueError("record needs --video FILE.mp4 and/or --rerun FILE.rrd")
+    overrides = _parse_overrides(args.set)
+    make_task(args.preset, **overrides)  # clear errors before anything is written
+    res = record(
+        args.preset,
+        args.policy,
+        args.episodes,
+        video=args.video,
+        rerun=args.rerun,
+        seed=args.seed,
+        width=args.width,
+        height=args.height,
+        camera=args.camera,
+        track_agent=args.track_agent,
+        rerun_video=args.rerun_video,
+        progress=not args.quiet,
+        **overrides,
+    )
+    team = res.episode_returns.sum(-1)
+    print(
+        f"{args.preset}: {len(team)} episode(s), {res.steps} steps, policy {args.policy}, "
+        f"team return {team.mean():.3f} +- {team.std():.3f}"
+    )
+    for kind, path in (("video", res.video), ("rerun", res.rerun)):
+        if path:
+            print(f"  {kind}: {path}")
+    return 0
+
+
+def _cmd_view(args) -> int:
+    import os
+    import shutil
+    import subprocess
+
+    if not os.path.isfile(args.file):
+        raise ValueError(f"no such recording: {args.file!r}")
+    exe = shutil.which("rerun")
+    if exe is None:
+        raise ValueError("the Rerun viewer is not installed: pip install rerun-sdk")
+    return subprocess.call([exe, args.file])
+
+
 def _parse_overrides(items) -> dict:
     out = {}
     for item in items:
@@ -128,6 +175,34 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--json", action="store_true", help="print one JSON list of rows")
     s.set_defaults(func=_cmd_bench)
+
+    s = sub.add_parser("record", help="record episodes as an MP4 video and/or a Rerun file")
+    s.add_argument("preset", help="preset name (see `mjmarl list`)")
+    s.add_argument(
+        "--policy",
+        default="random",
+        help="'random', 'scripted' or the path of a checkpoint from `mjmarl train`",
+    )
+    s.add_argument("--episodes", type=int, default=1, help="number of episodes")
+    s.add_argument("--video", metavar="FILE.mp4", help="write an MP4 video here")
+    s.add_argument("--rerun", metavar="FILE.rrd", help="write a Rerun recording here")
+    s.add_argument("--rerun-video", action="store_true", help="also store frames in the .rrd")
+    s.add_argument("--seed", type=int, default=0, help="seed of the episodes and the policy")
+    s.add_argument("--width", type=int, default=480, help="video width in pixels")
+    s.add_argument("--height", type=int, default=480, help="video height in pixels")
+    s.add_argument(
+        "--camera", choices=["overview", "track"], default="overview", help="video camera"
+    )
+    s.add_argument("--track-agent", type=int, default=0, help="agent the track camera follows")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument(
+        "--set", metavar="KEY=VALUE", action="append", default=[], help="config override"
+    )
+    s.set_defaults(func=_cmd_record)
+
+    s = sub.add_parser("view", help="open a .rrd recording in the Rerun viewer (needs a display)")
+    s.add_argument("file", help="the .rrd file")
+    s.set_defaults(func=_cmd_view)
     return p
 
 
@@ -135,7 +210,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as e:
+    except (ValueError, OSError) as e:
         print(f"mjmarl: error: {e}", file=sys.stderr)
         return 2
 

@@ -17,7 +17,9 @@ state belong to the new episode, and ``info["final_obs"]`` /
 *before* the reset (for envs that did not reset they equal ``obs`` /
 ``state.global_state``), so trainers can bootstrap truncated episodes.
 ``info["done"]`` (B,) flags the envs that reset and ``info["episode_return"]``
-(B, N) their finished episodes' returns.  ``info["reward_terms"]`` holds the
+(B, N) their finished episodes' returns; ``info["final_state"]`` is the state
+reached before any reset (the returned state itself when no env reset), for
+rendering and recording the last step of an episode.  ``info["reward_terms"]`` holds the
 named reward terms (they sum to ``reward``) and ``info["events"]`` the task's
 events of the step.
 
@@ -200,16 +202,23 @@ class BatchEnv:
             "events": out["events"],
             "done": done,
         }
-        key, qpos_reset = state.key, None
+        key, qpos_reset, final = state.key, None, None
         if done.any():
             # only steps in which an episode ends pay for drawing new episodes
+            final_phys = self.physics.with_mocap(rows, out["mocap_pos"])
+            final = self._state_from(final_phys, key, out)
             r = jax.tree.map(np.asarray, self._autoreset_all(done, state.key, out))
             out = {**out, **r}
             key, qpos_reset = r["key"], r["qpos_reset"]
             obs = out["obs"]
         phys = self.physics.merge(rows, done, qpos_reset, out["mocap_pos"])
-        new = EnvState(phys, out["task"], out["t"], key, out["ret"], out["global_state"])
+        new = self._state_from(phys, key, out)
+        info["final_state"] = new if final is None else final
         return new, obs, out["reward"], out["terminated"], out["truncated"], info
+
+    @staticmethod
+    def _state_from(phys, key, out) -> EnvState:
+        return EnvState(phys, out["task"], out["t"], key, out["ret"], out["global_state"])
 
     def _autoreset_all(self, done, key, out):
         """New episodes for the envs that are ``done``, given the post-physics ``out``."""

@@ -78,6 +78,12 @@ class CpuPhysics:
         rows[:, self.sl_mocap] = mocap_pos.reshape(len(rows), -1)
         return rows
 
+    def with_mocap(self, rows, mocap_pos) -> np.ndarray:
+        """A copy of ``rows`` with the mocap poses set (the pre-reset final state)."""
+        rows = rows.copy()
+        rows[:, self.sl_mocap] = mocap_pos.reshape(len(rows), -1)
+        return rows
+
     def replace(self, rows, env: int | slice, *, qpos=None, qvel=None) -> np.ndarray:
         """A copy of ``rows`` with qpos/qvel of ``env`` replaced (for tests, tools)."""
         rows = rows.copy()

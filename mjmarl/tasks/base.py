@@ -27,6 +27,7 @@ import numpy as np
 
 from ..config import field
 from ..robots import ROBOT_RADIUS, DriveLimits, motion_bounds
+from ..visual import Visual
 
 
 class Phys(NamedTuple):
@@ -148,6 +149,11 @@ class Task:
         return int(self.cfg.substeps)
 
     @property
+    def agent_bodies(self) -> np.ndarray:
+        """(N,) body id of each agent's base (tracking camera, recordings)."""
+        return self.robots.body
+
+    @property
     def control_dt(self) -> float:
         return float(self.cfg.timestep * self.cfg.substeps)
 
@@ -162,6 +168,18 @@ class Task:
 
     def observe(self, state, phys: Phys):  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def visual(self, state, qpos) -> Visual:
+        """Colours and markers showing one env's task state (numpy ``state``/``qpos``).
+
+        The default shows the model's own colours; tasks override it to show
+        what physics alone does not (see :mod:`mjmarl.visual`).
+        """
+        return Visual(self.model.geom_rgba.copy())
+
+    def geom_ids(self, names) -> np.ndarray:
+        """Ids of the named geoms (resolved once, for :meth:`visual`)."""
+        return np.array([self.model.geom(g).id for g in names], np.int32)
 
 
 # ---------------------------------------------------------------- helpers

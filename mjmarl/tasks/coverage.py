@@ -71,6 +71,7 @@ import numpy as np
 from ..config import field
 from ..robots import DRONE_PARK_Z, DroneIds, drone_spec
 from ..scene import PARK_Z, attach, load_part
+from ..visual import Visual, disc
 from .base import (
     ArenaConfig,
     CommonConfig,
@@ -92,6 +93,7 @@ _DRONE_COLOURS = [
 TARGET_RGBA = (0.95, 0.6, 0.1, 1)
 COVERED_RGBA = (0.15, 0.8, 0.25, 1)
 HAZARD_RGBA = (0.25, 0.05, 0.3, 1)
+DEAD_RGBA = (0.05, 0.05, 0.05, 1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -331,6 +333,20 @@ class Coverage(Task):
         terminated = ~alive | done
         events = {"covered": new, "died": died}
         return Update(state, terms, events, terminated, self._mocap(state))
+
+    @property
+    def agent_bodies(self) -> np.ndarray:
+        return self.drones.body
+
+    def visual(self, state: CoverageState, qpos) -> Visual:
+        """Targets show as discs (a larger green one once covered, by the mocap markers);
+        hazards red; a dead drone leaves a dark disc on the floor where it fell."""
+        xy = np.asarray(self.drones.position(np.asarray(qpos)))[:, :2]
+        markers = tuple(
+            disc(f"drone{i}/dead", xy[i], 0.012, 0.12, DEAD_RGBA, not ok)
+            for i, ok in enumerate(state.alive)
+        )
+        return Visual(self.model.geom_rgba.copy(), markers)
 
     def observe(self, state: CoverageState, phys: Phys):
         cfg = self.cfg

@@ -71,6 +71,7 @@ import numpy as np
 from ..config import field
 from ..robots import make_robot
 from ..scene import PARK_Z, attach, load_part
+from ..visual import Visual
 from .base import (
     GroundConfig,
     Phys,
@@ -176,6 +177,11 @@ def make_layout(cfg: DeliveryConfig) -> Layout:
     return Layout(slots, stations, free, (w * c, h * c))
 
 
+SHELF_REQUESTED_RGBA = (0.9, 0.15, 0.15, 1.0)
+SHELF_DELIVERED_RGBA = (0.55, 0.55, 0.55, 1.0)
+SHELF_CARRIED_RGBA = (0.2, 0.75, 0.3, 1.0)
+
+
 class DeliveryState(NamedTuple):
     """Task arrays of one delivery env (shelf j is stored at slot shelf_slot[j] or carried)."""
 
@@ -208,6 +214,8 @@ class Delivery(Task):
             [self.model.actuator(f"robot{i}/lift/lift").id for i in range(n)], np.int32
         )
         self.shelf_mocap = mocap_ids(self.model, [f"shelf{j}/shelf" for j in range(self.n_slots)])
+        self.board_geom = self.geom_ids([f"shelf{j}/board" for j in range(self.n_slots)])
+        self.crate_geom = self.geom_ids([f"shelf{j}/crate" for j in range(self.n_slots)])
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
@@ -387,6 +395,19 @@ class Delivery(Task):
         events = {"delivered": deliver, "loaded": load, "unloaded": unload, "returned": returned}
         terms = {"deliver": r_del, "return": r_ret}
         return Update(new, terms, events, jnp.zeros((n,), bool), self._mocap(new, xy))
+
+    def visual(self, state: DeliveryState, qpos) -> Visual:
+        """Crates: red = requested, grey = delivered and waiting to be put back,
+        default tan = stored; the board of a carried shelf turns green."""
+        rgba = self.model.geom_rgba.copy()
+        crate = rgba[self.crate_geom]
+        crate[np.asarray(state.requested)] = SHELF_REQUESTED_RGBA
+        crate[np.asarray(state.delivered)] = SHELF_DELIVERED_RGBA
+        rgba[self.crate_geom] = crate
+        board = rgba[self.board_geom]
+        board[np.asarray(state.shelf_slot) < 0] = SHELF_CARRIED_RGBA
+        rgba[self.board_geom] = board
+        return Visual(rgba)
 
     def observe(self, state: DeliveryState, phys: Phys):
         cfg = self.cfg

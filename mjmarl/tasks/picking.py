@@ -61,6 +61,7 @@ import numpy as np
 from ..config import field
 from ..robots import ITEM_BIT, make_robot
 from ..scene import PARK_Z, attach, load_part
+from ..visual import Visual, disc, level_rgba
 from .base import (
     ArenaConfig,
     GroundConfig,
@@ -146,6 +147,7 @@ class Picking(Task):
             self.model, [f"robot{i}/" for i in range(n)], cfg.limits
         )
         self.item_mocap = mocap_ids(self.model, [f"item{j}/item" for j in range(m)])
+        self.item_geom = self.geom_ids([f"item{j}/ball" for j in range(m)])
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
@@ -259,6 +261,23 @@ class Picking(Task):
         done = ~jnp.any(state.present)
         events = {"collected": collected, "collectors": collector}
         return Update(state, terms, events, jnp.full((n,), done), self._mocap(state))
+
+    def visual(self, state: PickingState, qpos) -> Visual:
+        """Items coloured by level (yellow 1, orange 2, red 3, ...) on a floor ring whose
+        radius grows with the level; a level-coloured disc on top of each robot."""
+        rgba = self.model.geom_rgba.copy()
+        rgba[self.item_geom] = level_rgba(state.item_level)
+        xy, _ = self.robots.pose(np.asarray(qpos))
+        xy = np.asarray(xy)
+        markers = [
+            disc(f"robot{i}/level", xy[i], 0.32, 0.05 + 0.02 * lv, level_rgba(lv))
+            for i, lv in enumerate(state.agent_level)
+        ]
+        markers += [
+            disc(f"item{j}/level", state.item_xy[j], 0.006, 0.12 + 0.04 * lv, level_rgba(lv), ok)
+            for j, (lv, ok) in enumerate(zip(state.item_level, state.present, strict=True))
+        ]
+        return Visual(rgba, tuple(markers))
 
     def observe(self, state: PickingState, phys: Phys):
         cfg = self.cfg
