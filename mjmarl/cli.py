@@ -1,4 +1,5 @@
-"""The ``mjmarl`` command line: ``list``, ``demo``, ``bench``, ``record``, ``view``."""
+"""The ``mjmarl`` command line: ``list``, ``demo``, ``bench``, ``record``, ``eval``, ``train``,
+``view``."""
 
 from __future__ import annotations
 
@@ -106,6 +107,18 @@ def _cmd_record(args) -> int:
     return 0
 
 
+def _cmd_eval(args) -> int:
+    from .evaluate import main as eval_main
+
+    return eval_main(args)
+
+
+def _cmd_train(args) -> int:
+    from .algos import train_main
+
+    return train_main(args.algo, args.preset, args.rest)
+
+
 def _cmd_view(args) -> int:
     import os
     import shutil
@@ -149,7 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="agent-steps/s of presets, raw physics and peers")
     s.add_argument("presets", nargs="*", help="preset names (default: picking-4ag)")
-    s.add_argument("--backend", choices=["cpu"], default="cpu", help="physics backend")
+    s.add_argument(
+        "--backend", choices=["cpu", "mjx"], default="cpu", help="physics backend (mjx: GPU)"
+    )
     s.add_argument(
         "--num-envs",
         type=int,
@@ -199,6 +214,38 @@ def build_parser() -> argparse.ArgumentParser:
         "--set", metavar="KEY=VALUE", action="append", default=[], help="config override"
     )
     s.set_defaults(func=_cmd_record)
+
+    s = sub.add_parser("eval", help="team return of a policy over N episodes (mean +- std)")
+    s.add_argument("preset", help="preset name (see `mjmarl list`)")
+    s.add_argument(
+        "--policy",
+        default="random",
+        help="'random', 'scripted' or the path of a checkpoint from `mjmarl train`",
+    )
+    s.add_argument(
+        "--allocator",
+        choices=["greedy", "hungarian", "lp", "milp"],
+        default="greedy",
+        help="task allocation solver of the scripted policy",
+    )
+    s.add_argument("--episodes", type=int, default=10, help="number of episodes")
+    s.add_argument("--num-envs", type=int, default=None, help="envs run at once (default: all)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the episodes and the policy")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument(
+        "--set", metavar="KEY=VALUE", action="append", default=[], help="config override"
+    )
+    s.set_defaults(func=_cmd_eval)
+
+    s = sub.add_parser(
+        "train",
+        help="train a policy: --algo sb3-ppo | mappo | ippo (see `mjmarl train P --algo A -h`)",
+        add_help=False,
+    )
+    s.add_argument("preset", help="preset name (see `mjmarl list`)")
+    s.add_argument("--algo", choices=["sb3-ppo", "mappo", "ippo"], default="mappo")
+    s.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the algorithm")
+    s.set_defaults(func=_cmd_train)
 
     s = sub.add_parser("view", help="open a .rrd recording in the Rerun viewer (needs a display)")
     s.add_argument("file", help="the .rrd file")
