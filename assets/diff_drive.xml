@@ -46,13 +46,14 @@
     </body>
   </worldbody>
   <actuator>
-    <!-- forward speed in the robot frame (m/s); at most 20 N (10 m/s^2), which also
-         bounds how hard robots push each other and the walls -->
-    <velocity name="forward" site="center" gear="1 0 0 0 0 0" kv="60"
-              ctrllimited="true" ctrlrange="-1 1" forcelimited="true" forcerange="-20 20"/>
-    <!-- yaw rate (rad/s) -->
-    <velocity name="turn" joint="yaw" kv="2" ctrllimited="true" ctrlrange="-3 3"
-              forcelimited="true" forcerange="-1.5 1.5"/>
+    <!-- forward speed in the robot frame (m/s): time constant m / kv = 0.05 s; a robot
+         stalled against a wall pushes with kv x commanded speed (40 N at 1 m/s).  No force
+         limit: MJX's implicit integrators ignore force clamping in the actuator
+         derivative, so clamped actuators would make MJX and MuJoCo C disagree. -->
+    <velocity name="forward" site="center" gear="1 0 0 0 0 0" kv="40"
+              ctrllimited="true" ctrlrange="-1 1"/>
+    <!-- yaw rate (rad/s); time constant 0.07 s -->
+    <velocity name="turn" joint="yaw" kv="0.5" ctrllimited="true" ctrlrange="-3 3"/>
     <!-- lateral no-slip damper: force = -kd * lateral velocity, no control -->
     <general name="lateral" site="center" gear="0 1 0 0 0 0" gainprm="0" biastype="affine"
              biasprm="0 0 -600" ctrllimited="false"/>

@@ -35,10 +35,8 @@
     </body>
   </worldbody>
   <actuator>
-    <velocity name="vx" joint="x" kv="10" ctrllimited="true" ctrlrange="-1.5 1.5"
-              forcelimited="true" forcerange="-6 6"/>
-    <velocity name="vy" joint="y" kv="10" ctrllimited="true" ctrlrange="-1.5 1.5"
-              forcelimited="true" forcerange="-6 6"/>
+    <velocity name="vx" joint="x" kv="10" ctrllimited="true" ctrlrange="-1.5 1.5"/>
+    <velocity name="vy" joint="y" kv="10" ctrllimited="true" ctrlrange="-1.5 1.5"/>
     <position name="alt" joint="z" kp="40" ctrllimited="true" ctrlrange="-5 5"/>
   </actuator>
 </mujoco>

@@ -12,6 +12,14 @@ same agent count: LBF ``Foraging-15x15-{N}p-4f-v3``, RWARE
 ``rware-small-{N}ag-v2`` (gymnasium, one env), MPE2 ``simple_spread_v3``
 (PettingZoo parallel, one env) and VMAS ``simple_spread`` (CPU, the same B
 values).  Peer rows have ``backend`` = the peer's name and no raw figure.
+
+``--backend mjx`` measures our step as a ``lax.scan`` rollout of ``--steps``
+control steps per jitted call (random actions drawn on the device), against
+the same scene's raw ``vmap(mjx.step)`` x substeps rollout at the same B; rows
+also carry the first call's compile time, the device's peak memory so far in
+the run (B values are measured in increasing order) and the device name.  With
+``--peers`` VMAS ``simple_spread``, ``transport`` and ``discovery`` (4 agents,
+random actions) run on the same GPU (torch CUDA) at the same B values.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import time
 from dataclasses import asdict, dataclass
 
 import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
@@ -37,12 +46,18 @@ class Row:
     agent_steps_per_s: float
     raw_agent_steps_per_s: float | None = None
     ratio: float | None = None
+    compile_s: float | None = None  # MJX: first-call compile time of the step
+    peak_gpu_mem_mb: float | None = None  # MJX: device peak memory so far in this run
+    device: str | None = None  # MJX / VMAS: the device that ran it
     n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
 
     def as_dict(self) -> dict:
         d = asdict(self)
         del d["n_agents"]
-        return d
+        return {k: v for k, v in d.items() if v is not None or k in _ALWAYS}
+
+
+_ALWAYS = ("raw_agent_steps_per_s", "ratio")
 
 
 def _timed(step, n_steps: int, min_seconds: float) -> float:
@@ -141,6 +156,106 @@ def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
     return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw, env.core.n_agents)
 
 
+# ------------------------------------------------------------------ MJX
+
+
+def _device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', d.platform)}"
+
+
+def _peak_mb() -> float | None:
+    stats = jax.devices()[0].memory_stats() or {}
+    peak = stats.get("peak_bytes_in_use")
+    return None if peak is None else peak / 2**20
+
+
+def _timed_calls(call, min_seconds: float) -> float:
+    """Calls per second of a jitted ``call()`` (blocked until ready), >= min_seconds."""
+    jax.block_until_ready(call())
+    n, t0 = 0, time.perf_counter()
+    while True:
+        jax.block_until_ready(call())
+        n += 1
+        dt = time.perf_counter() - t0
+        if dt >= min_seconds and n >= 2:
+            return n / dt
+
+
+def _jax_random_policy(env):
+    if env.discrete:
+        k = env.action_space.n
+        return lambda obs, key: jax.random.randint(key, env.action_shape, 0, k, jnp.int32)
+    lo = jnp.asarray(np.broadcast_to(env.action_space.low, env.action_shape))
+    hi = jnp.asarray(np.broadcast_to(env.action_space.high, env.action_shape))
+    return lambda obs, key: jax.random.uniform(key, env.action_shape, jnp.float32, lo, hi)
+
+
+def raw_mjx(env, chunk: int, min_seconds: float) -> float:
+    """Agent-steps/s of the same scene under plain ``vmap(mjx.step)`` x substeps, same B.
+
+    Random controls, no task logic, ``chunk`` control steps per jitted ``lax.scan``
+    call, the MJX model passed as an argument, as :func:`bench_mjx` does for ours.
+    """
+    phys, model = env.physics, env.task.model
+    B, nu = env.num_envs, model.nu
+    lo = jnp.asarray(model.actuator_ctrlrange[:, 0], jnp.float32)
+    hi = jnp.asarray(model.actuator_ctrlrange[:, 1], jnp.float32)
+    state, _ = env.reset(jax.random.PRNGKey(0))
+
+    @jax.jit
+    def run(m, d, key):
+        def body(d, k):
+            ctrl = jax.random.uniform(k, (B, nu), jnp.float32, lo, hi)
+            return jax.vmap(lambda x, c: phys.step_one(m, x, c))(d, ctrl), None
+
+        d, _ = jax.lax.scan(body, d, jax.random.split(key, chunk))
+        return d
+
+    holder = {"d": state.phys, "k": jax.random.PRNGKey(1)}
+
+    def call():
+        holder["k"], sub = jax.random.split(holder["k"])
+        holder["d"] = run(phys.mjx_model, holder["d"], sub)
+        return holder["d"]
+
+    return _timed_calls(call, min_seconds) * chunk * B * env.n_agents
+
+
+def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
+    """Our MJX step (rollout of ``steps`` steps per call, random actions) vs raw MJX."""
+    env = make_batch(preset, num_envs, backend="mjx", **overrides)
+    policy = _jax_random_policy(env)
+    state, obs = env.reset(jax.random.PRNGKey(1))
+    t0 = time.perf_counter()
+    jax.block_until_ready(env.rollout(state, obs, policy, steps, jax.random.PRNGKey(2)))
+    first = time.perf_counter() - t0
+    holder = {"s": state, "o": obs, "k": jax.random.PRNGKey(3)}
+
+    def call():
+        holder["k"], sub = jax.random.split(holder["k"])
+        holder["s"], holder["o"], _ = env.rollout(holder["s"], holder["o"], policy, steps, sub)
+        return holder["o"]
+
+    rate = _timed_calls(call, min_seconds)
+    compile_s = max(first - 1.0 / rate, 0.0)
+    ours = rate * steps * num_envs * env.n_agents
+    raw = raw_mjx(env, steps, min_seconds)
+    return Row(
+        preset,
+        "mjx",
+        "rollout",
+        num_envs,
+        ours,
+        raw,
+        ours / raw,
+        compile_s=compile_s,
+        peak_gpu_mem_mb=_peak_mb(),
+        device=_device_name(),
+        n_agents=env.n_agents,
+    )
+
+
 # ------------------------------------------------------------------ peers
 
 
@@ -188,27 +303,62 @@ def _mpe_peer(n_agents: int, steps: int, min_seconds: float) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def _vmas_peer(n_agents: int, num_envs: int, steps: int, min_seconds: float) -> float:
+def _vmas_peer(
+    n_agents: int,
+    num_envs: int,
+    steps: int,
+    min_seconds: float,
+    scenario: str = "simple_spread",
+    device: str = "cpu",
+) -> float:
     import torch
     import vmas
 
     env = vmas.make_env(
-        "simple_spread",
+        scenario,
         num_envs=num_envs,
-        device="cpu",
+        device=device,
         n_agents=n_agents,
         continuous_actions=True,
         seed=0,
     )
     env.reset()
-    gen = torch.Generator().manual_seed(0)
+    gen = torch.Generator(device=device).manual_seed(0)
+    shapes = [space.shape[-1] for space in env.action_space]
 
     def step():
-        acts = [torch.rand((num_envs, 2), generator=gen) * 2 - 1 for _ in range(n_agents)]
+        acts = [torch.rand((num_envs, k), generator=gen, device=device) * 2 - 1 for k in shapes]
         env.step(acts)
+        if device != "cpu":
+            torch.cuda.synchronize()
 
     step()
     return _timed(step, steps, min_seconds) * num_envs * n_agents
+
+
+#: VMAS scenarios measured on the GPU next to ``--backend mjx`` (4 agents each)
+VMAS_GPU_SCENARIOS = ("simple_spread", "transport", "discovery")
+
+
+def bench_vmas_gpu(num_envs_list, steps, min_seconds=1.0, log=print) -> list[Row]:
+    """VMAS on CUDA (when torch sees a GPU, else CPU), 4 agents, random actions."""
+    import torch
+
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    name = torch.cuda.get_device_name(0) if device == "cuda" else "cpu"
+    rows = []
+    for scenario in VMAS_GPU_SCENARIOS:
+        for B in num_envs_list:
+            try:
+                rate = _vmas_peer(4, B, steps, min_seconds, scenario, device)
+            except Exception as e:  # e.g. out of memory at the largest B
+                log(f"# vmas {scenario} B={B}: {type(e).__name__}: {e}")
+                if device == "cuda":
+                    torch.cuda.empty_cache()
+                continue
+            rows.append(Row(f"{scenario}-4ag", "vmas", "batched", B, rate, device=name, n_agents=4))
+            log(format_row(rows[-1]))
+    return rows
 
 
 def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=print) -> list[Row]:
@@ -270,11 +420,27 @@ def run(
     peers=False,
     min_seconds=1.0,
     log=print,
+    backend="cpu",
     **overrides,
 ) -> list[Row]:
     """All rows of one ``mjmarl bench`` invocation."""
     threads = int(threads or os.cpu_count() or 1)
     rows: list[Row] = []
+    if backend == "mjx":
+        for preset in presets:
+            for B in num_envs_list:
+                try:
+                    rows.append(bench_mjx(preset, B, steps, min_seconds, **overrides))
+                except Exception as e:  # out of device memory at a large B
+                    log(f"# {preset} mjx B={B}: {type(e).__name__}: {str(e)[:300]}")
+                    continue
+                log(format_row(rows[-1]))
+        if peers:
+            try:
+                rows += bench_vmas_gpu(num_envs_list, 50, min_seconds, log)
+            except ImportError:
+                log("# vmas not installed: skipped")
+        return rows
     for preset in presets:
         rows.append(bench_pettingzoo(preset, steps, min_seconds, **overrides))
         log(format_row(rows[-1]))
@@ -295,7 +461,7 @@ def run(
 
 HEADER = (
     f"{'preset':<28} {'backend':<10} {'path':<10} {'B':>6} {'env-steps/s':>12} "
-    f"{'agent-steps/s':>14} {'raw agent-st/s':>14} {'ratio':>6}"
+    f"{'agent-steps/s':>14} {'raw agent-st/s':>14} {'ratio':>6} {'compile s':>9} {'peak MiB':>9}"
 )
 
 
@@ -303,7 +469,9 @@ def format_row(r: Row) -> str:
     raw = f"{r.raw_agent_steps_per_s:14.0f}" if r.raw_agent_steps_per_s else f"{'-':>14}"
     ratio = f"{r.ratio:6.2f}" if r.ratio else f"{'-':>6}"
     env_rate = f"{r.agent_steps_per_s / r.n_agents:12.0f}" if r.n_agents else f"{'-':>12}"
+    comp = f"{r.compile_s:9.1f}" if r.compile_s is not None else f"{'-':>9}"
+    mem = f"{r.peak_gpu_mem_mb:9.0f}" if r.peak_gpu_mem_mb is not None else f"{'-':>9}"
     return (
         f"{r.preset:<28} {r.backend:<10} {r.path:<10} {r.num_envs:>6} {env_rate} "
-        f"{r.agent_steps_per_s:14.0f} {raw} {ratio}"
+        f"{r.agent_steps_per_s:14.0f} {raw} {ratio} {comp} {mem}"
     )

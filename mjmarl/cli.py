@@ -66,6 +66,7 @@ def _cmd_bench(args) -> int:
         peers=args.peers,
         min_seconds=args.min_seconds,
         log=log,
+        backend=args.backend,
         **overrides,
     )
     if args.json:

@@ -129,6 +129,36 @@ def _autoreset_one(task: Task, done, key, ts, t, ret, obs, gs, mocap):
     )
 
 
+def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, action):
+    """One control step of one env on MJX: actions, substeps, task logic, auto-reset."""
+    d = physics.step_one(m, d, _act_one(task, ts, action))
+    out = _post_one(task, ts, t, ret, action, d.qpos, d.qvel)
+    r = _autoreset_one(
+        task,
+        out["done"],
+        key,
+        out["task"],
+        out["t"],
+        out["ret"],
+        out["obs"],
+        out["global_state"],
+        out["mocap_pos"],
+    )
+    d_end = d.replace(mocap_pos=out["mocap_pos"])
+    d_reset = physics.reset_one(data0, r["qpos_reset"], r["mocap_pos"])
+    d_new = jax.tree.map(lambda a, b: jnp.where(out["done"], a, b), d_reset, d_end)
+    state = EnvState(d_new, r["task"], r["t"], r["key"], r["ret"], r["global_state"])
+    info = {
+        "final_obs": out["obs"],
+        "final_global_state": out["global_state"],
+        "episode_return": out["ret"],
+        "reward_terms": out["reward_terms"],
+        "events": out["events"],
+        "done": out["done"],
+    }
+    return state, r["obs"], out["reward"], out["terminated"], out["truncated"], info
+
+
 class BatchEnv:
     """B envs of one task on one physics backend (see the module docs)."""
 
@@ -148,7 +178,18 @@ class BatchEnv:
         self.num_envs = int(num_envs)
         self.backend_name = backend
         self.n_agents = task.n_agents
-        self.physics = CpuPhysics(task.model, self.num_envs, task.substeps, threads)
+        if backend == "mjx":
+            if getattr(task.cfg, "robot", "planar") == "wheeled":
+                raise ValueError(
+                    'backend="mjx" does not support robot="wheeled": its wheel and caster '
+                    "contacts with the floor make MJX several times slower than the planar "
+                    'robot; use robot="planar" on MJX (the wheeled robot runs on backend="cpu")'
+                )
+            from .backends.mjx import MjxPhysics
+
+            self.physics = MjxPhysics(task.model, self.num_envs, task.substeps, task.cfg.impl)
+        else:
+            self.physics = CpuPhysics(task.model, self.num_envs, task.substeps, threads)
         self.observation_space = gymnasium.spaces.Box(task.obs_low, task.obs_high, dtype=np.float32)
         self.discrete = task.discrete_table is not None
         if self.discrete:
@@ -169,18 +210,32 @@ class BatchEnv:
         self._packer = Packer(self._post_shapes())
         self._post = jax.jit(jax.vmap(lambda *a: self._packer.pack(_post_one(task, *a))))
         self._autoreset = jax.jit(jax.vmap(partial(_autoreset_one, task)))
+        if backend == "mjx":
+            one = partial(_fused_one, task, self.physics)
+            self._fused = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0, 0, 0)))
+            self._rollout = jax.jit(self._rollout_impl, static_argnums=(2, 3))
 
     # ------------------------------------------------------------------ API
     def reset(self, key) -> tuple[EnvState, jax.Array]:
         keys = self._keys(key)
         key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
-        phys = self.physics.initial(np.asarray(qpos), np.asarray(mocap))
+        if self.backend_name == "mjx":
+            phys = self.physics.initial(qpos, mocap)
+        else:
+            phys = self.physics.initial(np.asarray(qpos), np.asarray(mocap))
         zeros = jnp.zeros((self.num_envs, self.n_agents), jnp.float32)
         t = jnp.zeros((self.num_envs,), jnp.int32)
-        return EnvState(phys, ts, t, key_next, zeros, gs), obs
+        state = EnvState(phys, ts, t, key_next, zeros, gs)
+        if self.backend_name == "mjx":
+            # commit every array to the device, as the step's outputs are: a state
+            # mixing committed and uncommitted arrays would compile the step twice
+            state, obs = jax.device_put((state, obs), self.physics.device)
+        return state, obs
 
     def step(self, state: EnvState, actions):
         """Validated step: raises ValueError on a bad action array."""
+        if self.backend_name == "mjx" and isinstance(actions, jax.Array):
+            return self.step_unchecked(state, self._check_device_actions(actions))
         return self.step_unchecked(state, self.check_actions(actions))
 
     def step_unchecked(self, state: EnvState, actions):
@@ -188,6 +243,10 @@ class BatchEnv:
 
         Nothing is checked; NaN actions would reach the physics.
         """
+        if self.backend_name == "mjx":
+            return self._fused(
+                self.physics.mjx_model, self.physics.data0, *self._carry(state), actions
+            )
         ctrl = self._act(state.task, actions)
         rows = self.physics.step(state.phys, np.asarray(ctrl))
         qpos, qvel = self.physics.read(rows)
@@ -233,6 +292,120 @@ class BatchEnv:
             out["mocap_pos"],
         )
 
+    @property
+    def sim(self):
+        """MJX only: the ``(mjx_model, data0)`` pytree that :meth:`pure_step` takes.
+
+        Pass it as an argument of your own jitted function (never close over it)."""
+        self._need_mjx("sim")
+        return (self.physics.mjx_model, self.physics.data0)
+
+    def pure_step(self, sim, state: EnvState, actions):
+        """MJX only: :meth:`step_unchecked` as a pure JAX function of ``(sim, state, actions)``.
+
+        Use it inside your own ``jit``/``lax.scan`` (e.g. a trainer that keeps
+        the whole update on the device), with ``sim = env.sim`` passed in as an
+        argument."""
+        self._need_mjx("pure_step")
+        m, d0 = sim
+        return self._fused(m, d0, *self._carry(state), actions)
+
+    def _need_mjx(self, what: str) -> None:
+        if self.backend_name != "mjx":
+            raise ValueError(f"{what} needs backend='mjx' (this env runs on {self.backend_name!r})")
+
+    @staticmethod
+    def _carry(state: EnvState):
+        return state.phys, state.task, state.t, state.key, state.ret
+
+    def _rollout_impl(self, state, obs, policy, n_steps, m, data0, key):
+        def body(carry, k):
+            st, ob = carry
+            out = policy(ob, k)
+            actions, extras = out if isinstance(out, tuple) else (out, {})
+            st2, ob2, rew, term, trunc, info = self._fused(m, data0, *self._carry(st), actions)
+            step = dict(
+                obs=ob,
+                actions=actions,
+                reward=rew,
+                terminated=term,
+                truncated=trunc,
+                done=info["done"],
+                final_obs=info["final_obs"],
+                global_state=st.global_state,
+                final_global_state=info["final_global_state"],
+                **extras,
+            )
+            return (st2, ob2), step
+
+        (state, obs), traj = jax.lax.scan(body, (state, obs), jax.random.split(key, n_steps))
+        return state, obs, traj
+
+    def rollout(self, state: EnvState, obs, policy, n_steps: int, key):
+        """``n_steps`` steps under ``policy(obs, key) -> actions`` (or ``(actions, extras)``).
+
+        Returns ``(state, obs, traj)``: the state and observation after the last
+        step and a dict of (n_steps, B, ...) arrays: ``obs`` (seen before each
+        step), ``actions``, ``reward``, ``terminated``, ``truncated``, ``done``,
+        ``final_obs``, ``global_state``, ``final_global_state`` and the policy's
+        ``extras``.  On MJX the whole rollout is one ``lax.scan`` on the device
+        (``policy`` must be a JAX function and is static: pass the same function
+        object to reuse the compiled rollout); on CPU it is a Python loop over
+        :meth:`step_unchecked` with the same outputs.
+        """
+        if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+            raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+        if self.backend_name == "mjx":
+            m, d0 = self.physics.mjx_model, self.physics.data0
+            return self._rollout(state, obs, policy, int(n_steps), m, d0, key)
+        steps = []
+        for k in jax.random.split(key, n_steps):
+            out = policy(obs, k)
+            actions, extras = out if isinstance(out, tuple) else (out, {})
+            gs = state.global_state
+            state, obs2, rew, term, trunc, info = self.step_unchecked(state, np.asarray(actions))
+            steps.append(
+                dict(
+                    obs=obs,
+                    actions=actions,
+                    reward=rew,
+                    terminated=term,
+                    truncated=trunc,
+                    done=info["done"],
+                    final_obs=info["final_obs"],
+                    global_state=gs,
+                    final_global_state=info["final_global_state"],
+                    **extras,
+                )
+            )
+            obs = obs2
+        traj = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *steps)
+        return state, obs, traj
+
+    def _check_device_actions(self, actions: jax.Array) -> jax.Array:
+        """Checks of a device array without copying it to the host (one sync)."""
+        what = "(num_envs, n_agents)" if self.discrete else "(num_envs, n_agents, act_dim)"
+        if actions.shape != self.action_shape:
+            raise ValueError(
+                f"actions must have shape {what} = {self.action_shape}, got {actions.shape}"
+            )
+        if self.discrete:
+            if not jnp.issubdtype(actions.dtype, jnp.integer):
+                raise ValueError(f"discrete actions must be integers, got dtype {actions.dtype}")
+            k = self.action_space.n
+            if not bool(jnp.all((actions >= 0) & (actions < k))):
+                raise ValueError(f"discrete actions must lie in 0..{k - 1}")
+            return actions.astype(jnp.int32)
+        if not (
+            jnp.issubdtype(actions.dtype, jnp.floating)
+            or jnp.issubdtype(actions.dtype, jnp.integer)
+        ):
+            raise ValueError(f"actions must be a real numeric array, got dtype {actions.dtype}")
+        actions = actions.astype(jnp.float32)
+        if not bool(jnp.all(jnp.isfinite(actions))):
+            self.check_actions(np.asarray(actions))  # copies to the host only to name the entry
+        return actions
+
     def warmup(self) -> BatchEnv:
         """Compile every jitted piece now (reset, act, post-physics, auto-reset).
 
@@ -241,6 +414,9 @@ class BatchEnv:
         """
         state, _ = self.reset(jax.random.PRNGKey(0))
         zeros = np.zeros(self.action_shape, self.action_dtype)
+        if self.backend_name == "mjx":
+            jax.block_until_ready(self.step_unchecked(state, jnp.asarray(zeros)))
+            return self
         blobs = self._post(state.task, state.t, state.ret, zeros, *self.physics.read(state.phys))
         out = self._packer.unpack(blobs)
         done = np.ones((self.num_envs,), bool)
@@ -323,7 +499,9 @@ class BatchEnv:
         return state._replace(phys=self.physics.replace(state.phys, env, qpos=qpos, qvel=qvel))
 
     def qpos(self, state: EnvState) -> np.ndarray:
-        """(B, nq) float64 joint positions."""
+        """(B, nq) joint positions (float64 on CPU, float32 on MJX)."""
+        if self.backend_name == "mjx":
+            return np.asarray(state.phys.qpos)
         return state.phys[:, self.physics.sl_qpos]
 
 

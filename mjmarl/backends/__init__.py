@@ -2,6 +2,6 @@
 
 from .cpu import CpuPhysics
 
-BACKENDS = ("cpu",)
+BACKENDS = ("cpu", "mjx")
 
 __all__ = ["BACKENDS", "CpuPhysics"]

@@ -67,6 +67,25 @@ class CommonConfig:
     )
     solver_iterations: int = field(4, "Constraint solver iterations (opt.iterations).", ge=1)
     ls_iterations: int = field(6, "Line-search iterations (opt.ls_iterations).", ge=1)
+    impl: str = field(
+        "jax",
+        'MJX implementation for backend="mjx": "jax" (any device) or "warp" (needs '
+        '"mujoco-mjx[warp]" and a CUDA GPU; untested here).  Ignored by backend="cpu".',
+        choices=("jax", "warp"),
+    )
+    mjx_max_geom_pairs: int = field(
+        0,
+        "MJX-JAX has no broadphase: per kind of geom pair (e.g. sphere-sphere), only "
+        "this many closest pairs run the narrowphase each step.  0 = auto (3 per "
+        "agent, at least 8), -1 = no cap.  MuJoCo C ignores it.",
+        ge=-1,
+    )
+    mjx_max_contacts: int = field(
+        0,
+        "MJX-JAX contact buffer size: the deepest this many contacts enter the solver. "
+        "0 = auto (3 per agent + 4), -1 = no cap.  MuJoCo C ignores it.",
+        ge=-1,
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,13 +208,33 @@ def scene_spec(cfg: CommonConfig, size, **kw) -> mujoco.MjSpec:
     """The arena MjSpec of a task: walls around ``size``, solver options from ``cfg``."""
     from ..scene import arena_spec
 
-    return arena_spec(
+    spec = arena_spec(
         size,
         timestep=cfg.timestep,
         iterations=cfg.solver_iterations,
         ls_iterations=cfg.ls_iterations,
         **kw,
     )
+    pairs, contacts = mjx_contact_caps(cfg)
+    if pairs > 0:
+        spec.add_numeric(name="max_geom_pairs", data=[pairs])
+    if contacts > 0:
+        spec.add_numeric(name="max_contact_points", data=[contacts])
+    return spec
+
+
+def mjx_contact_caps(cfg: CommonConfig) -> tuple[int, int]:
+    """(max_geom_pairs, max_contact_points) for MJX-JAX; -1 means no cap.
+
+    Robots and drones are spheres (one contact per pair); an agent touches at
+    most a few things at once (another agent, a wall, an item or a shelf), so 3
+    per agent leave room for crowds while keeping the narrowphase and the
+    constraint rows linear in N instead of quadratic.
+    """
+    n = cfg.n_agents
+    pairs = max(3 * n, 8) if cfg.mjx_max_geom_pairs == 0 else cfg.mjx_max_geom_pairs
+    contacts = 3 * n + 4 if cfg.mjx_max_contacts == 0 else cfg.mjx_max_contacts
+    return pairs, contacts
 
 
 def mocap_ids(model: mujoco.MjModel, bodies) -> np.ndarray:
