@@ -18,6 +18,7 @@ def test_readme_has_snippets_and_commands():
 
 
 @pytest.mark.parametrize("i", range(len(SNIPPETS)))
-def test_readme_snippet_runs(i, capsys):
+def test_readme_snippet_runs(i, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # snippets may write files (videos, recordings)
     exec(compile(SNIPPETS[i], f"README snippet {i}", "exec"), {})
     assert capsys.readouterr().out  # each snippet prints its result

@@ -288,7 +288,8 @@ class Coverage(Task):
 
     def _mocap(self, state: CoverageState):
         t = self.cfg.n_targets
-        park = jnp.stack([jnp.arange(t, dtype=jnp.float32), jnp.zeros(t), jnp.full(t, PARK_Z)], -1)
+        # parked markers wait under the middle of the floor, out of every camera's view
+        park = jnp.stack([jnp.zeros(t), jnp.zeros(t), jnp.full(t, PARK_Z)], -1)
         ground = jnp.concatenate([state.target_xy, jnp.full((t, 1), 0.005)], -1)
         covered = jnp.where(state.covered[:, None], ground + jnp.array([0, 0, 0.004]), park)
         hz = jnp.concatenate([state.hazard_xy, jnp.full((self.cfg.n_hazards, 1), 0.005)], -1)

@@ -217,7 +217,8 @@ class Picking(Task):
 
     def _mocap(self, state: PickingState):
         m = self.cfg.n_items
-        park = jnp.stack([jnp.arange(m, dtype=jnp.float32), jnp.zeros(m), jnp.full(m, PARK_Z)], -1)
+        # collected items wait under the middle of the floor, out of every camera's view
+        park = jnp.stack([jnp.zeros(m), jnp.zeros(m), jnp.full(m, PARK_Z)], -1)
         here = jnp.concatenate([state.item_xy, jnp.full((m, 1), ITEM_Z)], -1)
         pos = jnp.where(state.present[:, None], here, park)
         return jnp.zeros((self.nmocap, 3), jnp.float32).at[self.item_mocap].set(pos)

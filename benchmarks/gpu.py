@@ -1,0 +1,105 @@
+"""GPU benchmark: mjmarl on MJX vs raw MJX, and VMAS on the same card, in one run.
+
+    python benchmarks/gpu.py --out results.json --budget-s 500 \
+        --plan picking-4ag:1024,4096,16384,65536 coverage-64ag:1024,4096 --vmas 1024,4096
+
+Each plan item is ``PRESET:B1,B2,...``.  Rows are :class:`mjmarl.bench.Row`
+dicts (``mjmarl bench --backend mjx`` semantics: a ``lax.scan`` rollout of
+``--steps`` control steps per call, random actions on the device, vs the same
+scene's raw ``vmap(mjx.step)`` rollout).  Results are written after every row,
+atomically, so a run stopped at its time limit keeps what it measured; the file
+records the card, the date and the package versions.  Work that would start
+after ``--budget-s`` seconds is skipped and listed as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+
+
+def _meta() -> dict:
+    import jax
+    import mujoco
+
+    import mjmarl
+
+    d = jax.devices()[0]
+    return {
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "device": getattr(d, "device_kind", d.platform),
+        "platform": d.platform,
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "mjmarl": mjmarl.__version__,
+        "python": platform.python_version(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+
+
+def _write(path: str, doc: dict) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(doc, f, indent=1)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--plan", nargs="+", required=True, help="PRESET:B1,B2,... items")
+    p.add_argument("--vmas", default="", help="B values for VMAS (comma separated); empty: none")
+    p.add_argument("--steps", type=int, default=50, help="control steps per rollout call")
+    p.add_argument("--min-seconds", type=float, default=1.0, help="timing window per row")
+    p.add_argument("--budget-s", type=float, default=480.0, help="start no work after this")
+    p.add_argument("--out", required=True, help="JSON file to write")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = p.parse_args(argv)
+
+    from mjmarl import bench
+    from mjmarl.cli import _parse_overrides
+
+    overrides = _parse_overrides(args.set)
+    t0 = time.perf_counter()
+    doc = {"meta": _meta(), "overrides": overrides, "rows": [], "skipped": [], "errors": []}
+    print(json.dumps(doc["meta"]), flush=True)
+    print(bench.HEADER, flush=True)
+
+    def over_budget(what: str) -> bool:
+        if time.perf_counter() - t0 > args.budget_s:
+            doc["skipped"].append(what)
+            return True
+        return False
+
+    for item in args.plan:
+        preset, _, bs = item.partition(":")
+        for B in [int(b) for b in bs.split(",") if b]:
+            if over_budget(f"{preset} B={B}"):
+                continue
+            try:
+                row = bench.bench_mjx(preset, B, args.steps, args.min_seconds, **overrides)
+            except Exception as e:  # e.g. out of memory: record it, go on
+                msg = f"{preset} B={B}: {type(e).__name__}: {str(e)[:400]}"
+                print("#", msg, flush=True)
+                doc["errors"].append(msg)
+                continue
+            doc["rows"].append(row.as_dict())
+            print(bench.format_row(row), flush=True)
+            _write(args.out, doc)
+    if args.vmas and not over_budget("vmas"):
+        vb = [int(b) for b in args.vmas.split(",") if b]
+        for row in bench.bench_vmas_gpu(vb, args.steps, args.min_seconds, log=print):
+            doc["rows"].append(row.as_dict())
+        _write(args.out, doc)
+    doc["wall_s"] = time.perf_counter() - t0
+    _write(args.out, doc)
+    print(f"# done in {doc['wall_s']:.0f} s; skipped: {doc['skipped']}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
