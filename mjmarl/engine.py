@@ -23,6 +23,13 @@ rendering and recording the last step of an episode.  ``info["reward_terms"]`` h
 named reward terms (they sum to ``reward``) and ``info["events"]`` the task's
 events of the step.
 
+**Physics divergence.**  An env whose physics blows up in a step (a NaN or
+inf, a joint speed above ``divergence_qvel``, or on the CPU a MuJoCo warning
+that it reset the simulation) has that step undone and its episode truncated
+and reset: no reward, no events, ``info["diverged"]`` (B,) flags it and
+``state.divergences`` (B,) counts each env's divergences over all episodes.
+Observations therefore never hold NaN.
+
 **Randomness** comes only from the JAX PRNG keys in the state: ``reset(key)``
 with one key splits it into B env keys (``jax.random.split(key, B)``); a
 ``(B, 2)`` array of keys is used as is, so env i of a batch equals a single env
@@ -60,6 +67,7 @@ class EnvState(NamedTuple):
     key: jax.Array  # (B, 2) uint32 PRNG keys
     ret: jax.Array  # (B, N) float32 return of the current episode so far
     global_state: jax.Array  # (B, S) float32 state for centralized critics
+    divergences: jax.Array  # (B,) int32 physics divergences of each env so far (all episodes)
 
 
 def _reset_one(task: Task, key):
@@ -106,6 +114,33 @@ def _post_one(task: Task, ts, t, ret, action, qpos, qvel):
     )
 
 
+def _unstable(qpos, qvel, bound):
+    """One env's physics blew up: a non-finite value or a speed beyond ``bound``."""
+    finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
+    return ~finite | (jnp.max(jnp.abs(qvel), initial=0.0) > bound)
+
+
+def _mask_diverged_one(bad, ts, ret, out):
+    """``out`` of an env whose physics diverged: the step is undone and the episode
+    truncated (no reward, no events, the task state before the step)."""
+
+    def keep(x, y):
+        return jnp.where(bad, x, y)
+
+    zero = jax.tree.map(lambda x: keep(jnp.zeros_like(x), x), out)
+    return {
+        **out,
+        "task": jax.tree.map(keep, ts, out["task"]),
+        "ret": keep(ret, out["ret"]),
+        "reward": zero["reward"],
+        "reward_terms": zero["reward_terms"],
+        "events": zero["events"],
+        "terminated": zero["terminated"],
+        "truncated": out["truncated"] | bad,
+        "done": out["done"] | bad,
+    }
+
+
 def _autoreset_one(task: Task, done, key, ts, t, ret, obs, gs, mocap):
     """Replace an env that is ``done`` by a new episode drawn with its own key.
 
@@ -129,10 +164,16 @@ def _autoreset_one(task: Task, done, key, ts, t, ret, obs, gs, mocap):
     )
 
 
-def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, action):
-    """One control step of one env on MJX: actions, substeps, task logic, auto-reset."""
-    d = physics.step_one(m, d, _act_one(task, ts, action))
-    out = _post_one(task, ts, t, ret, action, d.qpos, d.qvel)
+def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, div, action):
+    """One control step of one env on MJX: actions, substeps, task logic, auto-reset.
+
+    MJX never checks for NaN: an env whose state turns non-finite or too fast
+    is rolled back to its state before the step and truncated (``diverged``).
+    """
+    d1 = physics.step_one(m, d, _act_one(task, ts, action))
+    bad = _unstable(d1.qpos, d1.qvel, task.cfg.divergence_qvel)
+    d = jax.tree.map(lambda a, b: jnp.where(bad, a, b), d, d1)
+    out = _mask_diverged_one(bad, ts, ret, _post_one(task, ts, t, ret, action, d.qpos, d.qvel))
     r = _autoreset_one(
         task,
         out["done"],
@@ -147,7 +188,8 @@ def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, action):
     d_end = d.replace(mocap_pos=out["mocap_pos"])
     d_reset = physics.reset_one(data0, r["qpos_reset"], r["mocap_pos"])
     d_new = jax.tree.map(lambda a, b: jnp.where(out["done"], a, b), d_reset, d_end)
-    state = EnvState(d_new, r["task"], r["t"], r["key"], r["ret"], r["global_state"])
+    div = (div + bad).astype(jnp.int32)
+    state = EnvState(d_new, r["task"], r["t"], r["key"], r["ret"], r["global_state"], div)
     info = {
         "final_obs": out["obs"],
         "final_global_state": out["global_state"],
@@ -155,6 +197,7 @@ def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, action):
         "reward_terms": out["reward_terms"],
         "events": out["events"],
         "done": out["done"],
+        "diverged": bad,
     }
     return state, r["obs"], out["reward"], out["terminated"], out["truncated"], info
 
@@ -210,9 +253,10 @@ class BatchEnv:
         self._packer = Packer(self._post_shapes())
         self._post = jax.jit(jax.vmap(lambda *a: self._packer.pack(_post_one(task, *a))))
         self._autoreset = jax.jit(jax.vmap(partial(_autoreset_one, task)))
+        self._mask = jax.jit(jax.vmap(_mask_diverged_one))
         if backend == "mjx":
             one = partial(_fused_one, task, self.physics)
-            self._fused = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0, 0, 0)))
+            self._fused = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0, 0, 0, 0)))
             self._rollout = jax.jit(self._rollout_impl, static_argnums=(2, 3))
 
     # ------------------------------------------------------------------ API
@@ -225,7 +269,7 @@ class BatchEnv:
             phys = self.physics.initial(np.asarray(qpos), np.asarray(mocap))
         zeros = jnp.zeros((self.num_envs, self.n_agents), jnp.float32)
         t = jnp.zeros((self.num_envs,), jnp.int32)
-        state = EnvState(phys, ts, t, key_next, zeros, gs)
+        state = EnvState(phys, ts, t, key_next, zeros, gs, jnp.zeros((self.num_envs,), jnp.int32))
         if self.backend_name == "mjx":
             # commit every array to the device, as the step's outputs are: a state
             # mixing committed and uncommitted arrays would compile the step twice
@@ -248,9 +292,16 @@ class BatchEnv:
                 self.physics.mjx_model, self.physics.data0, *self._carry(state), actions
             )
         ctrl = self._act(state.task, actions)
-        rows = self.physics.step(state.phys, np.asarray(ctrl))
+        rows, warned = self.physics.step(state.phys, np.asarray(ctrl))
         qpos, qvel = self.physics.read(rows)
+        bad = warned | ~np.isfinite(qpos).all(1) | ~np.isfinite(qvel).all(1)
+        bad |= np.abs(np.nan_to_num(qvel)).max(1, initial=0.0) > self.task.cfg.divergence_qvel
+        if bad.any():  # undo the step of the diverged envs (see _mask_diverged_one)
+            rows[bad] = state.phys[bad]
+            qpos, qvel = self.physics.read(rows)
         out = self._packer.unpack(self._post(state.task, state.t, state.ret, actions, qpos, qvel))
+        if bad.any():
+            out = jax.tree.map(np.asarray, self._mask(bad, state.task, state.ret, out))
         done = out["done"]
         obs = out["obs"]
         info = {
@@ -260,24 +311,26 @@ class BatchEnv:
             "reward_terms": out["reward_terms"],
             "events": out["events"],
             "done": done,
+            "diverged": bad,
         }
+        div = state.divergences + bad if bad.any() else state.divergences
         key, qpos_reset, final = state.key, None, None
         if done.any():
             # only steps in which an episode ends pay for drawing new episodes
             final_phys = self.physics.with_mocap(rows, out["mocap_pos"])
-            final = self._state_from(final_phys, key, out)
+            final = self._state_from(final_phys, key, out, div)
             r = jax.tree.map(np.asarray, self._autoreset_all(done, state.key, out))
             out = {**out, **r}
             key, qpos_reset = r["key"], r["qpos_reset"]
             obs = out["obs"]
         phys = self.physics.merge(rows, done, qpos_reset, out["mocap_pos"])
-        new = self._state_from(phys, key, out)
+        new = self._state_from(phys, key, out, div)
         info["final_state"] = new if final is None else final
         return new, obs, out["reward"], out["terminated"], out["truncated"], info
 
     @staticmethod
-    def _state_from(phys, key, out) -> EnvState:
-        return EnvState(phys, out["task"], out["t"], key, out["ret"], out["global_state"])
+    def _state_from(phys, key, out, div) -> EnvState:
+        return EnvState(phys, out["task"], out["t"], key, out["ret"], out["global_state"], div)
 
     def _autoreset_all(self, done, key, out):
         """New episodes for the envs that are ``done``, given the post-physics ``out``."""
@@ -316,7 +369,7 @@ class BatchEnv:
 
     @staticmethod
     def _carry(state: EnvState):
-        return state.phys, state.task, state.t, state.key, state.ret
+        return state.phys, state.task, state.t, state.key, state.ret, state.divergences
 
     def _rollout_impl(self, state, obs, policy, n_steps, m, data0, key):
         def body(carry, k):

@@ -18,6 +18,11 @@ import numpy as np
 from mujoco import batch as mjbatch
 
 _SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+_W = mujoco.mjtWarning
+#: warnings MuJoCo raises when it resets a simulation that blew up
+_BAD_WARNINGS = [
+    int(w) for w in (_W.mjWARN_BADQPOS, _W.mjWARN_BADQVEL, _W.mjWARN_BADQACC, _W.mjWARN_BADCTRL)
+]
 
 
 class CpuPhysics:
@@ -55,12 +60,21 @@ class CpuPhysics:
         rows[:, self.sl_mocap] = mocap_pos.reshape(len(rows), -1)
         return rows
 
-    def step(self, rows: np.ndarray, ctrl: np.ndarray) -> np.ndarray:
-        """Rows after ``substeps`` physics steps with controls ``ctrl`` (B, nu)."""
+    def step(self, rows: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows after ``substeps`` physics steps with controls ``ctrl`` (B, nu), and
+        a (B,) bool of the envs whose physics diverged in them.
+
+        MuJoCo C resets an ``MjData`` by itself when a value turns NaN or exceeds
+        1e10 (and zeroes all controls on one bad control), raising a warning
+        counter: a rise of the bad-qpos/qvel/qacc/ctrl counters flags the env, so
+        such a silent reset is never passed off as a normal step.
+        """
         self.rows[...] = rows
         self.rows[:, self.sl_ctrl] = ctrl
+        before = self.batch.warning[:, _BAD_WARNINGS, 1].sum(1)
         self.batch.step(nstep=self.substeps)
-        return self.rows.copy()
+        warned = self.batch.warning[:, _BAD_WARNINGS, 1].sum(1) > before
+        return self.rows.copy(), warned
 
     def read(self, rows: np.ndarray):
         """float32 (qpos, qvel) of every env, for the task logic."""

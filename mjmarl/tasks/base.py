@@ -67,6 +67,12 @@ class CommonConfig:
     )
     solver_iterations: int = field(4, "Constraint solver iterations (opt.iterations).", ge=1)
     ls_iterations: int = field(6, "Line-search iterations (opt.ls_iterations).", ge=1)
+    divergence_qvel: float = field(
+        100.0,
+        "A joint speed above this (m/s or rad/s) counts as a physics divergence: the "
+        "step is undone and the episode truncated (see mjmarl.engine).",
+        gt=0.0,
+    )
     impl: str = field(
         "jax",
         'MJX implementation for backend="mjx": "jax" (any device) or "warp" (needs '
