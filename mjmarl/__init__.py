@@ -29,11 +29,24 @@ def parallel_env(name: str, render_mode: str | None = None, **overrides):
     return MjMarlParallelEnv(name, render_mode=render_mode, **overrides)
 
 
+def sb3_vec_env(name: str, num_envs: int = 1, seed: int = 0, **kwargs):
+    """Stable-Baselines3 ``VecEnv`` of preset ``name``: one slot per agent of each env.
+
+    ``num_envs * n_agents`` slots share one SB3 policy; see :mod:`mjmarl.wrappers.sb3`
+    for the slot layout, dones and the dead-agent convention.  ``kwargs`` are
+    ``render_mode``, ``threads`` and Config overrides.  Needs stable-baselines3.
+    """
+    from .wrappers.sb3 import sb3_vec_env as _make
+
+    return _make(name, num_envs, seed, **kwargs)
+
+
 __all__ = [
     "BatchEnv",
     "EnvState",
     "make_batch",
     "parallel_env",
+    "sb3_vec_env",
     "list_tasks",
     "get_preset",
     "make_task",

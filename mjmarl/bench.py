@@ -27,6 +27,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +35,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from .engine import make_batch
+from .engine import _act_one, make_batch
 
 
 @dataclass
@@ -49,6 +50,9 @@ class Row:
     compile_s: float | None = None  # MJX: first-call compile time of the step
     peak_gpu_mem_mb: float | None = None  # MJX: device peak memory so far in this run
     device: str | None = None  # MJX / VMAS: the device that ran it
+    compiles: int | None = (
+        None  # MJX: compiled versions of the rollout after the run (1 = no recompile)
+    )
     n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
 
     def as_dict(self) -> dict:
@@ -194,19 +198,23 @@ def _jax_random_policy(env):
 def raw_mjx(env, chunk: int, min_seconds: float) -> float:
     """Agent-steps/s of the same scene under plain ``vmap(mjx.step)`` x substeps, same B.
 
-    Random controls, no task logic, ``chunk`` control steps per jitted ``lax.scan``
-    call, the MJX model passed as an argument, as :func:`bench_mjx` does for ours.
+    No task logic, ``chunk`` control steps per jitted ``lax.scan`` call, the MJX
+    model passed as an argument, as :func:`bench_mjx` does for ours.  The controls
+    are what random actions give through the task's action mapping at the first
+    state (not uniform over every ctrlrange: random lift commands in delivery would
+    press every lift plate into the shelves and make the solver work harder than
+    in any episode).
     """
-    phys, model = env.physics, env.task.model
-    B, nu = env.num_envs, model.nu
-    lo = jnp.asarray(model.actuator_ctrlrange[:, 0], jnp.float32)
-    hi = jnp.asarray(model.actuator_ctrlrange[:, 1], jnp.float32)
+    phys = env.physics
+    B = env.num_envs
     state, _ = env.reset(jax.random.PRNGKey(0))
+    policy = _jax_random_policy(env)
+    act = jax.vmap(partial(_act_one, env.task))
 
     @jax.jit
-    def run(m, d, key):
+    def run(m, d, ts, key):
         def body(d, k):
-            ctrl = jax.random.uniform(k, (B, nu), jnp.float32, lo, hi)
+            ctrl = act(ts, policy(None, k))
             return jax.vmap(lambda x, c: phys.step_one(m, x, c))(d, ctrl), None
 
         d, _ = jax.lax.scan(body, d, jax.random.split(key, chunk))
@@ -216,7 +224,7 @@ def raw_mjx(env, chunk: int, min_seconds: float) -> float:
 
     def call():
         holder["k"], sub = jax.random.split(holder["k"])
-        holder["d"] = run(phys.mjx_model, holder["d"], sub)
+        holder["d"] = run(phys.mjx_model, holder["d"], state.task, sub)
         return holder["d"]
 
     return _timed_calls(call, min_seconds) * chunk * B * env.n_agents
@@ -252,6 +260,7 @@ def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
         compile_s=compile_s,
         peak_gpu_mem_mb=_peak_mb(),
         device=_device_name(),
+        compiles=env._rollout._cache_size(),
         n_agents=env.n_agents,
     )
 

@@ -1,0 +1,480 @@
+"""Stable-Baselines3 ``VecEnv`` over the batched CPU core: one slot per agent.
+
+:class:`MjMarlVecEnv` (also ``mjmarl.sb3_vec_env(name, num_envs, seed=...)``)
+runs ``B = num_envs`` envs of ``N`` agents in one :class:`~mjmarl.engine.BatchEnv`
+and shows SB3 ``B * N`` independent *slots*, so a single SB3 policy is shared by
+every agent (parameter sharing; each agent sees its own observation, which
+carries its one-hot id when ``agent_id_obs`` is on).
+
+**Slot layout.**  Env-major: slot ``s = b * N + n`` is agent ``n`` of env ``b``
+(:meth:`MjMarlVecEnv.slot`, :meth:`MjMarlVecEnv.env_agent`).  Observations are
+``(B * N, D)`` float32, rewards ``(B * N,)`` float32 (each agent's own reward),
+actions ``(B * N, A)`` float32 for Box tasks or ``(B * N,)`` integers for
+``action_mode="discrete"`` presets (``Discrete(k)``; ``(B * N, 1)`` is accepted
+too).  ``num_envs`` (SB3's name) is the number of slots; the number of batched
+envs is :attr:`MjMarlVecEnv.num_batch_envs`.
+
+**Dones.**  The core resets an env inside ``step`` when its episode ends (all
+agents terminated, or ``max_steps`` reached).  A slot reports ``done=True``
+exactly once per agent-episode:
+
+- when its env's episode ends, for every agent still alive; or
+- when the agent alone is terminated while its env goes on (a coverage drone
+  that died over a hazard).
+
+A done slot's info holds ``terminal_observation`` (the core's
+``info["final_obs"]`` of that agent: the observation reached before any
+reset), ``TimeLimit.truncated`` (``True`` when the env hit ``max_steps`` and the
+agent itself was not terminated, so SB3 bootstraps the value of
+``terminal_observation``; ``False`` on termination) and ``agent_return`` (the
+agent's return over the agent-episode, from the core).  Every slot of an env
+whose episode ended this step also gets ``env_done=True`` and ``team_return``
+(the sum of the env's agents' returns).
+
+**Dead agents.**  After its done, a terminated agent whose env continues is
+*dead*: its slot keeps receiving an all-zero observation and reward 0, reports
+``done=False``, and its actions are ignored (replaced by zeros, the no-op,
+before the step; they are still validated) until its env's episode ends.  At
+that end the dead slot does **not** report a second done: the step's
+observation is simply the new episode's first observation and the slot is
+alive again.  Consequences for SB3's bookkeeping, exactly:
+
+- :class:`~stable_baselines3.common.vec_env.VecMonitor` records one episode per
+  agent-episode; its return ``r`` equals the agent's return (the dead steps
+  add 0), so ``ep_rew_mean`` is the mean per-agent return.  Its length ``l``
+  of an agent's *first* episode ends at the death; the dead steps are counted
+  into the length of that slot's *next* episode (VecMonitor counts every step
+  of every slot).
+- In PPO's rollouts the dead steps are transitions from the zero observation
+  with reward 0 (no agent ever sees an all-zero observation while alive); the
+  death itself is a true terminal transition, so no live state bootstraps from
+  a dead one.
+
+``info["alive"]`` (per slot) tells whether the agent is alive after the step.
+
+**Seeding.**  ``MjMarlVecEnv(..., seed=s)`` makes the first :meth:`reset` use
+``jax.random.PRNGKey(s)`` (split into the ``B`` env keys, as
+:meth:`BatchEnv.reset` does); :meth:`seed` sets the key of the next reset the
+same way (SB3 calls it when a model is built with ``seed=``).  A reset without
+a new seed draws the next seed from a NumPy generator owned by the env (seeded
+by the last seed; never global state), and the core's auto-resets advance
+per-env JAX keys, so a run is a function of its seeds and actions alone.
+``seed()`` returns the seed once per slot.
+
+**Attributes and methods of slots.**  :meth:`get_attr`, :meth:`set_attr` and
+:meth:`env_method` address per-slot views with ``env_index``, ``agent_index``,
+``agent`` (its name, e.g. ``robot_1``), ``observation_space``,
+``action_space``, ``render_mode``, ``alive``, and the methods ``render()``
+(the frame of the slot's env), ``global_state()`` (its env's ``(S,)`` global
+state) and ``get_wrapper_attr(name)``; any other name is looked up on the
+shared :class:`~mjmarl.engine.BatchEnv` (``task``, ``n_agents``,
+``global_state_space``, ...).  :meth:`set_attr` stores the value on the slot
+views only (it changes nothing in the simulation) and refuses the read-only
+names above.  :meth:`env_is_wrapped` is ``False`` for every slot: there is no
+per-slot ``gymnasium`` env to wrap.
+
+**Rendering.**  :meth:`render` (``"rgb_array"``) tiles one frame per batched
+env (not per slot) drawn by :class:`mjmarl.render.FrameRenderer`;
+:meth:`get_images` returns one frame per slot (the slots of an env share
+theirs).  With ``render_mode=None`` they still render on request.
+
+**Validation.**  :meth:`step_async` raises ``ValueError`` for a wrong shape or
+dtype, a non-finite value or an out-of-range discrete action, naming the slot
+with its env and agent.  Continuous values outside the action box are clipped
+by the core.
+
+The env works under ``VecMonitor`` and ``VecNormalize``.  Stable-Baselines3
+(``pip install stable-baselines3``) is imported when :class:`MjMarlVecEnv` is
+first used, not when this module (or :mod:`mjmarl`) is imported.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import jax
+import numpy as np
+from gymnasium import spaces
+
+from ..engine import BatchEnv, EnvState, make_batch
+
+# MjMarlVecEnv is defined on first access (module __getattr__, below)
+__all__ = ["MjMarlVecEnv", "sb3_vec_env"]  # noqa: F822
+
+_READ_ONLY = ("env_index", "agent_index", "agent", "observation_space", "action_space", "alive")
+
+
+class _Slot:
+    """What :meth:`MjMarlVecEnv.get_attr` and friends see of one slot."""
+
+    def __init__(self, vec: _SlotVecEnv, env_index: int, agent_index: int):
+        object.__setattr__(self, "_vec", vec)
+        object.__setattr__(self, "env_index", env_index)
+        object.__setattr__(self, "agent_index", agent_index)
+        object.__setattr__(self, "agent", f"{vec.core.task.agent_prefix}_{agent_index}")
+
+    @property
+    def observation_space(self) -> spaces.Space:
+        return self._vec.observation_space
+
+    @property
+    def action_space(self) -> spaces.Space:
+        return self._vec.action_space
+
+    @property
+    def render_mode(self) -> str | None:
+        return self._vec._render_mode
+
+    @property
+    def alive(self) -> bool:
+        return not bool(self._vec._dead[self.env_index, self.agent_index])
+
+    def render(self) -> np.ndarray:
+        """(H, W, 3) uint8 frame of this slot's env."""
+        return self._vec._frame(self.env_index)
+
+    def global_state(self) -> np.ndarray:
+        """(S,) global state of this slot's env."""
+        self._vec._need_reset()
+        return np.asarray(self._vec.state.global_state)[self.env_index].copy()
+
+    def get_wrapper_attr(self, name: str) -> Any:
+        return getattr(self, name)
+
+    def __getattr__(self, name: str) -> Any:  # only called when normal lookup fails
+        if name.startswith("__"):
+            raise AttributeError(name)
+        try:
+            return getattr(self._vec.core, name)
+        except AttributeError:
+            raise AttributeError(
+                f"slot {self._vec.slot(self.env_index, self.agent_index)} (env {self.env_index}, "
+                f"agent {self.agent_index}) has no attribute {name!r}"
+            ) from None
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _READ_ONLY or name == "render_mode":
+            raise AttributeError(f"{name!r} of an mjmarl SB3 slot is read-only")
+        object.__setattr__(self, name, value)
+
+
+class _SlotVecEnv:
+    """SB3 VecEnv with one slot per agent of ``num_envs`` batched envs (see module docs).
+
+    ``env`` is a preset name (``overrides`` replace its Config fields) or an
+    existing :class:`~mjmarl.engine.BatchEnv` (then ``num_envs`` must be None or
+    match it).  ``threads`` is the MuJoCo thread count of a new BatchEnv;
+    ``render_mode`` is None or ``"rgb_array"``, ``render_size`` the frame
+    ``(width, height)``.
+    """
+
+    def __init__(
+        self,
+        env: str | BatchEnv,
+        num_envs: int | None = None,
+        *,
+        seed: int = 0,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = (240, 240),
+        threads: int | None = None,
+        **overrides,
+    ):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if isinstance(env, BatchEnv):
+            if overrides or threads is not None:
+                raise ValueError("config overrides and threads need a preset name, not a BatchEnv")
+            if num_envs is not None and num_envs != env.num_envs:
+                raise ValueError(f"num_envs={num_envs} but the BatchEnv has {env.num_envs} envs")
+            if env.backend_name != "cpu":
+                raise ValueError(
+                    f"MjMarlVecEnv needs a backend='cpu' BatchEnv, got {env.backend_name!r}"
+                )
+            core = env
+            self.preset: str | None = None
+        elif isinstance(env, str):
+            core = make_batch(
+                env, 1 if num_envs is None else num_envs, threads=threads, **overrides
+            )
+            self.preset = env
+        else:
+            raise ValueError(f"env must be a preset name or a BatchEnv, got {type(env).__name__}")
+        self.core = core
+        self.overrides = dict(overrides)
+        self.num_batch_envs = core.num_envs
+        self.n_agents = core.n_agents
+        self.discrete = core.discrete
+        self._render_mode = render_mode
+        self.render_size = tuple(int(v) for v in render_size)
+        self._seed = _check_seed(seed)
+        self._rng = np.random.default_rng(self._seed)
+        self._pending_seed: int | None = self._seed
+        self.state: EnvState | None = None
+        self._dead = np.zeros((self.num_batch_envs, self.n_agents), bool)
+        self._actions: np.ndarray | None = None
+        self._renderer = None
+        self._frames: dict[int, np.ndarray] = {}
+        b, n = np.divmod(np.arange(self.num_batch_envs * self.n_agents), self.n_agents)
+        self._slots = [_Slot(self, int(i), int(j)) for i, j in zip(b, n, strict=True)]
+        super().__init__(len(self._slots), core.observation_space, core.action_space)
+
+    # ---------------------------------------------------------------- layout
+    def slot(self, env_index: int, agent_index: int) -> int:
+        """Slot of agent ``agent_index`` of env ``env_index`` (``b * N + n``)."""
+        return int(env_index) * self.n_agents + int(agent_index)
+
+    def env_agent(self, slot: int) -> tuple[int, int]:
+        """``(env_index, agent_index)`` of ``slot``."""
+        b, n = divmod(int(slot), self.n_agents)
+        return b, n
+
+    @property
+    def alive(self) -> np.ndarray:
+        """(B, N) bool: which agents are alive (not dead, see the module docs)."""
+        return ~self._dead
+
+    def _where(self, slot: int) -> str:
+        b, n = self.env_agent(slot)
+        return f"slot {slot} (env {b}, agent {n} {self._slots[slot].agent!r})"
+
+    # ------------------------------------------------------------- stepping
+    def reset(self) -> np.ndarray:
+        """Reset every env; returns the ``(B * N, D)`` observations (seeding: module docs)."""
+        if any(self._options):
+            raise ValueError(f"mjmarl envs take no reset options, got {self._options[0]!r}")
+        seed = self._pending_seed
+        if seed is None:
+            seed = int(self._rng.integers(0, 2**31 - 1))
+        else:
+            self._rng = np.random.default_rng(seed)
+        self._pending_seed = None
+        self._reset_seeds()
+        self._reset_options()
+        self.state, obs = self.core.reset(jax.random.PRNGKey(seed))
+        self._dead[:] = False
+        self._actions = None
+        self._frames.clear()
+        self.reset_infos = [
+            {"env_index": s.env_index, "agent_index": s.agent_index, "seed": seed}
+            for s in self._slots
+        ]
+        return np.array(obs, np.float32).reshape(self.num_envs, -1)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._need_reset()
+        self._actions = self._check(actions)
+
+    def step_wait(self):
+        if self._actions is None:
+            raise ValueError("step_wait() without a pending step_async(actions)")
+        acts, self._actions = self._actions, None
+        state, obs, rew, term, trunc, info = self.core.step_unchecked(self.state, acts)
+        self.state = state
+        self._frames.clear()
+        obs = np.array(obs, np.float32)
+        rew = np.array(rew, np.float32)
+        term = np.asarray(term, bool)
+        trunc = np.asarray(trunc, bool)
+        env_done = np.asarray(info["done"], bool)
+        was_dead = self._dead
+        done = (term | env_done[:, None]) & ~was_dead
+        rew[was_dead] = 0.0
+        dead = (was_dead | term) & ~env_done[:, None]
+        obs[dead] = 0.0
+        self._dead = dead
+        infos: list[dict[str, Any]] = [{"alive": not d} for d in dead.reshape(-1)]
+        if done.any() or env_done.any():
+            final_obs = np.asarray(info["final_obs"], np.float32)
+            ret = np.asarray(info["episode_return"], np.float32)
+            team = ret.sum(-1)
+            n_ag = self.n_agents
+            for b in np.flatnonzero(env_done):
+                for n in range(n_ag):
+                    infos[b * n_ag + n].update(env_done=True, team_return=float(team[b]))
+            for b, n in np.argwhere(done):
+                infos[b * n_ag + n].update(
+                    terminal_observation=final_obs[b, n].copy(),
+                    **{"TimeLimit.truncated": bool(trunc[b] and not term[b, n])},
+                    agent_return=float(ret[b, n]),
+                )
+        return obs.reshape(self.num_envs, -1), rew.reshape(-1), done.reshape(-1), infos
+
+    def _need_reset(self) -> None:
+        if self.state is None:
+            raise ValueError("call reset() before stepping (or reading the state of) the env")
+
+    def _check(self, actions) -> np.ndarray:
+        """Actions as the core's (B, N, ...) array, or ValueError naming the slot."""
+        a = np.asarray(actions)
+        s = self.num_envs
+        if self.discrete:
+            if a.shape == (s, 1):
+                a = a[:, 0]
+            if a.shape != (s,):
+                raise ValueError(
+                    f"actions must have shape (num_slots,) = ({s},) (one Discrete action per "
+                    f"slot, slot = env * {self.n_agents} + agent), got {a.shape}"
+                )
+            if a.dtype.kind not in "iu":
+                raise ValueError(f"discrete actions must be integers, got dtype {a.dtype}")
+            k = self.action_space.n
+            bad = (a < 0) | (a >= k)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"discrete action {a[i]} of {self._where(i)} is outside 0..{k - 1}"
+                )
+            out = a.astype(np.int32).reshape(self.num_batch_envs, self.n_agents)
+        else:
+            shape = (s,) + self.action_space.shape
+            if a.shape != shape:
+                raise ValueError(
+                    f"actions must have shape (num_slots, act_dim) = {shape} (slot = env * "
+                    f"{self.n_agents} + agent), got {a.shape}"
+                )
+            if a.dtype.kind not in "fiu":
+                raise ValueError(f"actions must be a real numeric array, got dtype {a.dtype}")
+            bad = ~np.isfinite(a)
+            if bad.any():
+                i, c = (int(v) for v in np.argwhere(bad)[0])
+                raise ValueError(
+                    f"action of {self._where(i)} is not finite (NaN or inf) in channel {c}: {a[i]}"
+                )
+            out = a.astype(np.float32).reshape((self.num_batch_envs, self.n_agents, -1))
+        if self._dead.any():
+            out[self._dead] = 0  # dead agents' actions are ignored (out is a fresh copy)
+        return out
+
+    # ----------------------------------------------------------------- seeding
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed of the next :meth:`reset` (``None``: drawn from the env's own generator)."""
+        if seed is None:
+            seed = int(self._rng.integers(0, 2**31 - 1))
+        seed = _check_seed(seed)
+        self._pending_seed = seed
+        self._seeds = [seed] * self.num_envs
+        return list(self._seeds)
+
+    # ------------------------------------------------------------ attributes
+    def _indices(self, indices) -> list[int]:
+        idx = list(self._get_indices(indices))
+        for i in idx:
+            if not isinstance(i, (int, np.integer)) or not 0 <= i < self.num_envs:
+                raise IndexError(f"slot index {i!r} outside 0..{self.num_envs - 1}")
+        return [int(i) for i in idx]
+
+    def get_attr(self, attr_name: str, indices: Iterable[int] | int | None = None) -> list[Any]:
+        return [getattr(self._slots[i], attr_name) for i in self._indices(indices)]
+
+    def set_attr(
+        self, attr_name: str, value: Any, indices: Iterable[int] | int | None = None
+    ) -> None:
+        for i in self._indices(indices):
+            setattr(self._slots[i], attr_name, value)
+
+    def env_method(
+        self,
+        method_name: str,
+        *method_args,
+        indices: Iterable[int] | int | None = None,
+        **method_kwargs,
+    ) -> list[Any]:
+        return [
+            getattr(self._slots[i], method_name)(*method_args, **method_kwargs)
+            for i in self._indices(indices)
+        ]
+
+    def env_is_wrapped(
+        self, wrapper_class, indices: Iterable[int] | int | None = None
+    ) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    # -------------------------------------------------------------- rendering
+    def _frame(self, env_index: int) -> np.ndarray:
+        self._need_reset()
+        frame = self._frames.get(env_index)
+        if frame is None:
+            if self._renderer is None:
+                from ..render import FrameRenderer
+
+                w, h = self.render_size
+                self._renderer = FrameRenderer(self.core, width=w, height=h)
+            frame = self._renderer.render(self.state, env_index)
+            self._frames[env_index] = frame
+        return frame
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One (H, W, 3) frame per slot (the slots of one env share it)."""
+        return [self._frame(s.env_index) for s in self._slots]
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """The frames of the ``B`` envs tiled into one (rgb_array) image."""
+        mode = mode or self._render_mode or "rgb_array"
+        if mode != "rgb_array":
+            raise ValueError(f"MjMarlVecEnv renders mode 'rgb_array' only, got {mode!r}")
+        from stable_baselines3.common.vec_env.base_vec_env import tile_images
+
+        return tile_images([self._frame(b) for b in range(self.num_batch_envs)])
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self._frames.clear()
+
+    def global_state(self) -> np.ndarray:
+        """(B, S) global state of the current step (for centralized critics)."""
+        self._need_reset()
+        return np.asarray(self.state.global_state)
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an int, got {seed!r}")
+    if not 0 <= int(seed) < 2**32:
+        raise ValueError(f"seed must lie in 0..2**32-1, got {seed}")
+    return int(seed)
+
+
+_CLASS: type | None = None
+
+
+def _vec_env_class() -> type:
+    """Define :class:`MjMarlVecEnv` (a ``VecEnv`` subclass) on first use.
+
+    Importing this module does not import Stable-Baselines3 (or torch); asking
+    for ``MjMarlVecEnv`` does.
+    """
+    global _CLASS
+    if _CLASS is None:
+        from stable_baselines3.common.vec_env import VecEnv
+
+        class MjMarlVecEnv(_SlotVecEnv, VecEnv):
+            __doc__ = _SlotVecEnv.__doc__
+
+        MjMarlVecEnv.__module__ = __name__
+        MjMarlVecEnv.__qualname__ = "MjMarlVecEnv"
+        _CLASS = MjMarlVecEnv
+    return _CLASS
+
+
+def __getattr__(name: str) -> Any:
+    if name == "MjMarlVecEnv":
+        return _vec_env_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def sb3_vec_env(
+    name: str,
+    num_envs: int = 1,
+    seed: int = 0,
+    *,
+    render_mode: str | None = None,
+    threads: int | None = None,
+    **overrides,
+) -> _SlotVecEnv:
+    """:class:`MjMarlVecEnv` of preset ``name`` with ``num_envs`` envs (slots: module docs)."""
+    return _vec_env_class()(
+        name, num_envs, seed=seed, render_mode=render_mode, threads=threads, **overrides
+    )
