@@ -185,3 +185,21 @@ def test_mjx_validated_step_names_bad_actions():
     bad = jnp.zeros(env.action_shape).at[1, 0, 2].set(jnp.nan)
     with pytest.raises(ValueError, match="env 1, agent 0"):
         env.step(state, bad)
+
+
+def test_render_mjx_state_matches_cpu_frame():
+    """render(state, env_index) copies one MJX env into an MjData: same picture as CPU."""
+    from mjmarl.render import FrameRenderer
+
+    cpu = mjmarl.make_batch("coverage-4ag", 2)
+    mjx = mjmarl.make_batch("coverage-4ag", 2, backend="mjx")
+    sc, _ = cpu.reset(jax.random.PRNGKey(4))
+    sm, _ = mjx.reset(jax.random.PRNGKey(4))
+    a = np.full(cpu.action_shape, 0.5, np.float32)
+    for _ in range(5):
+        sc, *_ = cpu.step(sc, a)
+        sm, *_ = mjx.step(sm, jnp.asarray(a))
+    with FrameRenderer(cpu, 64, 64) as rc, FrameRenderer(mjx, 64, 64) as rm:
+        fc, fm = rc.render(sc, 1), rm.render(sm, 1)
+    assert fm.shape == (64, 64, 3) and fm.std() > 0
+    assert np.abs(fc.astype(int) - fm.astype(int)).mean() < 1.0

@@ -200,3 +200,14 @@ def test_cli_record_writes_video(tmp_path, capsys):
     assert rc == 0 and iio.imread(out).shape == (5, 64, 64, 3)
     assert "5 steps" in capsys.readouterr().out
     assert main(["record", "coverage-4ag", "--set", "max_steps=5"]) == 2  # no output chosen
+
+
+def test_cli_record_rerun_and_view_errors(tmp_path):
+    from mjmarl.cli import main
+
+    rrd = tmp_path / "ep.rrd"
+    rc = main(
+        ["record", "picking-2ag-easy", "--rerun", str(rrd), "--quiet", "--set", "max_steps=4"]
+    )
+    assert rc == 0 and rrd.stat().st_size > 0
+    assert main(["view", str(tmp_path / "missing.rrd")]) == 2
