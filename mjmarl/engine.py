@@ -225,8 +225,10 @@ class BatchEnv:
             if getattr(task.cfg, "robot", "planar") == "wheeled":
                 raise ValueError(
                     'backend="mjx" does not support robot="wheeled": its wheel and caster '
-                    "contacts with the floor make MJX several times slower than the planar "
-                    'robot; use robot="planar" on MJX (the wheeled robot runs on backend="cpu")'
+                    "contacts with the floor (32 DOFs and 24 contact slots for 4 robots vs 12 "
+                    "and 16) made each MJX physics step 3x slower than the planar robot's, "
+                    'and their agreement with MuJoCo C is untested; use robot="planar" on '
+                    'MJX (the wheeled robot runs on backend="cpu")'
                 )
             from .backends.mjx import MjxPhysics
 
