@@ -1,0 +1,366 @@
+"""Evaluate a policy over N episodes of a preset, all episodes batched.
+
+:func:`evaluate` runs ``episodes`` episodes on one :class:`~mjmarl.engine.BatchEnv`
+of ``B = episodes`` envs (or ``B = num_envs``; env ``i`` then plays episodes ``i,
+i + B, ...`` so every env plays its share and early-finishing envs do not bias the
+sample) and returns an :class:`EvalResult` with, per episode:
+
+- the **team return**: the sum over agents of the episode's return;
+- **completion** (task-specific):
+
+  * picking: every item collected (the episode terminated);
+  * delivery: the team delivered at least ``n_agents`` shelves, i.e. one delivery
+    per agent on average (the episode never terminates, so this is the milestone);
+  * coverage: every target covered;
+
+- **steps to complete**: the control step (1-based) at which completion happened,
+  NaN if it never did;
+- task metrics: ``collected_fraction`` (picking), ``deliveries_per_agent`` and
+  ``returns_per_agent`` (delivery: shelves delivered / put back), ``covered_fraction``
+  and ``deaths`` (coverage);
+
+plus the allocation time of a scripted policy (``solve_time_s``: total seconds in
+:func:`mjmarl.allocation.solve` over the run, 0 for other policies) and
+``max_return``, the largest team return the reward allows where it is defined:
+picking ``1.0`` (LBF normalisation: every item collected; ``n_agents`` with
+``reward="shared"``; step penalties ignored), coverage ``n_targets * n_agents``
+(``cover_reward="shared"``, no drone lost) or ``n_targets`` (``"split"``); delivery
+has none (it grows with time).
+
+Episode ``i`` of a run with ``seed`` is env ``i``'s episode of
+``reset(jax.random.PRNGKey(seed))`` on ``B`` envs, so results depend on ``B``.
+``mjmarl eval`` (:func:`main`) prints a table or, with ``--json``, one object with
+the keys ``preset, policy, allocator, episodes, mean_return, std_return,
+completion_rate, mean_steps_to_complete, solve_time_s`` (and a few more, see
+:meth:`EvalResult.summary`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import numpy as np
+
+from .engine import BatchEnv, make_batch
+
+__all__ = ["EvalResult", "evaluate", "main", "max_team_return"]
+
+SUMMARY_KEYS = (
+    "preset",
+    "policy",
+    "allocator",
+    "episodes",
+    "mean_return",
+    "std_return",
+    "completion_rate",
+    "mean_steps_to_complete",
+    "solve_time_s",
+)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class EvalResult:
+    """Per-episode results of :func:`evaluate` (arrays of length ``episodes``)."""
+
+    preset: str
+    policy: str
+    allocator: str | None
+    seed: int
+    num_envs: int
+    returns: np.ndarray  # (E,) team return (sum over agents)
+    completed: np.ndarray  # (E,) bool
+    steps_to_complete: np.ndarray  # (E,) float, NaN when never completed
+    episode_steps: np.ndarray  # (E,) int control steps of each episode
+    metrics: dict[str, np.ndarray]  # task metrics, (E,) each
+    max_return: float | None
+    solve_time_s: float  # total allocation time of the run
+    n_solves: int
+    wall_s: float
+
+    @property
+    def episodes(self) -> int:
+        return int(len(self.returns))
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std_return(self) -> float:
+        return float(np.std(self.returns))
+
+    @property
+    def completion_rate(self) -> float:
+        return float(np.mean(self.completed))
+
+    @property
+    def mean_steps_to_complete(self) -> float | None:
+        """Mean over the completed episodes; None when none completed."""
+        done = self.steps_to_complete[np.isfinite(self.steps_to_complete)]
+        return float(np.mean(done)) if done.size else None
+
+    @property
+    def return_fraction(self) -> float | None:
+        """Mean team return / ``max_return`` (None where no maximum is defined)."""
+        if not self.max_return:
+            return None
+        return self.mean_return / self.max_return
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready dict: :data:`SUMMARY_KEYS`, then extras and mean task metrics."""
+        out: dict[str, Any] = {
+            "preset": self.preset,
+            "policy": self.policy,
+            "allocator": self.allocator,
+            "episodes": self.episodes,
+            "mean_return": self.mean_return,
+            "std_return": self.std_return,
+            "completion_rate": self.completion_rate,
+            "mean_steps_to_complete": self.mean_steps_to_complete,
+            "solve_time_s": self.solve_time_s,
+            "solve_time_per_episode_s": self.solve_time_s / self.episodes,
+            "n_solves": self.n_solves,
+            "max_return": self.max_return,
+            "return_fraction": self.return_fraction,
+            "num_envs": self.num_envs,
+            "seed": self.seed,
+            "wall_s": self.wall_s,
+        }
+        for k, v in self.metrics.items():
+            out[k] = float(np.mean(v))
+        return out
+
+
+def max_team_return(task) -> float | None:
+    """The largest team return ``task``'s reward allows (see the module docs), or None."""
+    cfg = task.cfg
+    if task.name == "picking":
+        return float(cfg.n_agents) if cfg.reward == "shared" else 1.0
+    if task.name == "coverage":
+        per = cfg.n_agents if cfg.cover_reward == "shared" else 1
+        return float(cfg.n_targets * per)
+    return None
+
+
+class _Tracker:
+    """Task-specific completion and metrics of the running episode of every env."""
+
+    def __init__(self, task, b: int):
+        self.task = task
+        self.name = task.name
+        self.count = np.zeros(b, np.int64)  # collected / delivered / covered so far
+        self.extra = np.zeros(b, np.int64)  # delivery: returned; coverage: deaths
+        self.done_at = np.full(b, np.nan)
+        cfg = task.cfg
+        if self.name == "picking":
+            self.need = cfg.n_items
+        elif self.name == "delivery":
+            self.need = cfg.n_agents
+        elif self.name == "coverage":
+            self.need = cfg.n_targets
+        else:
+            self.need = None
+
+    def step(self, events, t):
+        ev = {k: np.asarray(v) for k, v in events.items()}
+        if self.name == "picking":
+            self.count += ev["collected"].sum(-1)
+        elif self.name == "delivery":
+            self.count += ev["delivered"].sum(-1)
+            self.extra += ev["returned"].sum(-1)
+        elif self.name == "coverage":
+            self.count += ev["covered"].sum(-1)
+            self.extra += ev["died"].sum(-1)
+        if self.need is not None:
+            now = np.isnan(self.done_at) & (self.count >= self.need)
+            self.done_at = np.where(now, t, self.done_at)
+
+    def metrics(self, i: int) -> dict[str, float]:
+        cfg = self.task.cfg
+        if self.name == "picking":
+            return {"collected_fraction": self.count[i] / cfg.n_items}
+        if self.name == "delivery":
+            n = cfg.n_agents
+            return {
+                "deliveries_per_agent": self.count[i] / n,
+                "returns_per_agent": self.extra[i] / n,
+            }
+        if self.name == "coverage":
+            return {
+                "covered_fraction": self.count[i] / cfg.n_targets,
+                "deaths": float(self.extra[i]),
+            }
+        return {}
+
+    def clear(self, i: int):
+        self.count[i] = 0
+        self.extra[i] = 0
+        self.done_at[i] = np.nan
+
+
+def _positive_int(x, name):
+    if not isinstance(x, (int, np.integer)) or isinstance(x, bool) or x < 1:
+        raise ValueError(f"{name} must be a positive int, got {x!r}")
+    return int(x)
+
+
+def evaluate(
+    preset_or_env: str | BatchEnv,
+    policy: str | Callable = "random",
+    episodes: int = 10,
+    *,
+    allocator: str = "greedy",
+    seed: int = 0,
+    num_envs: int | None = None,
+    **overrides,
+) -> EvalResult:
+    """Run ``episodes`` episodes under ``policy`` and collect the results (module docs).
+
+    Args:
+        preset_or_env: a preset name (``overrides`` replace its config fields) or a
+            BatchEnv (its ``num_envs`` is the batch size; no overrides then).
+        policy: ``"random"``, ``"scripted"``, the path of a checkpoint, or a callable
+            ``policy(state, obs) -> actions`` for the env's batch.
+        episodes: number of episodes.
+        allocator: allocation method of the scripted policy (``greedy``,
+            ``hungarian``, ``lp``, ``milp``).
+        seed: seed of the episodes and of the random policy.
+        num_envs: envs stepped at once (default: all episodes at once).
+    """
+    from .allocation import METHODS
+    from .policies import make_policy
+
+    episodes = _positive_int(episodes, "episodes")
+    if num_envs is not None:
+        num_envs = _positive_int(num_envs, "num_envs")
+    if not (isinstance(allocator, str) and allocator in METHODS):
+        raise ValueError(f"unknown allocator {allocator!r}; choose one of {', '.join(METHODS)}")
+    if isinstance(preset_or_env, BatchEnv):
+        if overrides:
+            raise ValueError("config overrides need a preset name, not a BatchEnv")
+        env = preset_or_env
+        preset = getattr(env.task, "preset_name", env.task.name)
+    else:
+        preset = preset_or_env
+        b = episodes if num_envs is None else min(num_envs, episodes)
+        env = make_batch(preset, b, **overrides)
+    b = env.num_envs
+    if policy == "scripted":
+        from .baselines import scripted_policy
+
+        name, act, alloc_name = policy, scripted_policy(env, allocator, seed), allocator
+    elif isinstance(policy, str):
+        name, act, alloc_name = policy, make_policy(policy, env, seed=seed), None
+    elif callable(policy):
+        act = policy
+        name = getattr(policy, "__name__", type(policy).__name__)
+        alloc_name = getattr(policy, "allocator", None)
+    else:
+        raise ValueError(
+            f"policy must be 'random', 'scripted', a checkpoint path or a callable, got {policy!r}"
+        )
+    solve0 = float(getattr(act, "solve_time_s", 0.0))
+    nsolve0 = int(getattr(act, "n_solves", 0))
+
+    quota = np.array([len(range(i, episodes, b)) for i in range(b)])
+    played = np.zeros(b, np.int64)
+    results: list[list[tuple]] = [[] for _ in range(b)]
+    tracker = _Tracker(env.task, b)
+    steps = np.zeros(b, np.int64)
+    start = time.perf_counter()
+    state, obs = env.reset(jax.random.PRNGKey(seed))
+    while np.any(played < quota):
+        actions = act(state, obs)
+        state, obs, _, _, _, info = env.step(state, actions)
+        steps += 1
+        tracker.step(info["events"], steps)
+        done = np.asarray(info["done"])
+        if done.any():
+            ret = np.asarray(info["episode_return"])
+            for i in np.flatnonzero(done):
+                if played[i] < quota[i]:
+                    results[i].append(
+                        (
+                            float(ret[i].sum()),
+                            bool(np.isfinite(tracker.done_at[i])),
+                            float(tracker.done_at[i]),
+                            int(steps[i]),
+                            tracker.metrics(i),
+                        )
+                    )
+                    played[i] += 1
+                tracker.clear(i)
+                steps[i] = 0
+    wall = time.perf_counter() - start
+    # episode k is env k % B's (k // B)-th episode
+    rows = [results[k % b][k // b] for k in range(episodes)]
+    metric_names = list(rows[0][4])
+    return EvalResult(
+        preset=str(preset),
+        policy=name,
+        allocator=alloc_name,
+        seed=int(seed),
+        num_envs=b,
+        returns=np.array([r[0] for r in rows], np.float64),
+        completed=np.array([r[1] for r in rows], bool),
+        steps_to_complete=np.array([r[2] for r in rows], np.float64),
+        episode_steps=np.array([r[3] for r in rows], np.int64),
+        metrics={k: np.array([r[4][k] for r in rows], np.float64) for k in metric_names},
+        max_return=max_team_return(env.task),
+        solve_time_s=float(getattr(act, "solve_time_s", 0.0)) - solve0,
+        n_solves=int(getattr(act, "n_solves", 0)) - nsolve0,
+        wall_s=wall,
+    )
+
+
+def _fmt(x) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    return str(x)
+
+
+def main(args) -> int:
+    """``mjmarl eval``: evaluate and print a table (or one JSON object with ``--json``)."""
+    from .cli import _parse_overrides
+
+    overrides = _parse_overrides(getattr(args, "set", None) or [])
+    policy = args.policy
+    if policy not in ("random", "scripted") and not os.path.exists(policy):
+        raise ValueError(
+            f"unknown policy {policy!r}: use 'random', 'scripted' or the path of a checkpoint "
+            "file written by mjmarl train (no such file)"
+        )
+    res = evaluate(
+        args.preset,
+        policy,
+        episodes=args.episodes,
+        allocator=args.allocator,
+        seed=args.seed,
+        num_envs=args.num_envs,
+        **overrides,
+    )
+    summary = res.summary()
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(
+        f"{res.preset}: policy {res.policy}"
+        + (f" (allocator {res.allocator})" if res.allocator else "")
+        + f", {res.episodes} episodes on {res.num_envs} envs, seed {res.seed}, "
+        f"{res.wall_s:.1f} s"
+    )
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        if k in ("preset", "policy", "allocator", "seed", "num_envs", "wall_s"):
+            continue
+        print(f"  {k:<{width}}  {_fmt(v)}")
+    return 0
