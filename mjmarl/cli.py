@@ -134,18 +134,9 @@ def _cmd_view(args) -> int:
 
 
 def _parse_overrides(items) -> dict:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-        if isinstance(out[k], list):
-            out[k] = tuple(out[k])
-    return out
+    from .config import parse_overrides
+
+    return parse_overrides(items)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -150,3 +150,25 @@ def config_doc(cls) -> str:
             doc += f" One of {', '.join(map(repr, f.metadata['choices']))}."
         rows.append(f"| `{f.name}` | `{f.default!r}` | {doc} |")
     return "\n".join(rows)
+
+
+def parse_overrides(items) -> dict:
+    """``["KEY=VALUE", ...]`` (the CLI's ``--set``) as a Config override dict.
+
+    Values are parsed as JSON where possible (numbers, booleans, lists become
+    tuples), else kept as strings; a malformed item raises ValueError.
+    """
+    import json
+
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+        if isinstance(out[k], list):
+            out[k] = tuple(out[k])
+    return out

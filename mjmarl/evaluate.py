@@ -330,7 +330,7 @@ def _fmt(x) -> str:
 
 def main(args) -> int:
     """``mjmarl eval``: evaluate and print a table (or one JSON object with ``--json``)."""
-    from .cli import _parse_overrides
+    from .config import parse_overrides as _parse_overrides
 
     overrides = _parse_overrides(getattr(args, "set", None) or [])
     policy = args.policy

@@ -816,7 +816,7 @@ def build_parser(preset: str) -> argparse.ArgumentParser:
 
 def main(preset: str, argv: list[str]) -> int:
     """``mjmarl train PRESET --algo sb3-ppo ARGV...``: parse, train, report; 0 on success."""
-    from ..cli import _parse_overrides
+    from ..config import parse_overrides as _parse_overrides
     from ..registry import get_preset
 
     try:

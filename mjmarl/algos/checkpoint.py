@@ -1,0 +1,269 @@
+"""Checkpoints of the JAX trainers, and :func:`load_policy` for ``--policy CKPT``.
+
+**Format**: one file (``checkpoint.msgpack`` in the run directory)::
+
+    b"MJMARL-JAX-CKPT\\n"   16 bytes, identifies the format
+    payload length         8 bytes, little-endian
+    sha256(payload)        32 bytes
+    payload                flax msgpack of {"meta": JSON text, "train": {...}, "env": {...}}
+
+``meta`` holds the format version, the algorithm, the preset and its config
+overrides, every :class:`~mjmarl.algos.mappo.Args` field, the observation /
+state / action shapes, the update counter and env steps, the wall time so far
+and the mujoco / mjmarl / jax / flax / optax versions.  ``train`` holds the
+leaves of the K-seed :class:`~mjmarl.algos.mappo.TrainState` (parameters,
+optimiser state, normaliser statistics, RNG keys, update counter) and ``env``
+those of the rollout carry (env states, last observations, death mask), so a
+resumed run continues exactly where the saved one stopped.  Leaves are
+restored into the structure that the saved Args rebuild; a count, shape or
+dtype mismatch is an error naming the leaf.
+
+The file is written under a temporary name in the same directory and renamed
+onto the path (:mod:`mjmarl.atomic`): a reader never sees half a checkpoint.
+A truncated, corrupted or foreign file raises :class:`CheckpointError` (a
+``ValueError``) saying which.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import struct
+import time
+import zipfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+MAGIC = b"MJMARL-JAX-CKPT\n"
+FORMAT = "mjmarl-jax-ppo"
+VERSION = 1
+CHECKPOINT_NAME = "checkpoint.msgpack"
+_HEADER = len(MAGIC) + 8 + 32
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable mjmarl checkpoint (or not one for this use)."""
+
+
+def checkpoint_file(path) -> Path:
+    """The checkpoint file of ``path``: the file itself, or ``DIR/checkpoint.msgpack``."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / CHECKPOINT_NAME
+    if not p.is_file():
+        raise CheckpointError(f"no checkpoint at {os.fspath(path)!r} (looked for {p})")
+    return p
+
+
+# ------------------------------------------------------------------ the file format
+
+
+def write(path, meta: dict, train_leaves: list, env_leaves: list) -> None:
+    """Write a checkpoint file atomically (see the module docs)."""
+    from flax import serialization
+
+    from ..atomic import atomic_path
+
+    tree = {
+        "meta": json.dumps(meta),
+        "train": {str(i): np.asarray(x) for i, x in enumerate(train_leaves)},
+        "env": {str(i): np.asarray(x) for i, x in enumerate(env_leaves)},
+    }
+    payload = serialization.msgpack_serialize(tree)
+    header = MAGIC + struct.pack("<Q", len(payload)) + hashlib.sha256(payload).digest()
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(header)
+            f.write(payload)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def read(path) -> tuple[dict, list[np.ndarray], list[np.ndarray]]:
+    """``(meta, train leaves, env leaves)`` of a checkpoint file, or CheckpointError."""
+    from flax import serialization
+
+    path = Path(path)
+    data = path.read_bytes()
+    if not data.startswith(MAGIC):
+        if data[: len(MAGIC)] == MAGIC[: len(data)]:
+            raise CheckpointError(f"{path} is truncated ({len(data)} bytes, header incomplete)")
+        raise CheckpointError(
+            f"{path} is not an mjmarl JAX checkpoint (it does not start with {MAGIC!r})"
+        )
+    if len(data) < _HEADER:
+        raise CheckpointError(f"{path} is truncated ({len(data)} bytes, header incomplete)")
+    (length,) = struct.unpack("<Q", data[len(MAGIC) : len(MAGIC) + 8])
+    digest = data[len(MAGIC) + 8 : _HEADER]
+    payload = data[_HEADER:]
+    if len(payload) < length:
+        raise CheckpointError(
+            f"{path} is truncated: {len(payload)} of {length} payload bytes present"
+        )
+    if len(payload) > length or hashlib.sha256(payload).digest() != digest:
+        raise CheckpointError(f"{path} is corrupted (its checksum does not match)")
+    tree = serialization.msgpack_restore(payload)
+    meta = json.loads(tree["meta"])
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path} holds format {meta.get('format')!r}, not {FORMAT!r}")
+    if meta.get("version") != VERSION:
+        raise CheckpointError(
+            f"{path} is version {meta.get('version')} of the checkpoint format; this mjmarl "
+            f"reads version {VERSION}"
+        )
+
+    def leaves(d):
+        return [np.array(d[str(i)]) for i in range(len(d))]
+
+    return meta, leaves(tree["train"]), leaves(tree["env"])
+
+
+def read_meta(path) -> dict:
+    """The ``meta`` dict of a checkpoint file."""
+    return read(path)[0]
+
+
+def _versions() -> dict:
+    import flax
+    import mujoco
+    import optax
+
+    from .. import __version__
+
+    return {
+        "mjmarl": __version__,
+        "mujoco": mujoco.__version__,
+        "jax": jax.__version__,
+        "flax": flax.__version__,
+        "optax": optax.__version__,
+    }
+
+
+def _unflatten(template, leaves: list[np.ndarray], what: str, path):
+    """``leaves`` in the structure of ``template``, checking count, shapes and dtypes."""
+    t_leaves, treedef = jax.tree.flatten(template)
+    if len(t_leaves) != len(leaves):
+        raise CheckpointError(
+            f"{path}: the {what} has {len(leaves)} arrays but this run expects "
+            f"{len(t_leaves)} (saved by another mjmarl version or for another setup?)"
+        )
+    for i, (t, x) in enumerate(zip(t_leaves, leaves, strict=True)):
+        if tuple(t.shape) != x.shape or np.dtype(t.dtype) != x.dtype:
+            raise CheckpointError(
+                f"{path}: {what} array {i} is {x.dtype}{list(x.shape)} but this run expects "
+                f"{np.dtype(t.dtype)}{list(t.shape)}"
+            )
+    return jax.tree.unflatten(treedef, leaves)
+
+
+# ------------------------------------------------------------------ trainer state
+
+
+def _meta(runner, ts, wall_time: float) -> dict:
+    setup, env = runner.setup, runner.env
+    update = int(np.asarray(ts.update)[0])
+    pol = setup.policy
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "algo": runner.args.algo,
+        "preset": runner.preset,
+        "overrides": runner.overrides,
+        "args": dataclasses.asdict(runner.args),
+        "n_agents": setup.n_agents,
+        "obs_dim": setup.obs_dim,
+        "state_dim": int(env.global_state_space.shape[0]),
+        "critic_dim": setup.critic_dim,
+        "action": {
+            "discrete": pol.discrete,
+            "n": pol.n,
+            "low": list(pol.low),
+            "high": list(pol.high),
+        },
+        "num_seeds": runner.k,
+        "update": update,
+        "env_steps": update * runner.args.num_envs * runner.args.num_steps,
+        "wall_time": wall_time,
+        "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "versions": _versions(),
+    }
+
+
+def save(path, runner, ts, carry, wall_time: float) -> None:
+    """Checkpoint a run: ``runner`` (a :class:`~mjmarl.algos.mappo.Runner`), its states."""
+    write(path, _meta(runner, ts, wall_time), jax.tree.leaves(ts), jax.tree.leaves(carry))
+
+
+def restore(path, runner, ts_template, carry_template):
+    """``(train state, env carry, meta)`` of a checkpoint, in the runner's structure."""
+    meta, train, env = read(path)
+    if meta["preset"] != runner.preset:
+        raise CheckpointError(
+            f"{path} is a run of preset {meta['preset']!r}, not {runner.preset!r}"
+        )
+    ts = _unflatten(ts_template, train, "train state", path)
+    ts = jax.tree.map(jnp.asarray, ts)
+    carry = _unflatten(carry_template, env, "env state", path)
+    ts, carry = runner.commit(ts, carry)
+    return ts, carry, meta
+
+
+# ------------------------------------------------------------------ policies
+
+
+def load_policy(path, env, seed_index: int = 0):
+    """The deterministic policy ``(state, obs) -> actions`` of a checkpoint, for ``env``.
+
+    ``path`` is a checkpoint file or run directory of ``mjmarl train --algo
+    mappo|ippo`` (seed ``seed_index`` of a multi-seed run), or a
+    Stable-Baselines3 ``.zip`` (delegated to :mod:`mjmarl.algos.sb3_ppo`).
+    The env must have the observation and action spaces the policy was trained
+    on.
+    """
+    p = Path(path)
+    if p.is_file() and zipfile.is_zipfile(p):
+        from .sb3_ppo import load_sb3_policy
+
+        return load_sb3_policy(os.fspath(p), env)
+    p = checkpoint_file(p)
+    meta, train, _ = read(p)
+    from .mappo import GreedyPolicy, Setup, args_from_dict, init_train_state
+    from .networks import Policy
+
+    act = meta["action"]
+    if bool(env.discrete) != bool(act["discrete"]):
+        kind = "discrete" if act["discrete"] else "continuous"
+        raise CheckpointError(f"{p}: the policy has {kind} actions; this env does not")
+    obs_dim = int(env.observation_space.shape[0])
+    if env.n_agents != meta["n_agents"] or obs_dim != meta["obs_dim"]:
+        raise CheckpointError(
+            f"{p}: the policy was trained with {meta['n_agents']} agents and observations of "
+            f"size {meta['obs_dim']}; this env has {env.n_agents} agents and size {obs_dim} "
+            f"(trained on preset {meta['preset']!r} with overrides {meta['overrides']})"
+        )
+    n_act = int(env.action_space.n) if env.discrete else int(env.action_space.shape[0])
+    if n_act != act["n"]:
+        raise CheckpointError(f"{p}: the policy has {act['n']} actions; this env has {n_act}")
+    args = args_from_dict(meta["args"])
+    policy = Policy(
+        act["discrete"],
+        act["n"],
+        tuple(args.hidden),
+        args.init_log_std,
+        tuple(act["low"]),
+        tuple(act["high"]),
+    )
+    setup = Setup.build(args, policy, meta["n_agents"], meta["obs_dim"], meta["state_dim"])
+    k = int(meta["num_seeds"])
+    if not 0 <= seed_index < k:
+        raise ValueError(f"seed_index {seed_index} out of range: {p} holds {k} seed(s)")
+    keys = jnp.zeros((k, 2), jnp.uint32)
+    template = jax.eval_shape(jax.vmap(lambda kk: init_train_state(setup, kk)), keys)
+    ts = _unflatten(template, train, "train state", p)
+    one = jax.tree.map(lambda x: jnp.asarray(x[seed_index]), ts)
+    return GreedyPolicy(setup, one.params["actor"], one.obs_stats, env.action_dtype)

@@ -1,0 +1,167 @@
+"""Actor and critic networks, and the action distributions of the JAX PPO trainers.
+
+**Actor** (shared by every agent: one set of parameters, applied to each
+agent's own observation; the agent id is part of the observation when the task
+has ``agent_id_obs``):
+
+- continuous action boxes: a diagonal **Gaussian** in *normalised* action
+  units with a state-independent, learned ``log_std``.  A raw sample ``u`` is
+  what the loss scores (its log-probability is exact, the entropy analytic);
+  the env receives ``clip(u, -1, 1)`` mapped affinely onto the box
+  ``[low, high]`` of each channel (CleanRL's and MAPPO's clipped Gaussian, no
+  tanh squashing).  The third channel of the ground tasks (pick / load-unload,
+  ``[-1, 1]``, ``> 0`` means act) is simply one more channel of this Gaussian:
+  the policy learns to push its mean above or below 0, and the deterministic
+  action (the mean) acts exactly when the mean is positive.
+- ``action_mode="discrete"`` (``Discrete(k)``): a **Categorical** over the
+  ``k`` actions; the deterministic action is the arg-max.
+
+**Critic**: an MLP to one scalar.  MAPPO feeds it the env's global state with
+the agent's one-hot id appended (each agent gets its own value of the shared
+state); IPPO feeds it the agent's local observation.  It predicts *normalised*
+values (see :mod:`mjmarl.algos.normalize`).
+
+Both are tanh MLPs with orthogonal initialisation (gain sqrt 2 in hidden
+layers, 0.01 on the policy head, 1 on the value head), as in CleanRL's PPO.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+_LOG_2PI_E = math.log(2 * math.pi * math.e)
+
+
+def _dense(features: int, gain: float) -> nn.Dense:
+    return nn.Dense(
+        features, kernel_init=nn.initializers.orthogonal(gain), bias_init=nn.initializers.zeros
+    )
+
+
+class MLP(nn.Module):
+    """tanh hidden layers, then a linear head of ``out`` features with init gain ``out_gain``."""
+
+    hidden: Sequence[int]
+    out: int
+    out_gain: float
+
+    @nn.compact
+    def __call__(self, x):
+        for h in self.hidden:
+            x = nn.tanh(_dense(h, math.sqrt(2.0))(x))
+        return _dense(self.out, self.out_gain)(x)
+
+
+class GaussianActor(nn.Module):
+    """Mean of each normalised action channel, and a learned state-independent log std."""
+
+    hidden: Sequence[int]
+    act_dim: int
+    init_log_std: float
+
+    @nn.compact
+    def __call__(self, obs):
+        mean = MLP(self.hidden, self.act_dim, 0.01)(obs)
+        init = nn.initializers.constant(self.init_log_std)
+        log_std = self.param("log_std", init, (self.act_dim,))
+        return mean, jnp.broadcast_to(log_std, mean.shape)
+
+
+class CategoricalActor(nn.Module):
+    """Logits of the ``n_actions`` discrete actions."""
+
+    hidden: Sequence[int]
+    n_actions: int
+
+    @nn.compact
+    def __call__(self, obs):
+        return MLP(self.hidden, self.n_actions, 0.01)(obs)
+
+
+class Critic(nn.Module):
+    """One (normalised) value per input row."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, x):
+        return MLP(self.hidden, 1, 1.0)(x)[..., 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """The shared actor and its action distribution, for one env's action space.
+
+    ``discrete`` selects the Categorical (``n`` actions) or the clipped Gaussian
+    (``n`` channels, env box ``low``/``high``).  Methods take the actor's
+    ``params`` and (already normalised) observations of any leading shape.
+    """
+
+    discrete: bool
+    n: int
+    hidden: tuple[int, ...]
+    init_log_std: float = -0.5
+    low: tuple[float, ...] = ()
+    high: tuple[float, ...] = ()
+
+    @classmethod
+    def for_env(cls, env, hidden: Sequence[int], init_log_std: float) -> Policy:
+        """The policy for a :class:`~mjmarl.engine.BatchEnv`'s action space."""
+        if env.discrete:
+            return cls(True, int(env.action_space.n), tuple(hidden), init_log_std)
+        low = tuple(float(x) for x in env.action_space.low)
+        high = tuple(float(x) for x in env.action_space.high)
+        return cls(False, len(low), tuple(hidden), init_log_std, low, high)
+
+    @property
+    def module(self) -> nn.Module:
+        if self.discrete:
+            return CategoricalActor(self.hidden, self.n)
+        return GaussianActor(self.hidden, self.n, self.init_log_std)
+
+    def init(self, key, obs_dim: int):
+        return self.module.init(key, jnp.zeros((1, obs_dim), jnp.float32))
+
+    def sample(self, params, obs, key):
+        """A raw action per row: Gaussian sample (float, unclipped) or Categorical index."""
+        out = self.module.apply(params, obs)
+        if self.discrete:
+            return jax.random.categorical(key, out).astype(jnp.int32)
+        mean, log_std = out
+        return mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+
+    def mode(self, params, obs):
+        """The deterministic raw action: the Gaussian mean or the most likely action."""
+        out = self.module.apply(params, obs)
+        if self.discrete:
+            return jnp.argmax(out, -1).astype(jnp.int32)
+        return out[0]
+
+    def log_prob_entropy(self, params, obs, raw):
+        """(log-probability of ``raw``, entropy of the distribution), per row."""
+        out = self.module.apply(params, obs)
+        if self.discrete:
+            logp_all = jax.nn.log_softmax(out)
+            logp = jnp.take_along_axis(logp_all, raw[..., None].astype(jnp.int32), -1)[..., 0]
+            entropy = -jnp.sum(jnp.exp(logp_all) * logp_all, -1)
+            return logp, entropy
+        mean, log_std = out
+        z = (raw - mean) * jnp.exp(-log_std)
+        logp = jnp.sum(-0.5 * z * z - log_std - 0.5 * math.log(2 * math.pi), -1)
+        entropy = jnp.sum(log_std + 0.5 * _LOG_2PI_E, -1)
+        return logp, entropy
+
+    def to_env(self, raw):
+        """Raw actions as the env's actions: int32 indices, or clipped and mapped onto the box."""
+        if self.discrete:
+            return raw.astype(jnp.int32)
+        low, high = np.asarray(self.low, np.float32), np.asarray(self.high, np.float32)
+        u = jnp.clip(raw, -1.0, 1.0)
+        return (0.5 * (high + low) + 0.5 * (high - low) * u).astype(jnp.float32)

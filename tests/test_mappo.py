@@ -1,0 +1,106 @@
+"""JAX MAPPO / IPPO end to end: learning on a small preset, the CLI run, the MJX update."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from mjmarl import cli
+from mjmarl.algos.mappo import Args, Runner, eval_seed, evaluate, train
+from mjmarl.engine import make_batch
+from mjmarl.policies import RandomPolicy
+
+PRESET = "picking-2ag-easy"
+
+
+def test_mappo_learns_picking_2ag_easy(tmp_path):
+    """Two seeds of MAPPO on picking-2ag-easy (2 robots, 2 level-1 items, 100 steps).
+
+    Measured on a 2-core CPU (300k env steps per seed, ~45 s for both seeds):
+    a uniformly random policy's team return is 0.15 +- 0.01 (1024 episodes;
+    the maximum is 1.0, a full clear), trained seeds 0-7 reach 0.91-1.0 over
+    64 deterministic evaluation episodes.  The test asserts, for each seed,
+    at least 0.5 (half the maximum) and 3x the random policy on the same
+    episodes.
+    """
+    args = Args(
+        num_seeds=2,
+        total_timesteps=300_000,
+        gamma=0.97,
+        eval_episodes=64,
+        out_dir=str(tmp_path),
+        video=False,
+        progress=False,
+    )
+    result = train(PRESET, args)
+    assert result.finished and result.eval_returns.shape == (2, 64)
+    env = make_batch(PRESET, 64)
+    random = evaluate(env, RandomPolicy(env, seed=0), eval_seed(args)).mean()
+    trained = result.eval_returns.mean(-1)
+    print(f"random {random:.3f}, trained {trained}, {result.env_steps_per_s:.0f} env-steps/s")
+    assert random < 0.3
+    for ret in trained:
+        assert ret >= 0.5 and ret >= 3 * random, (trained, random)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["eval_team_return_per_seed"] == pytest.approx(trained.tolist())
+
+
+def test_cli_train_writes_checkpoint_metrics_video_and_recording(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = [
+        "train", PRESET, "--algo", "ippo", "--total-timesteps", "256", "--num-envs", "4",
+        "--num-steps", "32", "--eval-episodes", "2", "--set", "max_steps=10",
+        "--out-dir", str(out), "--no-progress",
+    ]  # fmt: skip
+    assert cli.main(argv) == 0
+    text = capsys.readouterr().out
+    assert "finished" in text and "eval team return" in text and "env-steps/s" in text
+    for name in ("checkpoint.msgpack", "metrics.jsonl", "metrics.rrd", "policy.mp4", "eval.rrd"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [d["step"] for d in lines] == [128, 256, 256]
+    keys = {"loss/policy", "loss/value", "loss/entropy", "loss/approx_kl", "loss/clip_frac"}
+    keys |= {"charts/explained_variance", "perf/env_steps_per_s", "charts/episode_return"}
+    assert keys <= set(lines[1]) and "eval/team_return" in lines[2]
+    meta = json.loads((out / "summary.json").read_text())
+    assert meta["algo"] == "ippo" and meta["finished"] and meta["updates"] == 2
+    # the checkpoint drives `mjmarl eval`/`record` through --policy
+    assert cli.main(["record", PRESET, "--policy", str(out / "checkpoint.msgpack"),
+                     "--set", "max_steps=5", "--rerun", str(tmp_path / "r.rrd"),
+                     "--quiet"]) == 0  # fmt: skip
+    # bad options fail clearly, before anything runs
+    assert cli.main(["train", PRESET, "--algo", "mappo", "--num-env", "4"]) == 2
+    assert "unknown argument(s) --num-env" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_mjx_update_compiles_and_runs_on_cpu():
+    """One jitted MJX update (rollout scan over pure_step + GAE + epochs) for 2 seeds."""
+    args = Args(
+        backend="mjx",
+        num_seeds=2,
+        num_envs=2,
+        num_steps=4,
+        total_timesteps=8,
+        num_minibatches=2,
+        update_epochs=1,
+    )
+    runner = Runner(PRESET, args, {"max_steps": 3})
+    ts0, carry0 = runner.init()
+    before = jax.tree.map(np.asarray, (ts0.params, carry0.state.t))
+    ts, carry, metrics = runner.update(ts0, carry0)
+    jax.block_until_ready(metrics)
+    assert np.asarray(ts.update).tolist() == [1, 1]
+    # 4 steps of 3-step episodes: every env reset once and is 1 step into its next episode
+    np.testing.assert_array_equal(np.asarray(carry.state.t), np.ones((2, 2)))
+    assert np.asarray(metrics["charts/episodes"]).tolist() == [2, 2]
+    for name, v in metrics.items():
+        assert np.isfinite(np.asarray(v)).all(), name
+    changed = jax.tree.map(lambda a, b: not np.array_equal(a, np.asarray(b)), before[0], ts.params)
+    assert all(jax.tree.leaves(changed))
+    # the two seeds differ (own parameters, own episodes)
+    p = jax.tree.leaves(ts.params)[0]
+    assert not np.array_equal(np.asarray(p[0]), np.asarray(p[1]))
