@@ -162,3 +162,31 @@ def test_loading_takes_the_shelf_on_that_slot_while_another_is_carried():
     np.testing.assert_array_equal(np.asarray(s1.task.carried)[0], [3, 7])
     assert int(np.asarray(s1.task.shelf_slot)[0, 7]) == -1
     assert int(np.asarray(s1.task.shelf_slot)[0, 3]) == -1
+
+
+@pytest.mark.parametrize("robot", ["planar", "wheeled"])
+def test_carried_shelf_clears_its_own_lift_plate(robot):
+    """A loaded robot's raised plate must not touch the board of the shelf it carries
+    (the wheeled base sits 5 cm higher: the carried shelf rides higher with it)."""
+    import jax.numpy as jnp
+    import mujoco
+
+    env = cached_batch("delivery-tiny-2ag", 1, robot=robot)
+    state, _ = env.reset(key(0))
+    q = jnp.asarray(env.qpos(state)[0])
+    xy, yaw = env.task.robots.pose(q)
+    xy = np.array(xy)
+    xy[0] = slot(env, 0)
+    q = np.asarray(env.task.robots.write_pose(q, jnp.asarray(xy), yaw))
+    state = env.replace_phys(state, 0, qpos=q, qvel=np.zeros(env.task.model.nv))
+    state, *_ = env.step(state, act(env, load=[0]))
+    assert int(np.asarray(state.task.carried)[0, 0]) == 0
+    for _ in range(30):
+        state, *_ = env.step(state, act(env))
+    model = env.task.model
+    data = env.physics.to_mjdata(state.phys, 0, mujoco.MjData(model))
+    plate, board = model.geom("robot0/lift/plate").id, model.geom("shelf0/board").id
+    pairs = {frozenset((int(c.geom1), int(c.geom2))) for c in data.contact[: data.ncon]}
+    assert frozenset((plate, board)) not in pairs
+    base = model.body("robot0/base").id
+    assert abs(data.xpos[base][2] - model.body_pos[base][2]) < 0.01  # not pressed down

@@ -210,6 +210,9 @@ class Delivery(Task):
         self.robots = self.robot_kind.resolve(
             self.model, [f"robot{i}/" for i in range(n)], cfg.limits
         )
+        # a carried shelf rides CARRY_Z above the robot's base (the wheeled base sits
+        # on its wheels, 5 cm up: a fixed height would press its lift into the board)
+        self.carry_z = CARRY_Z + float(self.model.body("robot0/base").pos[2])
         self.lift_ctrl = np.array(
             [self.model.actuator(f"robot{i}/lift/lift").id for i in range(n)], np.int32
         )
@@ -299,7 +302,7 @@ class Delivery(Task):
         # carried shelves ride above their robot
         onehot = state.carried[:, None] == jnp.arange(self.n_slots)[None, :]  # (N, S)
         carrier_xy = jnp.sum(onehot[..., None] * robot_xy[:, None, :], axis=0)
-        carried = jnp.concatenate([carrier_xy, jnp.full((self.n_slots, 1), CARRY_Z)], -1)
+        carried = jnp.concatenate([carrier_xy, jnp.full((self.n_slots, 1), self.carry_z)], -1)
         pos = jnp.where((state.shelf_slot >= 0)[:, None], stored, carried)
         return jnp.zeros((self.nmocap, 3), jnp.float32).at[self.shelf_mocap].set(pos)
 
