@@ -164,6 +164,21 @@ def _autoreset_one(task: Task, done, key, ts, t, ret, obs, gs, mocap):
     )
 
 
+def _autoreset_out(task: Task, done, key, out):
+    """:func:`_autoreset_one` of the post-physics dict ``out`` of one env."""
+    return _autoreset_one(
+        task,
+        done,
+        key,
+        out["task"],
+        out["t"],
+        out["ret"],
+        out["obs"],
+        out["global_state"],
+        out["mocap_pos"],
+    )
+
+
 def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, div, action):
     """One control step of one env on MJX: actions, substeps, task logic, auto-reset.
 
@@ -174,17 +189,7 @@ def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, div, action):
     bad = _unstable(d1.qpos, d1.qvel, task.cfg.divergence_qvel)
     d = jax.tree.map(lambda a, b: jnp.where(bad, a, b), d, d1)
     out = _mask_diverged_one(bad, ts, ret, _post_one(task, ts, t, ret, action, d.qpos, d.qvel))
-    r = _autoreset_one(
-        task,
-        out["done"],
-        key,
-        out["task"],
-        out["t"],
-        out["ret"],
-        out["obs"],
-        out["global_state"],
-        out["mocap_pos"],
-    )
+    r = _autoreset_out(task, out["done"], key, out)
     d_end = d.replace(mocap_pos=out["mocap_pos"])
     d_reset = physics.reset_one(data0, r["qpos_reset"], r["mocap_pos"])
     d_new = jax.tree.map(lambda a, b: jnp.where(out["done"], a, b), d_reset, d_end)
@@ -254,7 +259,7 @@ class BatchEnv:
         self._act = jax.jit(jax.vmap(partial(_act_one, task)))
         self._packer = Packer(self._post_shapes())
         self._post = jax.jit(jax.vmap(lambda *a: self._packer.pack(_post_one(task, *a))))
-        self._autoreset = jax.jit(jax.vmap(partial(_autoreset_one, task)))
+        self._autoreset = jax.jit(jax.vmap(partial(_autoreset_out, task)))
         self._mask = jax.jit(jax.vmap(_mask_diverged_one))
         if backend == "mjx":
             one = partial(_fused_one, task, self.physics)
@@ -336,16 +341,7 @@ class BatchEnv:
 
     def _autoreset_all(self, done, key, out):
         """New episodes for the envs that are ``done``, given the post-physics ``out``."""
-        return self._autoreset(
-            done,
-            key,
-            out["task"],
-            out["t"],
-            out["ret"],
-            out["obs"],
-            out["global_state"],
-            out["mocap_pos"],
-        )
+        return self._autoreset(done, key, out)
 
     @property
     def sim(self):
