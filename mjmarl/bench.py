@@ -125,7 +125,7 @@ def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides
         step()
     ours = _timed(step, steps, min_seconds) * num_envs * env.n_agents
     raw = raw_physics(env, steps, threads, min_seconds)
-    return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw, env.n_agents)
+    return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw, n_agents=env.n_agents)
 
 
 def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
@@ -157,7 +157,7 @@ def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
         k += 1
     ours = holder["n"] / (time.perf_counter() - t0)
     raw = raw_physics(env.core, steps, 1, min_seconds)
-    return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw, env.core.n_agents)
+    return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw, n_agents=env.core.n_agents)
 
 
 # ------------------------------------------------------------------ MJX
