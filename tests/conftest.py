@@ -34,3 +34,16 @@ def cached_batch(preset, num_envs=1, **overrides):
     if k not in _ENVS:
         _ENVS[k] = mjmarl.make_batch(preset, num_envs, **overrides)
     return _ENVS[k]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_code():
+    """After each test module, drop its cached envs and JAX's compiled code.
+
+    One process compiles hundreds of jitted functions over the suite (every
+    preset, both backends); keeping them all alive grew the process by GBs and
+    once crashed XLA's CPU compiler late in a full run.
+    """
+    yield
+    _ENVS.clear()
+    jax.clear_caches()
