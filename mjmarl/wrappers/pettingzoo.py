@@ -14,7 +14,6 @@ global state).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
 
 import jax
@@ -57,13 +56,12 @@ class MjMarlParallelEnv(ParallelEnv):
         self._renderer = None
         self._actions = np.zeros(self.core.action_shape, self.core.action_dtype)
 
-    # spaces are the same objects on every call
-    @functools.cache  # noqa: B019 - one env object, bounded by agent count
+    # spaces are the same objects on every call (no functools.cache: a cache on a
+    # method keeps every env that ever called it alive)
     def observation_space(self, agent):
         self._check_name(agent)
         return self._obs_space
 
-    @functools.cache  # noqa: B019
     def action_space(self, agent):
         self._check_name(agent)
         return self._act_space
