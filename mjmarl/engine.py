@@ -281,6 +281,11 @@ class BatchEnv:
             # commit every array to the device, as the step's outputs are: a state
             # mixing committed and uncommitted arrays would compile the step twice
             state, obs = jax.device_put((state, obs), self.physics.device)
+        else:
+            # host arrays, as the CPU step returns: jit caches a device array and a
+            # NumPy array of the same shape separately, so a state fresh from reset
+            # would compile the task logic a second time at the second step
+            state, obs = jax.tree.map(np.asarray, (state, obs))
         return state, obs
 
     def step(self, state: EnvState, actions):
