@@ -45,7 +45,16 @@ def test_yaw_rate_turns_in_place():
     env, state = start()
     steps = int(round(1.0 / env.task.control_dt))
     state = drive(env, state, [0.0, 1.5], steps)
-    assert abs(robot_yaw(env, state)[0, 0] - 1.5) < 0.08
+    # the yaw servo is first order from rest: time constant (inertia + armature) / kv,
+    # read from the compiled model (0.07 s in assets/diff_drive.xml)
+    m = env.task.model
+    yaw = m.joint("robot0/yaw")
+    kv = m.actuator("robot0/turn").gainprm[0]
+    tau = (m.body_inertia[yaw.bodyid[0], 2] + m.dof_armature[yaw.dofadr[0]]) / kv
+    assert abs(tau - 0.07) < 1e-6
+    t = steps * env.task.control_dt
+    expect = 1.5 * (t - tau * (1 - np.exp(-t / tau)))
+    assert abs(robot_yaw(env, state)[0, 0] - expect) < 0.01
     np.testing.assert_allclose(robot_xy(env, state)[0, 0], [0, 0], atol=1e-3)
 
 
