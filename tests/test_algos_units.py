@@ -247,6 +247,28 @@ def test_checkpoint_bad_files_are_clear_errors(tiny_run, tmp_path):
         load_policy(tiny_run.checkpoint, other)
 
 
+def test_interrupted_checkpoint_write_keeps_the_previous_file(tiny_run, tmp_path, monkeypatch):
+    from mjmarl.algos import checkpoint as ckpt
+
+    target = tmp_path / CHECKPOINT_NAME
+    target.write_bytes(tiny_run.checkpoint.read_bytes())
+    before = target.read_bytes()
+    meta, train_leaves, env_leaves = ckpt.read(target)
+
+    def killed(fd):  # the payload is half on disk when the process is stopped
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ckpt.os, "fsync", killed)
+    with pytest.raises(KeyboardInterrupt):
+        ckpt.write(target, {**meta, "updates": 99}, train_leaves, env_leaves)
+    monkeypatch.undo()
+    assert target.read_bytes() == before  # the previous checkpoint is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == [CHECKPOINT_NAME]  # no temp left
+    env = make_batch(PRESET, 1, max_steps=12)
+    state, obs = env.reset(jax.random.PRNGKey(0))
+    assert load_policy(target, env)(state, obs).shape == env.action_shape
+
+
 def test_sb3_zip_checkpoints_are_delegated(tmp_path, monkeypatch):
     import zipfile
 

@@ -168,6 +168,15 @@ def test_rollout_matches_steps_and_compiles_once():
         np.testing.assert_allclose(np.asarray(r), np.asarray(traj["reward"][t]), atol=1e-6)
     np.testing.assert_allclose(np.asarray(o), np.asarray(o1), atol=1e-5)
     assert env._fused._cache_size() == 1  # one compile for reset-born and stepped states
+    # no retrace after warm-up: a second rollout from the stepped (auto-reset) state
+    # reuses the compiled scan, so the policy is traced only once (chex counts it)
+    import chex
+
+    counted = chex.assert_max_traces(policy, n=1)
+    env.rollout(state, obs, counted, 10, jax.random.PRNGKey(1))
+    env.rollout(s1, o1, counted, 10, jax.random.PRNGKey(2))
+    env.rollout(state, obs, counted, 10, jax.random.PRNGKey(3))
+    chex.clear_trace_counter()
 
 
 def test_mjx_rejects_wheeled_and_bad_impl():
