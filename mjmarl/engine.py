@@ -274,9 +274,7 @@ class BatchEnv:
             phys = self.physics.initial(qpos, mocap)
         else:
             phys = self.physics.initial(np.asarray(qpos), np.asarray(mocap))
-        zeros = jnp.zeros((self.num_envs, self.n_agents), jnp.float32)
-        t = jnp.zeros((self.num_envs,), jnp.int32)
-        state = EnvState(phys, ts, t, key_next, zeros, gs, jnp.zeros((self.num_envs,), jnp.int32))
+        state = self._initial_state(phys, ts, key_next, gs, self.num_envs)
         if self.backend_name == "mjx":
             # commit every array to the device, as the step's outputs are: a state
             # mixing committed and uncommitted arrays would compile the step twice
@@ -366,6 +364,23 @@ class BatchEnv:
         m, d0 = sim
         return self._fused(m, d0, *self._carry(state), actions)
 
+    def pure_reset(self, sim, keys) -> tuple[EnvState, jax.Array]:
+        """MJX only: :meth:`reset` of ``len(keys)`` envs as a pure JAX function.
+
+        ``keys`` is a (B', 2) array of env keys (env ``i`` equals the env that
+        :meth:`reset` draws from ``keys[i]``); ``sim = env.sim``.  For use
+        inside your own ``jit`` / ``shard_map`` (see :mod:`mjmarl.multidevice`)."""
+        self._need_mjx("pure_reset")
+        key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
+        phys = jax.vmap(self.physics.reset_one, in_axes=(None, 0, 0))(sim[1], qpos, mocap)
+        return self._initial_state(phys, ts, key_next, gs, keys.shape[0]), obs
+
+    def _initial_state(self, phys, ts, key, global_state, b: int) -> EnvState:
+        """The state of ``b`` envs at the start of their first episode."""
+        zeros = jnp.zeros((b, self.n_agents), jnp.float32)
+        t = jnp.zeros((b,), jnp.int32)
+        return EnvState(phys, ts, t, key, zeros, global_state, jnp.zeros((b,), jnp.int32))
+
     def _need_mjx(self, what: str) -> None:
         if self.backend_name != "mjx":
             raise ValueError(f"{what} needs backend='mjx' (this env runs on {self.backend_name!r})")
@@ -374,12 +389,16 @@ class BatchEnv:
     def _carry(state: EnvState):
         return state.phys, state.task, state.t, state.key, state.ret, state.divergences
 
-    def _rollout_impl(self, state, obs, policy, n_steps, m, data0, key):
+    def _rollout_impl(self, state, obs, policy, n_steps, m, data0, key, step_fn=None):
+        """The MJX rollout's ``lax.scan``; ``step_fn(sim, state, actions)`` defaults to
+        :meth:`pure_step` (:mod:`mjmarl.multidevice` passes a sharded one)."""
+        step_fn = self.pure_step if step_fn is None else step_fn
+
         def body(carry, k):
             st, ob = carry
             out = policy(ob, k)
             actions, extras = out if isinstance(out, tuple) else (out, {})
-            st2, ob2, rew, term, trunc, info = self._fused(m, data0, *self._carry(st), actions)
+            st2, ob2, rew, term, trunc, info = step_fn((m, data0), st, actions)
             step = dict(
                 obs=ob,
                 actions=actions,

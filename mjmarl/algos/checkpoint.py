@@ -164,9 +164,10 @@ def _unflatten(template, leaves: list[np.ndarray], what: str, path):
 # ------------------------------------------------------------------ trainer state
 
 
-def _meta(runner, ts, wall_time: float) -> dict:
+def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
+    """The ``meta`` dict of a checkpoint; ``updates`` is the (K,) update counter."""
     setup, env = runner.setup, runner.env
-    update = int(np.asarray(ts.update)[0])
+    update = int(np.asarray(updates)[0])
     pol = setup.policy
     return {
         "format": FORMAT,
@@ -195,8 +196,18 @@ def _meta(runner, ts, wall_time: float) -> dict:
 
 
 def save(path, runner, ts, carry, wall_time: float) -> None:
-    """Checkpoint a run: ``runner`` (a :class:`~mjmarl.algos.mappo.Runner`), its states."""
-    write(path, _meta(runner, ts, wall_time), jax.tree.leaves(ts), jax.tree.leaves(carry))
+    """Checkpoint a run: ``runner`` (a :class:`~mjmarl.algos.mappo.Runner`), its states.
+
+    Arrays split over several devices are saved whole (the file does not depend
+    on the number of devices).  Multi-host: every process must call this (the
+    env states are gathered from all of them); process 0 writes the file.
+    """
+    from ..multidevice import is_primary, to_host
+
+    train_leaves, env_leaves = to_host((jax.tree.leaves(ts), jax.tree.leaves(carry)))
+    if is_primary():
+        meta = _meta(runner, to_host(ts.update), wall_time)
+        write(path, meta, train_leaves, env_leaves)
 
 
 def restore(path, runner, ts_template, carry_template):

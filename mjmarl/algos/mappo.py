@@ -33,6 +33,14 @@ the jitted learn step.  ``backend="mjx"``: rollout (``lax.scan`` over
 MJX model ``sim`` passed as an argument, called once per update (Anakin
 style, as Brax and PureJaxRL do); nothing but the metrics leaves the device.
 
+**Devices**.  ``--backend mjx --devices N`` (0: all) splits each seed's envs
+over N devices (GPUs) of one host, or of every host under ``jax.distributed``
+(:mod:`mjmarl.multidevice`): each device simulates its slice of the envs
+inside ``shard_map``, the policy, GAE and the minibatch SGD are partitioned by
+XLA over the same global arrays (gradients all-reduced, parameters
+replicated).  The env keys, random actions and minibatches do not depend on
+N, so N devices compute the update of one device up to float rounding.
+
 **Seeds**.  ``num_seeds = K`` trains seeds ``seed, seed + 1, ..., seed + K - 1``
 at once: every per-seed function is ``jax.vmap``-ed over a leading seed axis
 (the envs of all seeds form one batch of ``K * num_envs``).  Seed ``s`` of a
@@ -71,7 +79,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from jax.sharding import Mesh
 
+from .. import multidevice as md
 from ..config import parse_overrides
 from . import normalize as norm
 from .gae import gae
@@ -95,6 +105,9 @@ class Args:
     """Train this many seeds (seed, seed+1, ...) at once, vmapped over a seed axis."""
     backend: Literal["cpu", "mjx"] = "cpu"
     """Physics: cpu (MuJoCo C, Python rollout loop) or mjx (whole update jitted on the device)."""
+    devices: int = 1
+    """Backend mjx: split each seed's envs over this many devices (GPUs); 0: all of them
+    (of every process, multi-host); num_envs must be a multiple of it."""
     total_timesteps: int = 500_000
     """Env steps per seed (each env step moves every agent once)."""
     num_envs: int = 32
@@ -177,6 +190,15 @@ class Args:
             raise ValueError(f"--hidden needs positive layer sizes, got {self.hidden}")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {self.threads}")
+        if self.devices < 0:
+            raise ValueError(f"--devices must be >= 0 (0: all devices), got {self.devices}")
+        if self.devices != 1 and self.backend != "mjx":
+            raise ValueError(
+                f"--devices {self.devices} needs --backend mjx: the cpu backend steps MuJoCo C "
+                "on this host's CPU cores (set those with --threads)"
+            )
+        if self.devices > 1:
+            md.check_divisible(self.num_envs, self.devices, "--num-envs")
         if self.total_timesteps < self.num_envs * self.num_steps:
             raise ValueError(
                 f"--total-timesteps {self.total_timesteps} is less than one update "
@@ -189,10 +211,11 @@ class Args:
 
 
 #: options that may differ between a run and its ``--resume``: they change where
-#: and how the run reports, never what it computes
+#: and how the run reports, never what it computes (``devices`` changes where:
+#: the same update up to float rounding, see :mod:`mjmarl.multidevice`)
 SESSION_FIELDS = frozenset(
     {"resume", "out_dir", "checkpoint_every", "stop_after", "time_limit"}
-    | {"eval_episodes", "video", "rerun", "progress", "threads"}
+    | {"eval_episodes", "video", "rerun", "progress", "threads", "devices"}
 )
 
 
@@ -325,18 +348,23 @@ class Setup:
     obs_dim: int
     critic_dim: int
     loss: LossConfig
+    mesh: Mesh | None = None  # several devices: the env mesh the samples are split over
 
     @classmethod
-    def make(cls, args: Args, env) -> Setup:
-        """The setup of ``args`` for a :class:`~mjmarl.engine.BatchEnv`."""
+    def make(cls, args: Args, env, mesh: Mesh | None = None) -> Setup:
+        """The setup of ``args`` for a :class:`~mjmarl.engine.BatchEnv` (on ``mesh``)."""
         policy = Policy.for_env(env, args.hidden, args.init_log_std)
         obs_dim = int(env.observation_space.shape[0])
         state_dim = int(env.global_state_space.shape[0])
-        return cls.build(args, policy, env.n_agents, obs_dim, state_dim)
+        return cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh)
 
     @classmethod
-    def build(cls, args: Args, policy: Policy, n: int, obs_dim: int, state_dim: int) -> Setup:
-        """The setup of ``args`` for ``n`` agents with the given policy and input sizes."""
+    def build(
+        cls, args: Args, policy: Policy, n: int, obs_dim: int, state_dim: int, mesh=None
+    ) -> Setup:
+        """The setup of ``args`` for ``n`` agents with the given policy and input sizes.
+
+        ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.multidevice`."""
         samples = args.num_envs * args.num_steps * n
         if samples % args.num_minibatches:
             raise ValueError(
@@ -355,7 +383,7 @@ class Setup:
             args.clip_coef, args.clip_vloss, args.vf_coef, args.ent_coef, args.norm_adv
         )
         critic = Critic(tuple(args.hidden))
-        return cls(args, policy, critic, optimizer, n, obs_dim, critic_dim, loss)
+        return cls(args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh)
 
 
 class TrainState(NamedTuple):
@@ -460,6 +488,16 @@ def _masked_var(x, mask):
     return jnp.sum(jnp.where(mask, (x - mean) ** 2, 0.0)) / n
 
 
+def _split_samples(setup: Setup, mbs: Minibatch) -> Minibatch:
+    """Several devices: each minibatch's samples split over the devices (axis 1 of
+    the (num_minibatches, mb_size, ...) arrays), so that every device computes the
+    loss of its share and XLA all-reduces the gradients.  One device: ``mbs``."""
+    mesh = setup.mesh
+    if mesh is None or mbs.mask.shape[1] % mesh.size:
+        return mbs
+    return jax.lax.with_sharding_constraint(mbs, md.env_sharding(mesh, 1))
+
+
 def learn(setup: Setup, ts: TrainState, traj: Transition):
     """One PPO update of one seed from a rollout ``traj`` (leading axes T, B).
 
@@ -514,7 +552,7 @@ def learn(setup: Setup, ts: TrainState, traj: Transition):
         mbs = jax.tree.map(
             lambda x: x[perm].reshape((a.num_minibatches, mb_size) + x.shape[1:]), samples
         )
-        return jax.lax.scan(minibatch_step, carry, mbs)
+        return jax.lax.scan(minibatch_step, carry, _split_samples(setup, mbs))
 
     key, sub = jax.random.split(ts.key)
     (params, opt_state), metrics = jax.lax.scan(
@@ -561,13 +599,16 @@ class EnvCarry(NamedTuple):
     dead: jax.Array  # (K, B, N) bool: agents dead before the next step
 
 
-def _mjx_update(setup: Setup, env, sim, ts: TrainState, carry: EnvCarry):
-    """Rollout (``lax.scan`` over ``env.pure_step``) and learn of one seed, all in JAX."""
+def _mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
+    """Rollout (``lax.scan`` over ``env_step``) and learn of one seed, all in JAX.
+
+    ``env_step(sim, state, actions)`` is the env's ``pure_step`` (or, on several
+    devices, :func:`mjmarl.multidevice.sharded_step` of it)."""
 
     def step(c, _):
         ts, state, obs, dead = c
         ts, raw, actions = act(setup, ts, obs)
-        state2, obs2, reward, terminated, _, info = env.pure_step(sim, state, actions)
+        state2, obs2, reward, terminated, _, info = env_step(sim, state, actions)
         tr = Transition(
             obs,
             state.global_state,
@@ -589,41 +630,78 @@ def _mjx_update(setup: Setup, env, sim, ts: TrainState, carry: EnvCarry):
 
 
 class Runner:
-    """The env and the jitted functions of a run; :meth:`update` performs one update."""
+    """The env and the jitted functions of a run; :meth:`update` performs one update.
+
+    With ``backend="mjx"`` and ``devices`` resolving to N > 1 devices, each seed's
+    envs are split over a mesh of N devices (:mod:`mjmarl.multidevice`):
+    ``mesh`` is that mesh (else None), the env carry is split along its env
+    axis (axis 1 of the (K, B, ...) arrays) and the train state is replicated.
+    """
 
     def __init__(self, preset: str, args: Args, overrides: dict):
         from ..engine import make_batch
 
         self.args, self.preset, self.overrides = args, preset, overrides
         k, b = args.num_seeds, args.num_envs
+        self.mesh = None
+        if args.backend == "mjx" and md.resolve_devices(args.devices) > 1:
+            self.mesh = md.make_mesh(args.devices)
+            md.check_divisible(b, self.mesh.size, "--num-envs")
         extra = {"threads": args.threads} if args.backend == "cpu" else {}
         self.env = make_batch(preset, k * b, backend=args.backend, **extra, **overrides)
-        self.setup = Setup.make(args, self.env)
+        self.setup = Setup.make(args, self.env, self.mesh)
         self.k, self.b = k, b
-        if args.backend == "mjx":
-            fn = jax.vmap(partial(_mjx_update, self.setup, self.env), in_axes=(None, 0, 0))
+        if self.mesh is not None:
+            self._init_sharded()
+        elif args.backend == "mjx":
+            self.sim = self.env.sim
+            fn = jax.vmap(
+                partial(_mjx_update, self.setup, self.env.pure_step), in_axes=(None, 0, 0)
+            )
             self._update = jax.jit(fn, donate_argnums=(1, 2))
         else:
             self._act = jax.jit(jax.vmap(partial(act, self.setup)))
             self._learn = jax.jit(jax.vmap(partial(learn, self.setup)))
             self.env.warmup()  # compile the auto-reset now, not inside the first rollout
 
+    def _init_sharded(self) -> None:
+        """The jitted update and reset of a run split over the devices of ``self.mesh``."""
+        mesh = self.mesh
+        self._replicated, self._envs = md.replicated(mesh), md.env_sharding(mesh, 1)
+        self.sim = md.put(self.env.sim, self._replicated)
+        step = md.sharded_step(self.env, mesh)
+        fn = jax.vmap(partial(_mjx_update, self.setup, step), in_axes=(None, 0, 0))
+        out = (self._replicated, self._envs, self._replicated)  # ts, carry, metrics
+        self._update = jax.jit(fn, donate_argnums=(1, 2), out_shardings=out)
+        reset = jax.vmap(md.sharded_reset(self.env, mesh), in_axes=(None, 0))
+        self._reset_sharded = jax.jit(reset, out_shardings=self._envs)
+
     # ----------------------------------------------------------- state
     def init(self) -> tuple[TrainState, EnvCarry]:
-        """Fresh train states of every seed and the first observations of their envs."""
+        """Fresh train states of every seed and the first observations of their envs.
+
+        The env keys (hence the envs) of seed slot k are those of a one-seed,
+        one-device run of seed ``seed + k``, whatever the number of devices."""
         train_keys, env_keys = seed_keys(self.args)
         ts = jax.jit(jax.vmap(partial(init_train_state, self.setup)))(train_keys)
-        keys = jax.vmap(lambda kk: jax.random.split(kk, self.b))(env_keys).reshape(-1, 2)
-        state, obs = self.env.reset(keys)
+        keys = jax.vmap(lambda kk: jax.random.split(kk, self.b))(env_keys)  # (K, B, 2)
+        n = self.setup.n_agents
+        dead = jnp.zeros((self.k, self.b, n), bool)
+        if self.mesh is not None:  # each device resets its own envs
+            state, obs = self._reset_sharded(self.sim, md.put(keys, self._envs))
+            return self.commit(ts, EnvCarry(state, obs, dead))
+        state, obs = self.env.reset(keys.reshape(-1, 2))
         if self.args.backend == "mjx":
             state = jax.tree.map(self._split, state)
-        n = self.setup.n_agents
-        carry = EnvCarry(state, self._split(obs), jnp.zeros((self.k, self.b, n), bool))
+        carry = EnvCarry(state, self._split(obs), dead)
         return self.commit(ts, carry)
 
     def commit(self, ts: TrainState, carry: EnvCarry):
         """MJX: every array committed to the device, as the update's outputs are (a mix of
-        committed and uncommitted inputs would compile the update twice)."""
+        committed and uncommitted inputs would compile the update twice); several
+        devices: the train state replicated, the carry split along its env axis."""
+        if self.mesh is not None:
+            return md.put(ts, self._replicated), md.put(carry, self._envs)
         if self.args.backend == "mjx":
             return jax.device_put((ts, carry), self.env.physics.device)
         return ts, carry
@@ -638,6 +716,8 @@ class Runner:
 
     def greedy(self, ts: TrainState, seed_slot: int) -> GreedyPolicy:
         """The deterministic policy of seed slot ``seed_slot`` of the K-seed ``ts``."""
+        if self.mesh is not None:  # replicated global arrays: this process's copy
+            ts = md.to_host(ts)
         one = jax.tree.map(lambda x: x[seed_slot], ts)
         return GreedyPolicy(self.setup, one.params["actor"], one.obs_stats, self.env.action_dtype)
 
@@ -645,7 +725,7 @@ class Runner:
     def update(self, ts: TrainState, carry: EnvCarry):
         """One update of every seed: ``(ts, carry, metrics (K,) arrays)``."""
         if self.args.backend == "mjx":
-            return self._update(self.env.sim, ts, carry)
+            return self._update(self.sim, ts, carry)
         ts, carry, traj = self._rollout_cpu(ts, carry)
         ts, metrics = self._learn(ts, traj)
         return ts, carry, metrics
@@ -770,11 +850,19 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
     ``given`` names the options set explicitly (the CLI's); a resumed run takes
     its options from the checkpoint, and an explicit option that would change
     what it computes is an error (:data:`SESSION_FIELDS` may change).
+
+    With ``backend="mjx"`` under a multi-process launcher, ``jax.distributed``
+    is initialised first (:func:`mjmarl.multidevice.maybe_init_distributed`);
+    then every process runs the same updates and process 0 alone writes the
+    outputs (the resumed checkpoint must be readable by every process).
     """
     from .. import metrics as metrics_mod
     from ..registry import make_task
     from . import checkpoint as ckpt
 
+    if args.backend == "mjx":
+        md.maybe_init_distributed()
+    primary = md.is_primary()
     if args.resume is not None:
         if given is None:  # library call: the options that differ from the defaults
             given = {f.name for f in dataclasses.fields(Args) if getattr(args, f.name) != f.default}
@@ -788,7 +876,8 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
             f"{ckpt_path} exists: continue that run with --resume {out}, or choose "
             "another --out-dir"
         )
-    out.mkdir(parents=True, exist_ok=True)
+    if primary:
+        out.mkdir(parents=True, exist_ok=True)
 
     t0 = time.monotonic()
     runner = Runner(preset, args, overrides)
@@ -799,7 +888,7 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
         ts, carry, meta = ckpt.restore(ckpt.checkpoint_file(args.resume), runner, ts, carry)
         previous_wall = float(meta.get("wall_time", 0.0))
         old_lines = _metric_lines(out / "metrics.jsonl", int(meta["env_steps"]))
-    start = int(np.asarray(ts.update)[0])
+    start = int(md.to_host(ts.update)[0])
     num_updates = args.num_updates
     steps_per_update = args.num_envs * args.num_steps  # per seed
 
@@ -808,7 +897,10 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
     t_first = t_last = 0.0  # end of the first and of the last update of this invocation
     sps = 0.0
     done_here = 0
-    logger = metrics_mod.MetricsLogger(out / "metrics.jsonl", rerun=args.rerun)
+    if primary:
+        logger = metrics_mod.MetricsLogger(out / "metrics.jsonl", rerun=args.rerun)
+    else:  # the other processes of a multi-host run compute, process 0 reports
+        logger = _NullLogger()
     try:
         for line in old_lines:
             step = line.pop("step")
@@ -816,14 +908,14 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
             if line:
                 logger.log(step, line)
         bar = tqdm(
-            total=num_updates, initial=start, disable=not args.progress, unit="update",
-            desc=f"{args.algo} {preset}",
+            total=num_updates, initial=start, disable=not (args.progress and primary),
+            unit="update", desc=f"{args.algo} {preset}",
         )  # fmt: skip
         u = start
         while u < num_updates:
             t_u = time.monotonic()
             ts, carry, m = runner.update(ts, carry)
-            m = jax.tree.map(np.asarray, m)
+            m = md.to_host(m)
             u += 1
             done_here += 1
             now = t_last = time.monotonic()
@@ -836,6 +928,7 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
             stop = (args.stop_after and done_here >= args.stop_after) or (
                 args.time_limit and now - t0 >= args.time_limit
             )
+            stop = md.broadcast_flag(bool(stop))  # multi-host: process 0's clock decides
             if u < num_updates and args.checkpoint_every and u % args.checkpoint_every == 0:
                 ckpt.save(ckpt_path, runner, ts, carry, previous_wall + now - t0)
             if stop:
@@ -847,15 +940,26 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
         if done_here > 1:  # the first update compiles: leave it out
             sps = runner.k * steps_per_update * (done_here - 1) / (t_last - t_first)
         eval_returns = None
-        if finished:
+        if finished and primary:
             eval_returns = _final_eval(runner, ts, out, logger, u * steps_per_update)
         logger.close()
     except BaseException:
         logger.close(ok=False)
         raise
     result = TrainResult(out, ckpt_path, u, finished, wall, sps, eval_returns, ts)
-    _write_summary(out, preset, args, result)
+    if primary:
+        _write_summary(out, preset, args, result)
     return result
+
+
+class _NullLogger:
+    """The metrics logger of a multi-host run's non-zero processes: writes nothing."""
+
+    def log(self, step: int, values: dict) -> None:
+        pass
+
+    def close(self, ok: bool = True) -> None:
+        pass
 
 
 def _metric_lines(path: Path, upto_step: int) -> list[dict]:
@@ -897,14 +1001,14 @@ def eval_seed(args: Args) -> int:
 def _final_eval(runner: Runner, ts: TrainState, out: Path, logger, step: int):
     """Deterministic evaluation of every seed, and the video / recording of seed 0.
 
-    The evaluation runs on the training env when it has enough envs (nothing
-    to compile), else on a CPU env of ``eval_episodes`` envs; every seed sees
-    the same episodes.
+    The evaluation runs on the training env when it has enough envs and runs
+    on one device (nothing to compile), else on a CPU env of ``eval_episodes``
+    envs; every seed sees the same episodes.
     """
     from ..engine import make_batch
 
     args, env = runner.args, runner.env
-    if env.num_envs < args.eval_episodes:
+    if env.num_envs < args.eval_episodes or runner.mesh is not None:
         n, extra = args.eval_episodes, runner.overrides
         env = make_batch(runner.preset, n, threads=args.threads, **extra)
     returns = []
@@ -983,6 +1087,8 @@ def script_main(argv: list[str] | None = None) -> int:
 
 
 def _report(r: TrainResult) -> int:
+    if not md.is_primary():  # multi-host: process 0 reports
+        return 0
     status = "finished" if r.finished else f"stopped at update {r.updates}; continue with --resume"
     print(f"{status}: {r.out_dir}")
     print(f"  wall time {r.wall_time:.1f} s, {r.env_steps_per_s:.0f} env-steps/s")

@@ -53,7 +53,7 @@ class MjxPhysics:
         self.num_envs = num_envs
         self.substeps = substeps
         self.impl = impl
-        self.device = jax.devices()[0]
+        self.device = jax.local_devices()[0]  # this process's first (multi-host: its own)
         self.mjx_model = mjx.put_model(model, device=self.device, impl=impl)
         self.data0 = mjx.make_data(self.mjx_model, device=self.device, impl=impl)
 
