@@ -88,3 +88,25 @@ def test_step_is_a_function_of_its_inputs():
     out2 = env.step(state, acts)
     np.testing.assert_array_equal(out1[1], out2[1])
     np.testing.assert_array_equal(out1[0].phys, out2[0].phys)
+
+
+def test_no_randomness_from_global_state():
+    """Seeded runs ignore (and leave alone) NumPy's and Python's global generators."""
+    import random
+
+    def run(global_seed):
+        np.random.seed(global_seed)
+        random.seed(global_seed)
+        before = (np.random.get_state()[1].copy(), random.getstate())
+        env = mjmarl.parallel_env("coverage-4ag", max_steps=20)
+        traj = rollout(env, seed=3, steps=60, action_seed=4)  # auto-resets twice
+        env.close()
+        after = (np.random.get_state()[1], random.getstate())
+        np.testing.assert_array_equal(before[0], after[0])  # the global generators
+        assert before[1] == after[1]  # were not drawn from
+        return traj
+
+    a, b = run(0), run(12345)
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
