@@ -1,8 +1,16 @@
-import jax
-import numpy as np
-import pytest
+import os
 
-import mjmarl
+# before JAX starts (mjmarl sets the same default; tests import jax first): XLA's
+# CPU Eigen pool once deadlocked a full run on 2 cores (see mjmarl/__init__.py)
+if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+    _flags = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
+    os.environ["XLA_FLAGS"] = _flags.strip()
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import mjmarl  # noqa: E402
 
 
 def presets():

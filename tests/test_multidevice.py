@@ -35,7 +35,8 @@ def run_child(code: str, tmp_path) -> dict:
     flags = (
         f"--xla_force_host_platform_device_count={N_DEVICES} "
         # compile faster (both sides of every comparison use the same flags)
-        "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+        "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+        "--xla_cpu_multi_thread_eigen=false"  # see mjmarl/__init__.py
     )
     env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu", md.DISABLE_VAR: "0"}
     prelude = f"OUT = {str(tmp_path)!r}\n"
@@ -231,7 +232,8 @@ def test_two_processes_share_one_mesh(tmp_path):
         env = {k: v for k, v in os.environ.items() if not k.startswith(mine)}
         env = {
             **env,
-            "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+            "XLA_FLAGS": "--xla_force_host_platform_device_count=2 "
+            "--xla_cpu_multi_thread_eigen=false",
             "JAX_PLATFORMS": "cpu",
             "JAX_COORDINATOR_ADDRESS": f"localhost:{port}",
             "JAX_NUM_PROCESSES": "2",
