@@ -113,13 +113,13 @@ class PlanarRobotIds:
 
     def write_pose(self, qpos, xy, yaw):
         """qpos with robots placed at ``xy`` (N, 2) and ``yaw`` (N,)."""
-        qpos = qpos.at[self.qpos[:, 0]].set(xy[:, 0])
-        qpos = qpos.at[self.qpos[:, 1]].set(xy[:, 1])
-        return qpos.at[self.qpos[:, 2]].set(yaw)
+        qpos = qpos.at[self.qpos[:, 0]].set(jnp.asarray(xy[:, 0], qpos.dtype))
+        qpos = qpos.at[self.qpos[:, 1]].set(jnp.asarray(xy[:, 1], qpos.dtype))
+        return qpos.at[self.qpos[:, 2]].set(jnp.asarray(yaw, qpos.dtype))
 
     def write_ctrl(self, ctrl, v, w):
-        ctrl = ctrl.at[self.ctrl[:, 0]].set(v)
-        return ctrl.at[self.ctrl[:, 1]].set(w)
+        ctrl = ctrl.at[self.ctrl[:, 0]].set(jnp.asarray(v, ctrl.dtype))
+        return ctrl.at[self.ctrl[:, 1]].set(jnp.asarray(w, ctrl.dtype))
 
     @staticmethod
     def twist(cfg, motion):
@@ -173,13 +173,13 @@ class WheeledRobotIds(PlanarRobotIds):
             ],
             -1,
         )
-        return qpos.at[self.qpos].set(q)
+        return qpos.at[self.qpos].set(jnp.asarray(q, qpos.dtype))
 
     def write_ctrl(self, ctrl, v, w):
         r = self.lim.wheel_radius
         half = self.lim.track_width / 2
-        ctrl = ctrl.at[self.ctrl[:, 0]].set((v - w * half) / r)
-        return ctrl.at[self.ctrl[:, 1]].set((v + w * half) / r)
+        ctrl = ctrl.at[self.ctrl[:, 0]].set(jnp.asarray((v - w * half) / r, ctrl.dtype))
+        return ctrl.at[self.ctrl[:, 1]].set(jnp.asarray((v + w * half) / r, ctrl.dtype))
 
 
 #: height of the wheeled robot's base (its wheel axles) above the floor
@@ -268,5 +268,5 @@ class DroneIds:
 
     def write_position(self, qpos, xyz):
         for k in range(3):
-            qpos = qpos.at[self.qpos[:, k]].set(xyz[:, k])
+            qpos = qpos.at[self.qpos[:, k]].set(xyz[:, k].astype(qpos.dtype))
         return qpos

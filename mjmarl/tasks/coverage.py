@@ -294,13 +294,16 @@ class Coverage(Task):
         covered = jnp.where(state.covered[:, None], ground + jnp.array([0, 0, 0.004]), park)
         hz = jnp.concatenate([state.hazard_xy, jnp.full((self.cfg.n_hazards, 1), 0.005)], -1)
         pos = jnp.zeros((self.nmocap, 3), jnp.float32)
-        pos = pos.at[self.target_mocap].set(ground).at[self.covered_mocap].set(covered)
-        return pos.at[self.hazard_mocap].set(hz)
+        f = pos.dtype  # (under jax_enable_x64 the constants above are float64)
+        pos = pos.at[self.target_mocap].set(ground.astype(f))
+        pos = pos.at[self.covered_mocap].set(covered.astype(f))
+        return pos.at[self.hazard_mocap].set(hz.astype(f))
 
     def act(self, state: CoverageState, action):
         cfg = self.cfg
         v = jnp.clip(action, -cfg.max_speed, cfg.max_speed) * state.alive[:, None]
-        z = jnp.where(state.alive, cfg.cruise_altitude, DRONE_PARK_Z)
+        v = v.astype(jnp.float32)
+        z = jnp.where(state.alive, cfg.cruise_altitude, DRONE_PARK_Z).astype(jnp.float32)
         ctrl = jnp.zeros((self.model.nu,), jnp.float32)
         ctrl = ctrl.at[self.drones.ctrl[:, 0]].set(v[:, 0]).at[self.drones.ctrl[:, 1]].set(v[:, 1])
         return ctrl.at[self.drones.ctrl[:, 2]].set(z)

@@ -304,13 +304,19 @@ class Delivery(Task):
         carrier_xy = jnp.sum(onehot[..., None] * robot_xy[:, None, :], axis=0)
         carried = jnp.concatenate([carrier_xy, jnp.full((self.n_slots, 1), self.carry_z)], -1)
         pos = jnp.where((state.shelf_slot >= 0)[:, None], stored, carried)
-        return jnp.zeros((self.nmocap, 3), jnp.float32).at[self.shelf_mocap].set(pos)
+        return (
+            jnp.zeros((self.nmocap, 3), jnp.float32)
+            .at[self.shelf_mocap]
+            .set(pos.astype(jnp.float32))
+        )
 
     def act(self, state: DeliveryState, action):
         v, w = self.robots.twist(self.cfg, action[:, :2])
         ctrl = jnp.zeros((self.model.nu,), jnp.float32)
         ctrl = self.robots.write_ctrl(ctrl, v, w)
-        return ctrl.at[self.lift_ctrl].set(jnp.where(state.carried >= 0, LIFT_UP, 0.0))
+        return ctrl.at[self.lift_ctrl].set(
+            jnp.asarray(jnp.where(state.carried >= 0, LIFT_UP, 0.0), ctrl.dtype)
+        )
 
     @staticmethod
     def _first_claims(target, valid, size):

@@ -221,7 +221,11 @@ class Picking(Task):
         park = jnp.stack([jnp.zeros(m), jnp.zeros(m), jnp.full(m, PARK_Z)], -1)
         here = jnp.concatenate([state.item_xy, jnp.full((m, 1), ITEM_Z)], -1)
         pos = jnp.where(state.present[:, None], here, park)
-        return jnp.zeros((self.nmocap, 3), jnp.float32).at[self.item_mocap].set(pos)
+        return (
+            jnp.zeros((self.nmocap, 3), jnp.float32)
+            .at[self.item_mocap]
+            .set(pos.astype(jnp.float32))
+        )
 
     def act(self, state, action):
         v, w = self.robots.twist(self.cfg, action[:, :2])
