@@ -122,31 +122,18 @@ def write(path: Path, doc: dict) -> None:
 
 def bench_sim(preset: str, n: int, per_device: int, steps: int, min_s: float, overrides) -> dict:
     """Env-steps/s of the sharded MJX rollout of ``n * per_device`` envs on ``n`` devices."""
-    import jax
 
     from mjmarl import multidevice as md
-    from mjmarl.bench import _jax_random_policy, _timed_calls
+    from mjmarl.bench import _jax_random_policy, timed_rollouts
     from mjmarl.engine import make_batch
 
     env = make_batch(preset, n * per_device, backend="mjx", **overrides)
     sim = env if n == 1 else md.ShardedBatchEnv(env, md.make_mesh(n))
-    policy = _jax_random_policy(env)
-    state, obs = sim.reset(jax.random.PRNGKey(1))
-    t0 = time.perf_counter()
-    jax.block_until_ready(sim.rollout(state, obs, policy, steps, jax.random.PRNGKey(2)))
-    first = time.perf_counter() - t0
-    holder = {"s": state, "o": obs, "k": jax.random.PRNGKey(3)}
-
-    def call():
-        holder["k"], sub = jax.random.split(holder["k"])
-        holder["s"], holder["o"], _ = sim.rollout(holder["s"], holder["o"], policy, steps, sub)
-        return holder["o"]
-
-    rate = _timed_calls(call, min_s)
+    rate, compile_s = timed_rollouts(sim, _jax_random_policy(env), steps, min_s)
     return {
         "env_steps_per_s": rate * steps * env.num_envs,
         "agent_steps_per_s": rate * steps * env.num_envs * env.n_agents,
-        "compile_s": max(first - 1.0 / rate, 0.0),
+        "compile_s": compile_s,
         "n_agents": env.n_agents,
     }
 

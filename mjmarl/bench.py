@@ -230,23 +230,30 @@ def raw_mjx(env, chunk: int, min_seconds: float) -> float:
     return _timed_calls(call, min_seconds) * chunk * B * env.n_agents
 
 
-def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
-    """Our MJX step (rollout of ``steps`` steps per call, random actions) vs raw MJX."""
-    env = make_batch(preset, num_envs, backend="mjx", **overrides)
-    policy = _jax_random_policy(env)
-    state, obs = env.reset(jax.random.PRNGKey(1))
+def timed_rollouts(sim, policy, steps: int, min_seconds: float) -> tuple[float, float]:
+    """``(rollout calls/s, compile s)`` of ``sim.rollout`` (a BatchEnv or a sharded one).
+
+    The first call (compile + one run) is timed apart; the rest chain each
+    rollout's state into the next for at least ``min_seconds``."""
+    state, obs = sim.reset(jax.random.PRNGKey(1))
     t0 = time.perf_counter()
-    jax.block_until_ready(env.rollout(state, obs, policy, steps, jax.random.PRNGKey(2)))
+    jax.block_until_ready(sim.rollout(state, obs, policy, steps, jax.random.PRNGKey(2)))
     first = time.perf_counter() - t0
     holder = {"s": state, "o": obs, "k": jax.random.PRNGKey(3)}
 
     def call():
         holder["k"], sub = jax.random.split(holder["k"])
-        holder["s"], holder["o"], _ = env.rollout(holder["s"], holder["o"], policy, steps, sub)
+        holder["s"], holder["o"], _ = sim.rollout(holder["s"], holder["o"], policy, steps, sub)
         return holder["o"]
 
     rate = _timed_calls(call, min_seconds)
-    compile_s = max(first - 1.0 / rate, 0.0)
+    return rate, max(first - 1.0 / rate, 0.0)
+
+
+def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
+    """Our MJX step (rollout of ``steps`` steps per call, random actions) vs raw MJX."""
+    env = make_batch(preset, num_envs, backend="mjx", **overrides)
+    rate, compile_s = timed_rollouts(env, _jax_random_policy(env), steps, min_seconds)
     ours = rate * steps * num_envs * env.n_agents
     raw = raw_mjx(env, steps, min_seconds)
     return Row(

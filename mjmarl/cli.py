@@ -139,6 +139,15 @@ def _parse_overrides(items) -> dict:
     return parse_overrides(items)
 
 
+def _add_preset_and_policy(s: argparse.ArgumentParser) -> None:
+    s.add_argument("preset", help="preset name (see `mjmarl list`)")
+    s.add_argument(
+        "--policy",
+        default="random",
+        help="'random', 'scripted' or the path of a checkpoint from `mjmarl train`",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mjmarl", description="Multi-robot MARL in MuJoCo.")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -184,12 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_bench)
 
     s = sub.add_parser("record", help="record episodes as an MP4 video and/or a Rerun file")
-    s.add_argument("preset", help="preset name (see `mjmarl list`)")
-    s.add_argument(
-        "--policy",
-        default="random",
-        help="'random', 'scripted' or the path of a checkpoint from `mjmarl train`",
-    )
+    _add_preset_and_policy(s)
     s.add_argument("--episodes", type=int, default=1, help="number of episodes")
     s.add_argument("--video", metavar="FILE.mp4", help="write an MP4 video here")
     s.add_argument("--rerun", metavar="FILE.rrd", help="write a Rerun recording here")
@@ -208,12 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_record)
 
     s = sub.add_parser("eval", help="team return of a policy over N episodes (mean +- std)")
-    s.add_argument("preset", help="preset name (see `mjmarl list`)")
-    s.add_argument(
-        "--policy",
-        default="random",
-        help="'random', 'scripted' or the path of a checkpoint from `mjmarl train`",
-    )
+    _add_preset_and_policy(s)
     s.add_argument(
         "--allocator",
         choices=["greedy", "hungarian", "lp", "milp"],

@@ -207,6 +207,22 @@ def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, div, action):
     return state, r["obs"], out["reward"], out["terminated"], out["truncated"], info
 
 
+def _traj_step(obs, actions, global_state, rew, term, trunc, info, extras) -> dict:
+    """One step of a :meth:`BatchEnv.rollout` trajectory (what was seen and what came)."""
+    return dict(
+        obs=obs,
+        actions=actions,
+        reward=rew,
+        terminated=term,
+        truncated=trunc,
+        done=info["done"],
+        final_obs=info["final_obs"],
+        global_state=global_state,
+        final_global_state=info["final_global_state"],
+        **extras,
+    )
+
+
 class BatchEnv:
     """B envs of one task on one physics backend (see the module docs)."""
 
@@ -398,20 +414,8 @@ class BatchEnv:
             st, ob = carry
             out = policy(ob, k)
             actions, extras = out if isinstance(out, tuple) else (out, {})
-            st2, ob2, rew, term, trunc, info = step_fn((m, data0), st, actions)
-            step = dict(
-                obs=ob,
-                actions=actions,
-                reward=rew,
-                terminated=term,
-                truncated=trunc,
-                done=info["done"],
-                final_obs=info["final_obs"],
-                global_state=st.global_state,
-                final_global_state=info["final_global_state"],
-                **extras,
-            )
-            return (st2, ob2), step
+            st2, ob2, *out = step_fn((m, data0), st, actions)
+            return (st2, ob2), _traj_step(ob, actions, st.global_state, *out, extras)
 
         (state, obs), traj = jax.lax.scan(body, (state, obs), jax.random.split(key, n_steps))
         return state, obs, traj
@@ -438,21 +442,8 @@ class BatchEnv:
             out = policy(obs, k)
             actions, extras = out if isinstance(out, tuple) else (out, {})
             gs = state.global_state
-            state, obs2, rew, term, trunc, info = self.step_unchecked(state, np.asarray(actions))
-            steps.append(
-                dict(
-                    obs=obs,
-                    actions=actions,
-                    reward=rew,
-                    terminated=term,
-                    truncated=trunc,
-                    done=info["done"],
-                    final_obs=info["final_obs"],
-                    global_state=gs,
-                    final_global_state=info["final_global_state"],
-                    **extras,
-                )
-            )
+            state, obs2, *out = self.step_unchecked(state, np.asarray(actions))
+            steps.append(_traj_step(obs, actions, gs, *out, extras))
             obs = obs2
         traj = jax.tree.map(lambda *xs: jnp.stack([jnp.asarray(x) for x in xs]), *steps)
         return state, obs, traj

@@ -353,18 +353,24 @@ def marker_shape(m: Marker) -> _Shape:
     raise ValueError(f"marker {m.name!r}: unknown shape {m.shape!r} (sphere, box or cylinder)")
 
 
+def _primitive_archetype(kind: str):
+    """The Rerun archetype class of a primitive shape kind (not a mesh)."""
+    rr = _rerun()
+    return {
+        "box": rr.Boxes3D,
+        "ellipsoid": rr.Ellipsoids3D,
+        "cylinder": rr.Cylinders3D,
+        "capsule": rr.Capsules3D,
+    }[kind]
+
+
 def _archetype(shape: _Shape, rgba_u8: np.ndarray):
     """The complete archetype of ``shape`` in colour ``rgba_u8``."""
     rr = _rerun()
     solid = rr.components.FillMode.Solid
     if shape.kind == "mesh":
         return rr.Mesh3D(**shape.fields, albedo_factor=rgba_u8)
-    cls = {
-        "box": rr.Boxes3D,
-        "ellipsoid": rr.Ellipsoids3D,
-        "cylinder": rr.Cylinders3D,
-        "capsule": rr.Capsules3D,
-    }[shape.kind]
+    cls = _primitive_archetype(shape.kind)
     return cls(**shape.fields, colors=[rgba_u8], fill_mode=solid)
 
 
@@ -373,12 +379,7 @@ def _recolour(shape: _Shape, rgba_u8: np.ndarray):
     rr = _rerun()
     if shape.kind == "mesh":
         return rr.Mesh3D.from_fields(albedo_factor=rgba_u8)
-    cls = {
-        "box": rr.Boxes3D,
-        "ellipsoid": rr.Ellipsoids3D,
-        "cylinder": rr.Cylinders3D,
-        "capsule": rr.Capsules3D,
-    }[shape.kind]
+    cls = _primitive_archetype(shape.kind)
     return cls.from_fields(colors=[rgba_u8])
 
 
