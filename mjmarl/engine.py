@@ -320,8 +320,9 @@ class BatchEnv:
         ctrl = self._act(state.task, actions)
         rows, warned = self.physics.step(state.phys, np.asarray(ctrl))
         qpos, qvel = self.physics.read(rows)
-        bad = warned | ~np.isfinite(qpos).all(1) | ~np.isfinite(qvel).all(1)
-        bad |= np.abs(np.nan_to_num(qvel)).max(1, initial=0.0) > self.task.cfg.divergence_qvel
+        # |qvel| <= bound is False for NaN and inf too: one pass flags both
+        bad = warned | ~np.isfinite(qpos).all(1)
+        bad |= ~(np.abs(qvel) <= self.task.cfg.divergence_qvel).all(1)
         if bad.any():  # undo the step of the diverged envs (see _mask_diverged_one)
             rows[bad] = state.phys[bad]
             qpos, qvel = self.physics.read(rows)
