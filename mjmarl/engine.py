@@ -207,6 +207,13 @@ def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, div, action):
     return state, r["obs"], out["reward"], out["terminated"], out["truncated"], info
 
 
+def check_n_steps(n_steps) -> int:
+    """``n_steps`` of a rollout as an int, or ValueError unless it is a positive int."""
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+    return int(n_steps)
+
+
 def _traj_step(obs, actions, global_state, rew, term, trunc, info, extras) -> dict:
     """One step of a :meth:`BatchEnv.rollout` trajectory (what was seen and what came)."""
     return dict(
@@ -389,7 +396,7 @@ class BatchEnv:
         inside your own ``jit`` / ``shard_map`` (see :mod:`mjmarl.multidevice`)."""
         self._need_mjx("pure_reset")
         key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
-        phys = jax.vmap(self.physics.reset_one, in_axes=(None, 0, 0))(sim[1], qpos, mocap)
+        phys = self.physics.reset_batch(sim[1], qpos, mocap)
         return self._initial_state(phys, ts, key_next, gs, keys.shape[0]), obs
 
     def _initial_state(self, phys, ts, key, global_state, b: int) -> EnvState:
@@ -433,11 +440,10 @@ class BatchEnv:
         object to reuse the compiled rollout); on CPU it is a Python loop over
         :meth:`step_unchecked` with the same outputs.
         """
-        if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+        n_steps = check_n_steps(n_steps)
         if self.backend_name == "mjx":
             m, d0 = self.physics.mjx_model, self.physics.data0
-            return self._rollout(state, obs, policy, int(n_steps), m, d0, key)
+            return self._rollout(state, obs, policy, n_steps, m, d0, key)
         steps = []
         for k in jax.random.split(key, n_steps):
             out = policy(obs, k)

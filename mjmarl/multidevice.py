@@ -299,9 +299,9 @@ class ShardedBatchEnv:
         actions do not depend on the number of devices; ``traj`` arrays are
         (n_steps, B, ...) split along B.
         """
-        if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
-        return self._rollout(self.sim, state, obs, policy, int(n_steps), key)
+        from .engine import check_n_steps
+
+        return self._rollout(self.sim, state, obs, policy, check_n_steps(n_steps), key)
 
 
 def _rollout(env, step, sim, state, obs, policy, n_steps, key):

@@ -67,12 +67,14 @@ class MjxPhysics:
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
         return jax.lax.fori_loop(0, self.substeps, lambda _, x: self.mjx.step(m, x), d)
 
+    def reset_batch(self, data0, qpos, mocap_pos):
+        """:meth:`reset_one` of B envs: ``qpos`` (B, nq), ``mocap_pos`` (B, nmocap, 3)."""
+        return jax.vmap(self.reset_one, in_axes=(None, 0, 0))(data0, qpos, mocap_pos)
+
     # ------------------------------------------------------------- host side
     def initial(self, qpos, mocap_pos):
         """Batched data of envs at rest at ``qpos`` (B, nq) with ``mocap_pos`` (B, nmocap, 3)."""
-        return jax.jit(jax.vmap(self.reset_one, in_axes=(None, 0, 0)))(
-            self.data0, jnp.asarray(qpos), jnp.asarray(mocap_pos)
-        )
+        return jax.jit(self.reset_batch)(self.data0, jnp.asarray(qpos), jnp.asarray(mocap_pos))
 
     def qpos(self, data) -> np.ndarray:
         return np.asarray(data.qpos)
