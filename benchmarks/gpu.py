@@ -15,38 +15,16 @@ after ``--budget-s`` seconds is skipped and listed as such.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import os
-import platform
 import sys
 import time
 
 
-def _meta() -> dict:
-    import jax
-    import mujoco
-
-    import mjmarl
-
-    d = jax.devices()[0]
-    return {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "device": getattr(d, "device_kind", d.platform),
-        "platform": d.platform,
-        "jax": jax.__version__,
-        "mujoco": mujoco.__version__,
-        "mjmarl": mjmarl.__version__,
-        "python": platform.python_version(),
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-    }
-
-
 def _write(path: str, doc: dict) -> None:
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(doc, f, indent=1)
-    os.replace(tmp, path)
+    from mjmarl.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=1))
 
 
 def main(argv=None) -> int:
@@ -65,7 +43,13 @@ def main(argv=None) -> int:
 
     overrides = _parse_overrides(args.set)
     t0 = time.perf_counter()
-    doc = {"meta": _meta(), "overrides": overrides, "rows": [], "skipped": [], "errors": []}
+    doc = {
+        "meta": bench.run_meta(),
+        "overrides": overrides,
+        "rows": [],
+        "skipped": [],
+        "errors": [],
+    }
     print(json.dumps(doc["meta"]), flush=True)
     print(bench.HEADER, flush=True)
 

@@ -35,10 +35,7 @@ python benchmarks/scaling.py --presets picking-2ag-easy --devices 1,2,4
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import os
-import platform
 import re
 import sys
 import time
@@ -77,30 +74,13 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def meta() -> dict:
-    """The card(s), the date and the versions of this run."""
+    """The card(s), the date and the versions of this run (with the trainer's libraries)."""
     import flax
-    import jax
-    import mujoco
     import optax
 
-    import mjmarl
+    from mjmarl.bench import run_meta
 
-    kinds = [getattr(d, "device_kind", d.platform) for d in jax.devices()]
-    return {
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "device": kinds[0],
-        "devices": kinds,
-        "platform": jax.devices()[0].platform,
-        "device_count": jax.device_count(),
-        "process_count": jax.process_count(),
-        "jax": jax.__version__,
-        "mujoco": mujoco.__version__,
-        "flax": flax.__version__,
-        "optax": optax.__version__,
-        "mjmarl": mjmarl.__version__,
-        "python": platform.python_version(),
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-    }
+    return run_meta(flax=flax.__version__, optax=optax.__version__)
 
 
 def default_out(m: dict) -> Path:

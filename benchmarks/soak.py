@@ -67,11 +67,10 @@ def rss_mib() -> float:
     """Resident set size of this process in MiB."""
     if psutil is not None:
         return psutil.Process().memory_info().rss / MIB
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0  # kB
-    raise RuntimeError("no psutil and no VmRSS in /proc/self/status")
+    kb = proc_field("/proc/self/status", "VmRSS")
+    if kb is None:
+        raise RuntimeError("no psutil and no VmRSS in /proc/self/status")
+    return int(kb.split()[0]) / 1024.0
 
 
 def open_fds() -> int:
@@ -81,27 +80,26 @@ def open_fds() -> int:
         return -1
 
 
-def os_threads() -> int:
-    """Threads of this process (Python's and native ones: XLA, MuJoCo, GL)."""
+def proc_field(path: str, key: str) -> str | None:
+    """The value of the first ``key: value`` line of a /proc file; None if there is none."""
     try:
-        with open("/proc/self/status") as f:
+        with open(path) as f:
             for line in f:
-                if line.startswith("Threads:"):
-                    return int(line.split()[1])
+                if line.startswith(key):
+                    return line.split(":", 1)[1].strip()
     except OSError:  # pragma: no cover - not Linux
         pass
-    return -1
+    return None
+
+
+def os_threads() -> int:
+    """Threads of this process (Python's and native ones: XLA, MuJoCo, GL)."""
+    n = proc_field("/proc/self/status", "Threads")
+    return -1 if n is None else int(n)
 
 
 def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:  # pragma: no cover
-        pass
-    return platform.processor() or "unknown"
+    return proc_field("/proc/cpuinfo", "model name") or platform.processor() or "unknown"
 
 
 class PettingZooChurn:

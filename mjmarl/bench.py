@@ -163,6 +163,30 @@ def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
 # ------------------------------------------------------------------ MJX
 
 
+def run_meta(**extra) -> dict:
+    """The card(s), the date and the versions of a benchmark run (plus ``extra``)."""
+    import datetime
+    import platform
+
+    from . import __version__
+
+    kinds = [getattr(d, "device_kind", d.platform) for d in jax.devices()]
+    return {
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "device": kinds[0],
+        "devices": kinds,
+        "platform": jax.devices()[0].platform,
+        "device_count": jax.device_count(),
+        "process_count": jax.process_count(),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "mjmarl": __version__,
+        "python": platform.python_version(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        **extra,
+    }
+
+
 def _device_name() -> str:
     d = jax.devices()[0]
     return f"{d.platform}:{getattr(d, 'device_kind', d.platform)}"
