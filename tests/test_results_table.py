@@ -1,0 +1,117 @@
+"""training/results.py: the results table pools seeds correctly and keeps the prose."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location(
+    "mjmarl_training_results", ROOT / "training" / "results.py"
+)
+results = importlib.util.module_from_spec(spec)
+sys.modules["mjmarl_training_results"] = results  # dataclasses look their module up
+spec.loader.exec_module(results)
+
+
+def _mappo_dir(tmp: Path, name="mappo-run", finals=(0.8, 0.9, 1.0)) -> Path:
+    d = tmp / name
+    d.mkdir()
+    k = len(finals)
+    summary = {
+        "preset": "picking-4ag",
+        "algo": "mappo",
+        "backend": "mjx",
+        "seeds": list(range(k)),
+        "updates": 10,
+        "finished": False,
+        "env_steps_per_seed": 655360,
+        "wall_time_s": 70.0,
+        "env_steps_per_s": 9362.3,
+        "eval_team_return_mean": sum(finals) / k,
+        "eval_team_return_per_seed": list(finals),
+    }
+    (d / "summary.json").write_text(json.dumps(summary))
+    lines = [
+        {"step": s, "time": s / 1e4, "charts/episode_return": 0.1 * j}
+        | {f"seed{i}/episode_return": 0.1 * j + 0.01 * i for i in range(k)}
+        for j, s in enumerate((65536, 131072, 196608))
+    ]
+    (d / "metrics.jsonl").write_text("\n".join(map(json.dumps, lines)) + "\n{cut")
+    return d
+
+
+def _sb3_dir(tmp: Path, seed: int, final: float) -> Path:
+    d = tmp / f"sb3-s{seed}"
+    d.mkdir()
+    run = {"algo": "sb3-ppo", "preset": "picking-4ag", "seed": seed, "slots": 64}
+    run["config"] = {"num_envs": 16}
+    (d / "run.json").write_text(json.dumps(run))
+    lines = [
+        {"step": 0, "time": 1.0, "baseline/random_team_return": 0.1},
+        {"step": 4000, "time": 5.0, "eval/team_return": 0.2},
+        {"step": 8000, "time": 9.0, "eval/team_return": final, "eval/team_return_std": 0.1},
+    ]
+    (d / "metrics.jsonl").write_text("\n".join(map(json.dumps, lines)))
+    return d
+
+
+def test_seeds_pool_into_one_row_per_method(tmp_path):
+    dirs = [_mappo_dir(tmp_path), _sb3_dir(tmp_path, 0, 0.4), _sb3_dir(tmp_path, 1, 0.6)]
+    runs = results.pool(dirs)
+    assert set(runs) == {("picking-4ag", "mappo"), ("picking-4ag", "sb3-ppo")}
+    m = runs[("picking-4ag", "mappo")]
+    assert m.finals == [0.8, 0.9, 1.0]
+    assert [len(c) for c in m.curves] == [3, 3, 3]  # the cut last line is skipped
+    assert m.curves[2][0] == (65536, pytest.approx(0.02))
+    assert m.env_steps_per_s == [pytest.approx(3 * 9362.3)]  # 3 vmapped seeds
+    s = runs[("picking-4ag", "sb3-ppo")]
+    assert s.finals == [0.4, 0.6]
+    assert s.env_steps == [2000, 2000]  # SB3 logs agent-steps: 8000 / 4 agents
+    assert s.curves[0] == [(1000, 0.2), (2000, 0.4)]
+    base = {
+        ("picking-4ag", "random"): {"mean_return": 0.059, "std_return": 0.091, "episodes": 20}
+        | {"max_return": 1.0}
+    }
+    text = results.table(runs, base, expect=["ippo"])
+    rows = [r for r in text.splitlines() if r.startswith("| picking-4ag")]
+    assert [r.split(" | ")[1] for r in rows] == ["random", "sb3-ppo", "ippo", "mappo"]
+    assert "0.900 ± 0.082" in rows[3] and "3 seeds" in rows[3]
+    assert "0.500 ± 0.100" in rows[1] and "2 seeds" in rows[1]
+    assert "0.059 ± 0.091" in rows[0] and "not run yet" in rows[2]
+
+
+def test_splice_keeps_prose_and_replaces_only_the_block():
+    doc = "# Results\n\nintro\n\n<!-- results:begin -->\nold\n<!-- results:end -->\n\noutro\n"
+    new = results.splice(doc, "new table\n")
+    assert new.startswith("# Results\n\nintro\n\n<!-- results:begin -->\nnew table\n")
+    assert new.endswith("<!-- results:end -->\n\noutro\n") and "old" not in new
+    assert results.splice("", "t\n") == "<!-- results:begin -->\nt\n<!-- results:end -->\n"
+    assert results.splice("prose\n", "t\n").startswith("prose\n\n<!-- results:begin -->")
+
+
+def test_a_directory_without_runs_is_an_error(tmp_path):
+    with pytest.raises(ValueError, match="neither summary.json"):
+        results.read_run(tmp_path)
+    d = _mappo_dir(tmp_path)
+    s = json.loads((d / "summary.json").read_text())
+    del s["eval_team_return_per_seed"]
+    (d / "summary.json").write_text(json.dumps(s))
+    with pytest.raises(ValueError, match="no final evaluation"):
+        results.read_run(d)
+
+
+def test_main_writes_table_and_plots(tmp_path):
+    pytest.importorskip("matplotlib")
+    d = _mappo_dir(tmp_path)
+    out = tmp_path / "docs" / "results.md"
+    out.parent.mkdir()
+    out.write_text("# Results\n\nkept\n")
+    assert results.main([str(d), "--out", str(out), "--plots", str(tmp_path / "docs" / "png")]) == 0
+    text = out.read_text()
+    assert text.startswith("# Results\n\nkept\n\n<!-- results:begin -->")
+    assert "![picking-4ag](png/picking-4ag.png)" in text
+    png = (tmp_path / "docs" / "png" / "picking-4ag.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
