@@ -282,6 +282,15 @@ def test_sb3_zip_checkpoints_are_delegated(tmp_path, monkeypatch):
     assert load_policy(z, env=None) == "sb3" and seen == [str(z)]
 
 
+def test_a_time_limited_run_stops_early_and_is_still_evaluated(tmp_path):
+    # a limit shorter than one update: the run stops after its first update
+    part = train(PRESET, Args(out_dir=str(tmp_path), time_limit=1e-6, **TINY))
+    assert not part.finished and part.updates == 1
+    assert part.eval_returns.shape == (1, TINY["eval_episodes"])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["finished"] is False and len(summary["eval_team_return_per_seed"]) == 1
+
+
 def test_resume_reproduces_an_uninterrupted_run(tiny_run, tmp_path):
     part = train(PRESET, Args(out_dir=str(tmp_path), stop_after=1, **TINY))
     assert not part.finished and part.updates == 1 and part.eval_returns is None

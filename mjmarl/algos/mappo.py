@@ -53,7 +53,9 @@ latter), at the end ``summary.json`` (evaluation returns, wall time,
 env-steps/s), ``policy.mp4`` and ``eval.rrd`` (one recorded evaluation episode
 of seed 0, :func:`mjmarl.record.record`; ``--no-video`` skips both).  The final
 evaluation is deterministic (Gaussian mean / arg-max): ``eval_episodes``
-episodes, the same ones for every seed (:func:`evaluate`).  ``--resume DIR``
+episodes, the same ones for every seed (:func:`evaluate`).  A run stopped by
+``--time-limit`` is evaluated too (``summary.json`` says ``finished: false``);
+one stopped by ``--stop-after`` is not.  ``--resume DIR``
 continues a run from its checkpoint: with the same machine and backend the
 continued run is identical to an uninterrupted one.
 """
@@ -157,7 +159,8 @@ class Args:
     stop_after: int = 0
     """Stop after this many updates of this invocation, with a checkpoint (0: run to the end)."""
     time_limit: float = 0.0
-    """Stop with a checkpoint once this many seconds have passed (0: no limit)."""
+    """Stop with a checkpoint once this many seconds have passed (0: no limit); the final
+    evaluation (and video) still runs, so a time-budgeted run reports its policy."""
     eval_episodes: int = 16
     """Deterministic evaluation episodes per seed at the end."""
     video: bool = True
@@ -896,6 +899,7 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
 
     t_first = t_last = 0.0  # end of the first and of the last update of this invocation
     sps = 0.0
+    out_of_time = False
     done_here = 0
     if primary:
         logger = metrics_mod.MetricsLogger(out / "metrics.jsonl", rerun=args.rerun)
@@ -925,10 +929,9 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
             _log(logger, u * steps_per_update, m, sps, previous_wall + now - t0, runner.k)
             bar.update(1)
             bar.set_postfix(ret=f"{m['charts/episode_return'].mean():.3f}", sps=f"{sps:.0f}")
-            stop = (args.stop_after and done_here >= args.stop_after) or (
-                args.time_limit and now - t0 >= args.time_limit
-            )
-            stop = md.broadcast_flag(bool(stop))  # multi-host: process 0's clock decides
+            out_of_time = bool(args.time_limit and now - t0 >= args.time_limit)
+            out_of_time = md.broadcast_flag(out_of_time)  # multi-host: process 0's clock decides
+            stop = out_of_time or bool(args.stop_after and done_here >= args.stop_after)
             if u < num_updates and args.checkpoint_every and u % args.checkpoint_every == 0:
                 ckpt.save(ckpt_path, runner, ts, carry, previous_wall + now - t0)
             if stop:
@@ -940,7 +943,7 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
         if done_here > 1:  # the first update compiles: leave it out
             sps = runner.k * steps_per_update * (done_here - 1) / (t_last - t_first)
         eval_returns = None
-        if finished and primary:
+        if (finished or out_of_time) and primary:
             eval_returns = _final_eval(runner, ts, out, logger, u * steps_per_update)
         logger.close()
     except BaseException:
