@@ -323,36 +323,45 @@ def relative(xy, cos, sin, targets):
 def nearest(dist, visible, feats, k: int):
     """Features of the k nearest visible entities, nearest first.
 
-    ``dist`` (any increasing function of distance) and ``visible`` are
-    (..., M), ``feats`` (..., M, F).  Returns (..., k, F) features (zero in
-    empty slots) and the (..., k) slot mask.
+    ``dist`` (any increasing, non-negative function of distance) and
+    ``visible`` are (..., M), ``feats`` (..., M, F).  Returns (..., k, F)
+    features (zero in empty slots) and the (..., k) slot mask.
     Up to 16 entities, each entity's rank comes from pairwise comparisons
     (ties broken by index) and the entity of rank s fills slot s: at these
-    sizes that runs several times faster on XLA:CPU than ``top_k``; larger M
-    use k rounds of min reductions.
+    sizes that runs several times faster on XLA:CPU than ``top_k``.  Larger M
+    use k rounds of one min reduction over int32 keys: the float32 bits of
+    the distance (ordered like the distance, for non-negative floats) with the
+    entity index in the lowest ceil(log2 M) bits, so one minimum gives both
+    the nearest entity and its index.  Distances that agree in all but those
+    lowest mantissa bits (relative difference < M * 2**-23, 7.6e-6 at M = 64)
+    rank as ties, broken by index.
     """
     m = dist.shape[-1]
-    score = jnp.where(visible, dist, jnp.inf)
     if m > 16:
-        # the pairwise ranks cost O(M^2); instead k rounds of min -> lowest index
-        # at the min -> mask it out.  Plain min reductions: 3x faster on XLA:CPU
-        # than top_k (and argmin, a two-operand reduction) at 64 x 64.
-        ids = jnp.arange(m)
-        picks, oks = [], []
-        for _ in range(k):
-            low = jnp.min(score, -1, keepdims=True)
-            idx = jnp.min(jnp.where(score == low, ids, m), -1, keepdims=True)
-            picks.append(jnp.minimum(idx[..., 0], m - 1))
-            oks.append(jnp.isfinite(low[..., 0]))
-            score = jnp.where(ids == idx, jnp.inf, score)
-        if not picks:
+        if k == 0:
             shape = dist.shape[:-1]
             return jnp.zeros(shape + (0, feats.shape[-1]), feats.dtype), jnp.zeros(
                 shape + (0,), bool
             )
+        low_bits = (m - 1).bit_length()
+        low = (1 << low_bits) - 1
+        # entities on the leading axis: the reductions then run across contiguous
+        # rows (vectorised on XLA:CPU, 2-4x faster than reducing each short row)
+        score = jnp.where(visible, jnp.maximum(dist, 0.0), jnp.inf).astype(jnp.float32)
+        bits = jax.lax.bitcast_convert_type(jnp.moveaxis(score, -1, 0), jnp.int32)
+        ids = jnp.arange(m, dtype=jnp.int32).reshape((m,) + (1,) * (dist.ndim - 1))
+        key = (bits & ~low) | ids
+        inf_key = 0x7F800000  # keys of +inf (and taken entries) are >= this
+        picks, oks = [], []
+        for _ in range(k):
+            kmin = jnp.min(key, 0)
+            picks.append(jnp.minimum(kmin & low, m - 1))
+            oks.append(kmin < inf_key)
+            key = jnp.where(key == kmin, jnp.int32(0x7FFFFFFF), key)
         ok = jnp.stack(oks, -1)
         out = jnp.take_along_axis(feats, jnp.stack(picks, -1)[..., None], -2)
         return out * ok[..., None], ok
+    score = jnp.where(visible, dist, jnp.inf)
     ids = jnp.arange(m)
     before = (score[..., None, :] < score[..., :, None]) | (
         (score[..., None, :] == score[..., :, None]) & (ids[None, :] < ids[:, None])
