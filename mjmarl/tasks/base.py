@@ -320,47 +320,41 @@ def relative(xy, cos, sin, targets):
     return rel, jnp.sum(d * d, -1)
 
 
-def nearest(dist, visible, feats, k: int):
-    """Features of the k nearest visible entities, nearest first.
+def nearest_index(dist, visible, k: int):
+    """Indices (..., k) of the k nearest visible entities, nearest first, and the
+    (..., k) slot mask (empty slots hold index 0).
 
     ``dist`` (any increasing, non-negative function of distance) and
-    ``visible`` are (..., M), ``feats`` (..., M, F).  Returns (..., k, F)
-    features (zero in empty slots) and the (..., k) slot mask.
-    Up to 16 entities, each entity's rank comes from pairwise comparisons
-    (ties broken by index) and the entity of rank s fills slot s: at these
-    sizes that runs several times faster on XLA:CPU than ``top_k``.  Larger M
-    use k rounds of one min reduction over int32 keys: the float32 bits of
-    the distance (ordered like the distance, for non-negative floats) with the
-    entity index in the lowest ceil(log2 M) bits, so one minimum gives both
-    the nearest entity and its index.  Distances that agree in all but those
-    lowest mantissa bits (relative difference < M * 2**-23, 7.6e-6 at M = 64)
-    rank as ties, broken by index.
+    ``visible`` are (..., M).  Ties are broken by index.  Up to 16 entities,
+    each entity's rank comes from pairwise comparisons and the entity of rank s
+    fills slot s: at these sizes that runs several times faster on XLA:CPU than
+    ``top_k``.  Larger M use k rounds of one min reduction over int32 keys: the
+    float32 bits of the distance (ordered like the distance, for non-negative
+    floats) with the entity index in the lowest ceil(log2 M) bits, so one
+    minimum gives both the nearest entity and its index; the entity axis is
+    moved first so that XLA:CPU reduces contiguous rows (2-4x faster than
+    reducing each short row).  Distances that agree in all but those lowest
+    mantissa bits (relative difference < M * 2**-23, 7.6e-6 at M = 64) rank as
+    ties.
     """
     m = dist.shape[-1]
+    shape = dist.shape[:-1]
+    if k == 0:
+        return jnp.zeros(shape + (0,), jnp.int32), jnp.zeros(shape + (0,), bool)
     if m > 16:
-        if k == 0:
-            shape = dist.shape[:-1]
-            return jnp.zeros(shape + (0, feats.shape[-1]), feats.dtype), jnp.zeros(
-                shape + (0,), bool
-            )
-        low_bits = (m - 1).bit_length()
-        low = (1 << low_bits) - 1
-        # entities on the leading axis: the reductions then run across contiguous
-        # rows (vectorised on XLA:CPU, 2-4x faster than reducing each short row)
+        low = (1 << (m - 1).bit_length()) - 1
         score = jnp.where(visible, jnp.maximum(dist, 0.0), jnp.inf).astype(jnp.float32)
         bits = jax.lax.bitcast_convert_type(jnp.moveaxis(score, -1, 0), jnp.int32)
-        ids = jnp.arange(m, dtype=jnp.int32).reshape((m,) + (1,) * (dist.ndim - 1))
+        ids = jnp.arange(m, dtype=jnp.int32).reshape((m,) + (1,) * len(shape))
         key = (bits & ~low) | ids
         inf_key = 0x7F800000  # keys of +inf (and taken entries) are >= this
         picks, oks = [], []
         for _ in range(k):
             kmin = jnp.min(key, 0)
-            picks.append(jnp.minimum(kmin & low, m - 1))
             oks.append(kmin < inf_key)
+            picks.append(jnp.where(oks[-1], kmin & low, 0))
             key = jnp.where(key == kmin, jnp.int32(0x7FFFFFFF), key)
-        ok = jnp.stack(oks, -1)
-        out = jnp.take_along_axis(feats, jnp.stack(picks, -1)[..., None], -2)
-        return out * ok[..., None], ok
+        return jnp.stack(picks, -1), jnp.stack(oks, -1)
     score = jnp.where(visible, dist, jnp.inf)
     ids = jnp.arange(m)
     before = (score[..., None, :] < score[..., :, None]) | (
@@ -368,7 +362,15 @@ def nearest(dist, visible, feats, k: int):
     )
     rank = jnp.sum(before, -1)  # (..., M)
     slot = rank[..., None, :] == jnp.arange(k)[:, None]  # (..., k, M)
-    idx = jnp.sum(jnp.where(slot, ids, 0), -1)  # entity in each slot
+    idx = jnp.sum(jnp.where(slot, ids, 0), -1).astype(jnp.int32)  # entity in each slot
     ok = jnp.any(slot & visible[..., None, :], -1)
+    return jnp.where(ok, idx, 0), ok
+
+
+def nearest(dist, visible, feats, k: int):
+    """Features (..., k, F) of the k nearest visible entities, nearest first (zero in
+    empty slots), and the (..., k) slot mask; ``feats`` is (..., M, F) and the
+    selection is :func:`nearest_index`'s."""
+    idx, ok = nearest_index(dist, visible, k)
     out = jnp.take_along_axis(feats, idx[..., None], -2) * ok[..., None]
     return out, ok

@@ -80,7 +80,7 @@ from .base import (
     Task,
     Update,
     mocap_ids,
-    nearest,
+    nearest_index,
     scene_spec,
 )
 
@@ -363,31 +363,37 @@ class Coverage(Task):
         frac = jnp.sum(state.known_covered, axis=1, dtype=jnp.float32) / t
         parts = [jnp.concatenate([pos, v, frac[:, None]], -1)]
 
-        dt_, d2t = _d2(xy, state.target_xy)
+        # select the nearest entities first, then build the features of the k picked
+        # ones only (not of all M, which cost more than the selection at 64 drones)
+        def picked(entity_xy, idx, ok, *flags):
+            rel = entity_xy[idx] - xy[:, None, :]  # (N, k, 2)
+            cols = [rel, *(f[..., None] for f in flags), jnp.ones_like(rel[..., :1])]
+            return (jnp.concatenate(cols, -1) * ok[..., None]).reshape(n, -1)
+
+        _, d2t = _d2(xy, state.target_xy)
         kc = state.known_covered.astype(jnp.float32)
-        feats = jnp.concatenate([dt_, kc[..., None], jnp.ones_like(kc)[..., None]], -1)
         big = 4.0 * (hw * hw + hd * hd) + 1.0  # uncovered targets rank first
-        slots, _ = nearest(d2t + big * kc, state.seen_target, feats, self.k_t)
-        parts.append(slots.reshape(n, -1))
+        idx, ok = nearest_index(d2t + big * kc, state.seen_target, self.k_t)
+        parts.append(picked(state.target_xy, idx, ok, jnp.take_along_axis(kc, idx, -1)))
 
-        dh, d2h = _d2(xy, state.hazard_xy)
-        feats = jnp.concatenate([dh, jnp.ones_like(d2h)[..., None]], -1)
-        slots, _ = nearest(d2h, state.seen_hazard, feats, self.k_h)
-        parts.append(slots.reshape(n, -1))
+        _, d2h = _d2(xy, state.hazard_xy)
+        idx, ok = nearest_index(d2h, state.seen_hazard, self.k_h)
+        parts.append(picked(state.hazard_xy, idx, ok))
 
-        da, d2a = _d2(xy, xy)
+        _, d2a = _d2(xy, xy)
         within = d2a <= cfg.sight**2
         vis = state.alive[None, :] & ~jnp.eye(n, dtype=bool)
-        if cfg.comm == "positions":
-            if cfg.comm_resolution > 0:
-                r = cfg.comm_resolution
-                coarse = jnp.round(xy / r) * r
-                da = jnp.where(within[..., None], da, coarse[None, :, :] - xy[:, None, :])
-        else:
+        if cfg.comm != "positions":
             vis = vis & within
-        feats = jnp.concatenate([da, jnp.ones_like(d2a)[..., None]], -1)
-        slots, _ = nearest(d2a, vis, feats, self.k_a)
-        parts.append(slots.reshape(n, -1))
+        idx, ok = nearest_index(d2a, vis, self.k_a)
+        mates = picked(xy, idx, ok)
+        if cfg.comm == "positions" and cfg.comm_resolution > 0:
+            # drones out of sight are known by their coarse (rounded) positions
+            r = cfg.comm_resolution
+            coarse = picked(jnp.round(xy / r) * r, idx, ok)
+            seen = jnp.repeat(jnp.take_along_axis(within, idx, -1), 3, -1)
+            mates = jnp.where(seen, mates, coarse)
+        parts.append(mates)
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))
         obs = jnp.concatenate(parts, -1) * state.alive[:, None]
