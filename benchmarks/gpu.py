@@ -10,6 +10,10 @@ scene's raw ``vmap(mjx.step)`` rollout).  Results are written after every row,
 atomically, so a run stopped at its time limit keeps what it measured; the file
 records the card, the date and the package versions.  Work that would start
 after ``--budget-s`` seconds is skipped and listed as such.
+
+    python benchmarks/gpu.py --table benchmarks/results/gpu-*.json
+
+prints the rows of result files as one Markdown table (for the README).
 """
 
 from __future__ import annotations
@@ -27,8 +31,40 @@ def _write(path: str, doc: dict) -> None:
         tmp.write_text(json.dumps(doc, indent=1))
 
 
+def table(paths) -> str:
+    """Markdown table of the rows of result files: ours vs raw MJX, then VMAS."""
+    head = (
+        "| scene | B | agent-steps/s | raw mjx.step agent-steps/s | ours / raw | "
+        "first compile s | peak GPU MiB | card |\n"
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |\n"
+    )
+
+    def num(r, key, fmt):
+        v = r.get(key)
+        return "-" if v is None else format(v, fmt)
+
+    lines = []
+    for path in paths:
+        doc = json.loads(open(path).read())
+        for r in doc["rows"]:
+            name = r["preset"] if r["backend"] != "vmas" else f"VMAS {r['preset']}"
+
+            lines.append(
+                f"| {name} | {r['num_envs']:,} | {r['agent_steps_per_s']:,.0f} "
+                f"| {num(r, 'raw_agent_steps_per_s', ',.0f')} | {num(r, 'ratio', '.2f')} "
+                f"| {num(r, 'compile_s', '.1f')} | {num(r, 'peak_gpu_mem_mb', ',.0f')} "
+                f"| {r.get('device') or '-'} |"
+            )
+    return head + "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv[:1] == ["--table"]:
+        print(table(argv[1:]), end="")
+        return 0
     p.add_argument("--plan", nargs="+", required=True, help="PRESET:B1,B2,... items")
     p.add_argument("--vmas", default="", help="B values for VMAS (comma separated); empty: none")
     p.add_argument("--steps", type=int, default=50, help="control steps per rollout call")

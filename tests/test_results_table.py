@@ -115,3 +115,25 @@ def test_main_writes_table_and_plots(tmp_path):
     assert "![picking-4ag](png/picking-4ag.png)" in text
     png = (tmp_path / "docs" / "png" / "picking-4ag.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_gpu_table_lists_ours_raw_and_vmas_rows(tmp_path):
+    spec = importlib.util.spec_from_file_location(
+        "mjmarl_gpu_bench", ROOT / "benchmarks" / "gpu.py"
+    )
+    gpu = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gpu)
+    rows = [
+        {"preset": "picking-4ag", "backend": "mjx", "path": "rollout", "num_envs": 16384}
+        | {"agent_steps_per_s": 1.2e7, "raw_agent_steps_per_s": 1.5e7, "ratio": 0.8}
+        | {"compile_s": 12.34, "peak_gpu_mem_mb": 2048.0, "device": "NVIDIA H100"},
+        {"preset": "simple_spread-4ag", "backend": "vmas", "path": "batched", "num_envs": 16384}
+        | {"agent_steps_per_s": 3e6, "raw_agent_steps_per_s": None, "ratio": None},
+    ]
+    f = tmp_path / "gpu.json"
+    f.write_text(json.dumps({"meta": {}, "rows": rows}))
+    lines = gpu.table([f]).splitlines()
+    assert lines[2] == (
+        "| picking-4ag | 16,384 | 12,000,000 | 15,000,000 | 0.80 | 12.3 | 2,048 | NVIDIA H100 |"
+    )
+    assert lines[3] == "| VMAS simple_spread-4ag | 16,384 | 3,000,000 | - | - | - | - | - |"
