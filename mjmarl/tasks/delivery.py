@@ -322,10 +322,9 @@ class Delivery(Task):
     def _first_claims(target, valid, size):
         """(N,) bool: robot i gets ``target[i]`` (lowest index wins each target)."""
         n = target.shape[0]
-        want = valid[:, None] & (target[:, None] == jnp.arange(size)[None, :])  # (N, size)
         earlier = jnp.tril(jnp.ones((n, n), bool), -1)  # earlier[i, j]: j < i
-        taken = jnp.any(earlier[:, :, None] & want[None, :, :], axis=1)
-        return jnp.any(want & ~taken, axis=1)
+        rival = earlier & valid[None, :] & (target[None, :] == target[:, None])  # (N, N)
+        return valid & (target >= 0) & (target < size) & ~jnp.any(rival, axis=1)
 
     def _placement(self, state: DeliveryState):
         """(S shelves, S slots) one-hot of where stored shelves are, and slot occupancy.
@@ -344,7 +343,7 @@ class Delivery(Task):
         press = action[:, 2] > 0
         carrying = state.carried >= 0
         carry = state.carried[:, None] == ids[None, :]  # (N, S shelves)
-        at, occupied = self._placement(state)
+        _, occupied = self._placement(state)
         earlier = jnp.tril(jnp.ones((n, n), bool), -1)
 
         # 1. deliveries: a carried requested shelf near a station
@@ -385,8 +384,8 @@ class Delivery(Task):
         load_slot = jnp.argmin(jnp.where(stored_near, d2, jnp.inf), axis=1)
         load = ~carrying & press & jnp.any(stored_near, axis=1)
         load = load & self._first_claims(load_slot, load, S)
-        take = (load_slot[:, None] == ids[None, :]) & load[:, None]  # (N, S slots)
-        taken = jnp.any(take[:, None, :] & at[None, :, :], axis=-1)  # (N, S shelves)
+        # (N, S shelves): the shelf stored on the slot robot i loads from
+        taken = load[:, None] & (state.shelf_slot[None, :] == load_slot[:, None])
         new_shelf = jnp.sum(taken * ids[None, :], axis=1).astype(jnp.int32)
         carried = jnp.where(unload, -1, state.carried)
         carried = jnp.where(load, new_shelf, carried)
