@@ -366,8 +366,9 @@ class Coverage(Task):
 
         # select the nearest entities first, then build the features of the k picked
         # ones only (not of all M, which cost more than the selection at 64 drones)
-        def picked(entity_xy, idx, ok, *flags):
-            rel = entity_xy[idx] - xy[:, None, :]  # (N, k, 2)
+        def picked(picked_xy, ok, *flags):
+            """Slots of the picked entities at ``picked_xy`` (N, k, 2): offset, flags, mask."""
+            rel = picked_xy - xy[:, None, :]
             cols = [rel, *(f[..., None] for f in flags), jnp.ones_like(rel[..., :1])]
             return (jnp.concatenate(cols, -1) * ok[..., None]).reshape(n, -1)
 
@@ -375,11 +376,11 @@ class Coverage(Task):
         kc = state.known_covered.astype(jnp.float32)
         big = 4.0 * (hw * hw + hd * hd) + 1.0  # uncovered targets rank first
         idx, ok = nearest_index(d2t + big * kc, state.seen_target, self.k_t)
-        parts.append(picked(state.target_xy, idx, ok, jnp.take_along_axis(kc, idx, -1)))
+        parts.append(picked(state.target_xy[idx], ok, jnp.take_along_axis(kc, idx, -1)))
 
         d2h = _d2(xy, state.hazard_xy)
         idx, ok = nearest_index(d2h, state.seen_hazard, self.k_h)
-        parts.append(picked(state.hazard_xy, idx, ok))
+        parts.append(picked(state.hazard_xy[idx], ok))
 
         d2a = _d2(xy, xy)
         within = d2a <= cfg.sight**2
@@ -387,14 +388,13 @@ class Coverage(Task):
         if cfg.comm != "positions":
             vis = vis & within
         idx, ok = nearest_index(d2a, vis, self.k_a)
-        mates = picked(xy, idx, ok)
+        mates_xy = xy[idx]
         if cfg.comm == "positions" and cfg.comm_resolution > 0:
             # drones out of sight are known by their coarse (rounded) positions
             r = cfg.comm_resolution
-            coarse = picked(jnp.round(xy / r) * r, idx, ok)
-            seen = jnp.repeat(jnp.take_along_axis(within, idx, -1), 3, -1)
-            mates = jnp.where(seen, mates, coarse)
-        parts.append(mates)
+            seen = jnp.take_along_axis(within, idx, -1)[..., None]
+            mates_xy = jnp.where(seen, mates_xy, (jnp.round(xy / r) * r)[idx])
+        parts.append(picked(mates_xy, ok))
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))
         obs = jnp.concatenate(parts, -1) * state.alive[:, None]
