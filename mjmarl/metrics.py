@@ -72,6 +72,25 @@ def _check_name(name) -> str:
     return name
 
 
+def read_lines(path, upto_step: int | None = None) -> list[dict]:
+    """The records of a JSON-lines file written by :class:`MetricsLogger` (``[]`` if it
+    does not exist), up to ``upto_step`` if given; lines that do not parse (one cut
+    by a killed run) or lack an int ``step`` are skipped."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    lines = []
+    for raw in path.read_text().splitlines():
+        try:
+            d = json.loads(raw)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(d, dict) and isinstance(d.get("step"), int):
+            if upto_step is None or d["step"] <= upto_step:
+                lines.append(d)
+    return lines
+
+
 class MetricsLogger:
     """Logs scalar training metrics (see the module docs); a context manager."""
 

@@ -33,10 +33,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from mjmarl.metrics import read_lines
 
 
 @dataclass
@@ -53,22 +56,10 @@ class Run:
     wall_s: list[float] = field(default_factory=list)
 
 
-def _lines(path: Path) -> list[dict]:
-    out = []
-    for raw in path.read_text().splitlines() if path.exists() else []:
-        try:
-            d = json.loads(raw)
-        except json.JSONDecodeError:  # a line cut by a killed run
-            continue
-        if isinstance(d, dict) and isinstance(d.get("step"), int):
-            out.append(d)
-    return out
-
-
 def read_run(d: Path, device: str = "") -> tuple[tuple[str, str], Run]:
     """(preset, method) and the seeds of run directory ``d``; ValueError if it is none."""
     summary, meta = d / "summary.json", d / "run.json"
-    lines = _lines(d / "metrics.jsonl")
+    lines = read_lines(d / "metrics.jsonl")
     if summary.exists():  # JAX MAPPO / IPPO
         s = json.loads(summary.read_text())
         if "eval_team_return_per_seed" not in s:
@@ -248,7 +239,9 @@ def main(argv=None) -> int:
     if args.plots:
         pngs = plot(runs, base, args.plots)
         rel = args.out.parent if args.out is not None else Path(".")
-        text += "\n" + "".join(f"![{q.stem}]({Path(_relpath(q, rel)).as_posix()})\n" for q in pngs)
+        text += "\n"
+        for q in pngs:
+            text += f"![{q.stem}]({Path(os.path.relpath(q, rel)).as_posix()})\n"
     if args.out is None:
         print(text, end="")
         return 0
@@ -258,12 +251,6 @@ def main(argv=None) -> int:
     with atomic_path(args.out) as tmp:
         tmp.write_text(splice(doc, text))
     return 0
-
-
-def _relpath(path: Path, start: Path) -> str:
-    import os
-
-    return os.path.relpath(path, start)
 
 
 if __name__ == "__main__":

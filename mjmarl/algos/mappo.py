@@ -890,7 +890,8 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
     if args.resume is not None:
         ts, carry, meta = ckpt.restore(ckpt.checkpoint_file(args.resume), runner, ts, carry)
         previous_wall = float(meta.get("wall_time", 0.0))
-        old_lines = _metric_lines(out / "metrics.jsonl", int(meta["env_steps"]))
+        # the lines of the earlier invocation up to its checkpoint, carried over
+        old_lines = metrics_mod.read_lines(out / "metrics.jsonl", int(meta["env_steps"]))
     start = int(md.to_host(ts.update)[0])
     num_updates = args.num_updates
     steps_per_update = args.num_envs * args.num_steps  # per seed
@@ -963,21 +964,6 @@ class _NullLogger:
 
     def close(self, ok: bool = True) -> None:
         pass
-
-
-def _metric_lines(path: Path, upto_step: int) -> list[dict]:
-    """The JSON lines of an earlier invocation, up to its checkpoint (to carry them over)."""
-    if not path.exists():
-        return []
-    lines = []
-    for raw in path.read_text().splitlines():
-        try:
-            d = json.loads(raw)
-        except json.JSONDecodeError:
-            continue
-        if isinstance(d, dict) and isinstance(d.get("step"), int) and d["step"] <= upto_step:
-            lines.append(d)
-    return lines
 
 
 def _log(logger, step: int, m: dict, sps: float, wall: float, k: int) -> None:
