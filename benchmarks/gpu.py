@@ -60,19 +60,20 @@ def table(paths) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    if argv is None:
-        argv = sys.argv[1:]
-    if argv[:1] == ["--table"]:
-        print(table(argv[1:]), end="")
-        return 0
-    p.add_argument("--plan", nargs="+", required=True, help="PRESET:B1,B2,... items")
+    p.add_argument("--table", nargs="+", metavar="JSON", help="print these results as Markdown")
+    p.add_argument("--plan", nargs="+", help="PRESET:B1,B2,... items (with --out)")
     p.add_argument("--vmas", default="", help="B values for VMAS (comma separated); empty: none")
     p.add_argument("--steps", type=int, default=50, help="control steps per rollout call")
     p.add_argument("--min-seconds", type=float, default=1.0, help="timing window per row")
     p.add_argument("--budget-s", type=float, default=480.0, help="start no work after this")
-    p.add_argument("--out", required=True, help="JSON file to write")
+    p.add_argument("--out", help="JSON file to write")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args(argv)
+    if args.table:
+        print(table(args.table), end="")
+        return 0
+    if not args.plan or not args.out:
+        p.error("a benchmark run needs --plan and --out (or print results with --table)")
 
     from mjmarl import bench
     from mjmarl.cli import _parse_overrides
