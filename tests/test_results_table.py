@@ -61,13 +61,13 @@ def _sb3_dir(tmp: Path, seed: int, final: float) -> Path:
 def test_seeds_pool_into_one_row_per_method(tmp_path):
     dirs = [_mappo_dir(tmp_path), _sb3_dir(tmp_path, 0, 0.4), _sb3_dir(tmp_path, 1, 0.6)]
     runs = results.pool(dirs)
-    assert set(runs) == {("picking-4ag", "mappo"), ("picking-4ag", "sb3-ppo")}
-    m = runs[("picking-4ag", "mappo")]
+    assert set(runs) == {("picking-4ag", "mappo", "mjx"), ("picking-4ag", "sb3-ppo", "cpu")}
+    m = runs[("picking-4ag", "mappo", "mjx")]
     assert m.finals == [0.8, 0.9, 1.0]
     assert [len(c) for c in m.curves] == [3, 3, 3]  # the cut last line is skipped
     assert m.curves[2][0] == (65536, pytest.approx(0.02))
     assert m.env_steps_per_s == [pytest.approx(3 * 9362.3)]  # 3 vmapped seeds
-    s = runs[("picking-4ag", "sb3-ppo")]
+    s = runs[("picking-4ag", "sb3-ppo", "cpu")]
     assert s.finals == [0.4, 0.6]
     assert s.env_steps == [2000, 2000]  # SB3 logs agent-steps: 8000 / 4 agents
     assert s.curves[0] == [(1000, 0.2), (2000, 0.4)]
@@ -81,6 +81,26 @@ def test_seeds_pool_into_one_row_per_method(tmp_path):
     assert "0.900 ± 0.082" in rows[3] and "3 seeds" in rows[3]
     assert "0.500 ± 0.100" in rows[1] and "2 seeds" in rows[1]
     assert "0.059 ± 0.091" in rows[0] and "not run yet" in rows[2]
+
+
+def test_runs_on_different_devices_are_separate_rows(tmp_path):
+    gpu = _mappo_dir(tmp_path, "gpu", finals=(0.8, 0.9, 1.0))
+    cpu = _mappo_dir(tmp_path, "cpu", finals=(0.5, 0.7, 0.6))
+    s = json.loads((cpu / "summary.json").read_text())
+    (cpu / "summary.json").write_text(json.dumps(s | {"backend": "cpu"}))
+    runs = results.pool([gpu, cpu])
+    assert set(runs) == {("picking-4ag", "mappo", "mjx"), ("picking-4ag", "mappo", "cpu")}
+    rows = results.table(runs, {}, expect=["mappo@mjx", "ippo@mjx", "ippo"]).splitlines()[2:]
+    cells = [[c.strip() for c in r.split("|")[1:-1]] for r in rows]
+    assert [(c[1], c[2], c[-1]) for c in cells] == [
+        ("ippo", "not run yet", "-"),
+        ("ippo", "not run yet", "mjx"),
+        ("mappo", "0.600 ± 0.082", "cpu"),
+        ("mappo", "0.900 ± 0.082", "mjx"),
+    ]
+    # a CPU run does not stand in for the GPU run asked for
+    only_cpu = results.table(results.pool([cpu]), {}, expect=["mappo@mjx"]).splitlines()[2:]
+    assert len(only_cpu) == 2 and "not run yet" in only_cpu[1] and "cpu" in only_cpu[0]
 
 
 def test_splice_keeps_prose_and_replaces_only_the_block():

@@ -8,7 +8,9 @@ A run directory is what ``training/train_mappo.py`` (``summary.json``,
 ``metrics.jsonl``; one or several vmapped seeds) or
 ``training/train_sb3_ppo.py`` (``run.json``, ``metrics.jsonl``; one seed)
 writes.  Runs of the same preset and method are pooled across directories, so
-three single-seed SB3 runs make one row.
+three single-seed SB3 runs make one row; runs of one method on different
+devices (``backend`` of ``summary.json``, or ``--device``) stay apart, so a CPU
+MAPPO run and an MJX one are two rows.
 
 Columns of the table:
 
@@ -55,9 +57,16 @@ class Run:
     env_steps_per_s: list[float] = field(default_factory=list)  # whole run
     wall_s: list[float] = field(default_factory=list)
 
+    @property
+    def key(self) -> Key:
+        return (self.preset, self.method, self.device)
 
-def read_run(d: Path, device: str = "") -> tuple[tuple[str, str], Run]:
-    """(preset, method) and the seeds of run directory ``d``; ValueError if it is none."""
+
+Key = tuple[str, str, str]  # (preset, method, device)
+
+
+def read_run(d: Path, device: str = "") -> tuple[Key, Run]:
+    """(preset, method, device) and the seeds of run directory ``d``; ValueError if none."""
     summary, meta = d / "summary.json", d / "run.json"
     lines = read_lines(d / "metrics.jsonl")
     if summary.exists():  # JAX MAPPO / IPPO
@@ -73,7 +82,7 @@ def read_run(d: Path, device: str = "") -> tuple[tuple[str, str], Run]:
         run.env_steps = [int(s["env_steps_per_seed"])]
         run.env_steps_per_s = [float(s["env_steps_per_s"]) * k]
         run.wall_s = [float(s["wall_time_s"])]
-        return (run.preset, run.method), run
+        return run.key, run
     if meta.exists():  # SB3 PPO: steps are agent-steps
         m = json.loads(meta.read_text())
         n = int(m["slots"]) // int(m["config"]["num_envs"])  # agents per env
@@ -86,12 +95,12 @@ def read_run(d: Path, device: str = "") -> tuple[tuple[str, str], Run]:
         run.env_steps = [int(evals[-1]["step"]) // n]
         run.wall_s = [float(evals[-1]["time"])]
         run.env_steps_per_s = [run.env_steps[0] / max(run.wall_s[0], 1e-9)]
-        return (run.preset, run.method), run
+        return run.key, run
     raise ValueError(f"{d}: neither summary.json (train_mappo) nor run.json (train_sb3_ppo)")
 
 
-def pool(dirs, device: str = "") -> dict[tuple[str, str], Run]:
-    runs: dict[tuple[str, str], Run] = {}
+def pool(dirs, device: str = "") -> dict[Key, Run]:
+    runs: dict[Key, Run] = {}
     for d in dirs:
         key, r = read_run(Path(d), device)
         if key not in runs:
@@ -123,9 +132,16 @@ def baseline_rows(path: Path | None) -> dict[tuple[str, str], dict]:
 METHOD_ORDER = ("random", "scripted", "sb3-ppo", "ippo", "mappo")
 
 
-def table(runs: dict[tuple[str, str], Run], baselines: dict, expect=()) -> str:
-    """The Markdown table; methods in ``expect`` that have no run get a "not run" row."""
-    presets = {p for p, _ in runs} | {p for p, _ in baselines}
+def _expected(expect) -> list[tuple[str, str]]:
+    """``["mappo", "ippo@mjx"]`` -> ``[("mappo", ""), ("ippo", "mjx")]`` (``""``: any device)."""
+    return [tuple(e.split("@", 1)) if "@" in e else (e, "") for e in expect]
+
+
+def table(runs: dict[Key, Run], baselines: dict, expect=()) -> str:
+    """The Markdown table; an expected method (``"mappo"``, or ``"mappo@mjx"`` for one
+    device) that has no run of a preset gets a "not run yet" row."""
+    wanted = _expected(expect)
+    presets = {p for p, _, _ in runs} | {p for p, _ in baselines}
     presets = sorted(presets, key=lambda p: (p.split("-")[0], p))
     head = (
         "| preset | method | team return (mean ± std) | max | seeds / episodes | "
@@ -136,28 +152,32 @@ def table(runs: dict[tuple[str, str], Run], baselines: dict, expect=()) -> str:
     for p in presets:
         mx = next((b.get("max_return") for (bp, _), b in baselines.items() if bp == p), None)
         mx_s = "-" if mx is None else f"{mx:g}"
-        others = sorted(({m for q, m in runs if q == p} | set(expect)) - set(METHOD_ORDER))
-        for method in METHOD_ORDER + tuple(others):
+        methods = {m for q, m, _ in runs if q == p} | {m for m, _ in wanted}
+        for method in METHOD_ORDER + tuple(sorted(methods - set(METHOD_ORDER))):
             if (p, method) in baselines:
                 b = baselines[(p, method)]
                 lines.append(
                     f"| {p} | {method} | {b['mean_return']:.3f} ± {b['std_return']:.3f} | {mx_s} "
                     f"| {b['episodes']} ep | - | - | - | cpu |"
                 )
-            elif (p, method) in runs:
-                r = runs[(p, method)]
+                continue
+            mine = sorted(((d, r) for (q, m, d), r in runs.items() if (q, m) == (p, method)))
+            for _, r in mine:
                 m, s = mean_std(r.finals)
                 lines.append(
                     f"| {p} | {method} | {m:.3f} ± {s:.3f} | {mx_s} | {len(r.finals)} seeds "
                     f"| {int(mean_std(r.env_steps)[0]):,} | {mean_std(r.env_steps_per_s)[0]:,.0f} "
                     f"| {mean_std(r.wall_s)[0]:.0f} | {r.device} |"
                 )
-            elif method in expect:
-                lines.append(f"| {p} | {method} | not run yet | {mx_s} | - | - | - | - | - |")
+            for dev in sorted({d for m, d in wanted if m == method}):
+                if not any(d == dev or not dev for d, _ in mine):
+                    lines.append(
+                        f"| {p} | {method} | not run yet | {mx_s} | - | - | - | - | {dev or '-'} |"
+                    )
     return head + "\n".join(lines) + "\n"
 
 
-def plot(runs: dict[tuple[str, str], Run], baselines: dict, out_dir: Path) -> list[Path]:
+def plot(runs: dict[Key, Run], baselines: dict, out_dir: Path) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -167,7 +187,7 @@ def plot(runs: dict[tuple[str, str], Run], baselines: dict, out_dir: Path) -> li
 
     out_dir.mkdir(parents=True, exist_ok=True)
     by_preset = defaultdict(list)
-    for (p, _), r in sorted(runs.items()):
+    for (p, _, _), r in sorted(runs.items()):
         by_preset[p].append(r)
     written = []
     for p, rs in by_preset.items():
@@ -230,7 +250,10 @@ def main(argv=None) -> int:
     )
     p.add_argument("--plots", type=Path, help="write one learning-curve PNG per preset here")
     p.add_argument(
-        "--expect", default="", help="comma-separated methods to list as 'not run yet' if missing"
+        "--expect",
+        default="",
+        help="comma-separated methods to list as 'not run yet' when a preset has no run of "
+        "them; METHOD@DEVICE (e.g. mappo@mjx) asks for a run on that device",
     )
     args = p.parse_args(argv)
     runs = pool(args.runs, args.device)
