@@ -16,12 +16,13 @@ if (
     _os.environ["MUJOCO_GL"] = "egl"
     _os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-# XLA's CPU intra-op (Eigen) thread pool can deadlock while a vmapped result is
-# materialised: a test run on 2 cores hung for good in an MJX reset that way
-# (2026-12-15; also reported upstream of us, e.g. PyAutoLabs/PyAutoFit#1528).  Our
-# CPU graphs are many small ops, which that pool does not speed up (measured: same
-# agent-steps/s with and without it), so it is off unless the user set the flag.
-# It only applies when JAX has not started yet; GPUs ignore it.
+# XLA's CPU intra-op (Eigen) thread pool has been reported to deadlock while a
+# vmapped result is materialised (PyAutoLabs/PyAutoFit#1528).  Our CPU graphs are
+# many small ops, which that pool does not speed up (measured: same agent-steps/s
+# with and without it), so it is off unless the user set the flag.  (The hang our
+# own CI saw was another one, in the batched QR of a vmapped orthogonal init: see
+# Runner.init in mjmarl/algos/mappo.py.)  It only applies when JAX has not started
+# yet; GPUs ignore it.
 _flags = _os.environ.get("XLA_FLAGS", "")
 if "jax" not in _sys.modules and "xla_cpu_multi_thread_eigen" not in _flags:
     _os.environ["XLA_FLAGS"] = (_flags + " --xla_cpu_multi_thread_eigen=false").strip()

@@ -1,7 +1,7 @@
 import os
 
 # before JAX starts (mjmarl sets the same default; tests import jax first): XLA's
-# CPU Eigen pool once deadlocked a full run on 2 cores (see mjmarl/__init__.py)
+# CPU Eigen pool is off, as in mjmarl/__init__.py
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     _flags = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
     os.environ["XLA_FLAGS"] = _flags.strip()

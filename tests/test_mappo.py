@@ -9,7 +9,17 @@ import numpy as np
 import pytest
 
 from mjmarl import cli
-from mjmarl.algos.mappo import Args, Runner, eval_seed, evaluate, train
+from mjmarl.algos.mappo import (
+    Args,
+    Runner,
+    Setup,
+    eval_seed,
+    evaluate,
+    init_train_state,
+    init_train_states,
+    seed_keys,
+    train,
+)
 from mjmarl.engine import make_batch
 from mjmarl.policies import RandomPolicy
 
@@ -74,6 +84,36 @@ def test_cli_train_writes_checkpoint_metrics_video_and_recording(tmp_path, capsy
     # bad options fail clearly, before anything runs
     assert cli.main(["train", PRESET, "--algo", "mappo", "--num-env", "4"]) == 2
     assert "unknown argument(s) --num-env" in capsys.readouterr().err
+
+
+def _eqns(jaxpr):
+    """Every equation of ``jaxpr``, including those of its sub-jaxprs (scan, cond, pjit)."""
+    for e in jaxpr.eqns:
+        yield e
+        for p in e.params.values():
+            for sub in p if isinstance(p, (list, tuple)) else [p]:
+                if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                    yield from _eqns(sub.jaxpr)
+                elif isinstance(sub, jax.extend.core.Jaxpr):
+                    yield from _eqns(sub)
+
+
+def test_seed_init_is_one_unbatched_qr_per_seed():
+    """K seeds' parameters come from K single-matrix QRs (orthogonal init), each equal
+    to a one-seed init: a vmapped init's batched QR hung XLA:CPU in CI (see
+    ``init_train_states``)."""
+    args = Args(num_seeds=3, num_envs=2)
+    setup = Setup.make(args, make_batch(PRESET, 2), None)
+    keys, _ = seed_keys(args)
+    jaxpr = jax.make_jaxpr(lambda k: init_train_states(setup, k))(keys).jaxpr
+    qrs = [e for e in _eqns(jaxpr) if "qr" in e.primitive.name or "geqrf" in e.primitive.name]
+    assert qrs, "orthogonal init should factor matrices"
+    assert all(e.invars[0].aval.ndim == 2 for e in qrs), [e.invars[0].aval for e in qrs]
+    many = init_train_states(setup, keys)
+    for k in range(3):
+        one = init_train_state(setup, keys[k])
+        for a, b in zip(jax.tree.leaves(one.params), jax.tree.leaves(many.params), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[k])
 
 
 @pytest.mark.slow

@@ -434,6 +434,18 @@ def init_train_state(setup: Setup, key) -> TrainState:
     )
 
 
+def init_train_states(setup: Setup, keys) -> TrainState:
+    """Fresh training states of ``len(keys)`` seeds, stacked on a leading seed axis.
+
+    ``lax.map``, not ``vmap``: a vmapped orthogonal init is one batched QR, whose
+    LAPACK kernel on the CPU splits the batch over XLA's thread pool
+    (``jax::ParallelBatchMap``) and now and then never returns (jaxlib 0.10.2 on 2
+    cores: 11 hangs in 83 runs of a 2-seed init, 0 in 36 with ``lax.map``; gdb
+    showed every worker idle and the caller in ``BlockingCounter::Wait``).  One QR
+    per seed gives the same parameters."""
+    return jax.lax.map(partial(init_train_state, setup), keys)
+
+
 def seed_keys(args: Args):
     """``(K, 2)`` train keys and ``(K, 2)`` env keys: seed ``seed + k`` for seed slot k."""
     keys = jnp.stack([jax.random.PRNGKey(args.seed + k) for k in range(args.num_seeds)])
@@ -686,7 +698,7 @@ class Runner:
         The env keys (hence the envs) of seed slot k are those of a one-seed,
         one-device run of seed ``seed + k``, whatever the number of devices."""
         train_keys, env_keys = seed_keys(self.args)
-        ts = jax.jit(jax.vmap(partial(init_train_state, self.setup)))(train_keys)
+        ts = jax.jit(partial(init_train_states, self.setup))(train_keys)
         keys = jax.vmap(lambda kk: jax.random.split(kk, self.b))(env_keys)  # (K, B, 2)
         n = self.setup.n_agents
         dead = jnp.zeros((self.k, self.b, n), bool)
