@@ -66,7 +66,7 @@ def test_seeds_pool_into_one_row_per_method(tmp_path):
     assert m.finals == [0.8, 0.9, 1.0]
     assert [len(c) for c in m.curves] == [3, 3, 3]  # the cut last line is skipped
     assert m.curves[2][0] == (65536, pytest.approx(0.02))
-    assert m.env_steps_per_s == [pytest.approx(3 * 9362.3)]  # 3 vmapped seeds
+    assert m.env_steps_per_s == [pytest.approx(9362.3)]  # summary.json: of all 3 seeds
     s = runs[("picking-4ag", "sb3-ppo", "cpu")]
     assert s.finals == [0.4, 0.6]
     assert s.env_steps == [2000, 2000]  # SB3 logs agent-steps: 8000 / 4 agents

@@ -18,9 +18,9 @@ Columns of the table:
   (the mean team return of its evaluation episodes; the sum over agents of the
   episode return).  Random and scripted rows come from ``mjmarl eval --json``
   (``--baselines``): mean ± std over their episodes.
-- **env-steps/s**: env steps per second per seed during training, times the
-  number of seeds trained at once (vmapped MAPPO/IPPO) -- the throughput of
-  the whole run.
+- **env-steps/s**: env steps per second of all the seeds trained at once
+  (vmapped MAPPO/IPPO; ``env_steps_per_s`` of ``summary.json``, after the
+  compiling first update), the throughput of the whole run.
 - **env steps**, **wall s**: training length per seed and wall time of the run.
 
 ``--out`` replaces only the block between ``<!-- results:begin -->`` and
@@ -80,7 +80,7 @@ def read_run(d: Path, device: str = "") -> tuple[Key, Run]:
         names = names or ["charts/episode_return"]  # one seed logs no per-seed curve
         run.curves = [[(x["step"], x[n]) for x in lines if n in x] for n in names]
         run.env_steps = [int(s["env_steps_per_seed"])]
-        run.env_steps_per_s = [float(s["env_steps_per_s"]) * k]
+        run.env_steps_per_s = [float(s["env_steps_per_s"])]  # already of all k seeds
         run.wall_s = [float(s["wall_time_s"])]
         return run.key, run
     if meta.exists():  # SB3 PPO: steps are agent-steps
