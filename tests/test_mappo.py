@@ -32,9 +32,9 @@ def test_mappo_learns_picking_2ag_easy(tmp_path):
     Measured on a 2-core CPU (300k env steps per seed, ~45 s for both seeds):
     a uniformly random policy's team return is 0.15 +- 0.01 (1024 episodes;
     the maximum is 1.0, a full clear), trained seeds 0-7 reach 0.95-1.0 over
-    64 deterministic evaluation episodes (default entropy bonus 0.01).  The test asserts, for each seed,
-    at least 0.5 (half the maximum) and 3x the random policy on the same
-    episodes.
+    64 deterministic evaluation episodes (default entropy bonus 0.01).  The
+    test asserts, for each seed, at least 0.5 (half the maximum) and 3x the
+    random policy on the same episodes.
     """
     args = Args(
         num_seeds=2,
