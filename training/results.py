@@ -65,8 +65,8 @@ class Run:
 Key = tuple[str, str, str]  # (preset, method, device)
 
 
-def read_run(d: Path, device: str = "") -> tuple[Key, Run]:
-    """(preset, method, device) and the seeds of run directory ``d``; ValueError if none."""
+def read_run(d: Path, device: str = "") -> Run:
+    """The seeds of run directory ``d`` (keyed by ``Run.key``); ValueError if it is none."""
     summary, meta = d / "summary.json", d / "run.json"
     lines = read_lines(d / "metrics.jsonl")
     if summary.exists():  # JAX MAPPO / IPPO
@@ -82,7 +82,7 @@ def read_run(d: Path, device: str = "") -> tuple[Key, Run]:
         run.env_steps = [int(s["env_steps_per_seed"])]
         run.env_steps_per_s = [float(s["env_steps_per_s"])]  # already of all k seeds
         run.wall_s = [float(s["wall_time_s"])]
-        return run.key, run
+        return run
     if meta.exists():  # SB3 PPO: steps are agent-steps
         m = json.loads(meta.read_text())
         n = int(m["slots"]) // int(m["config"]["num_envs"])  # agents per env
@@ -95,14 +95,15 @@ def read_run(d: Path, device: str = "") -> tuple[Key, Run]:
         run.env_steps = [int(evals[-1]["step"]) // n]
         run.wall_s = [float(evals[-1]["time"])]
         run.env_steps_per_s = [run.env_steps[0] / max(run.wall_s[0], 1e-9)]
-        return run.key, run
+        return run
     raise ValueError(f"{d}: neither summary.json (train_mappo) nor run.json (train_sb3_ppo)")
 
 
 def pool(dirs, device: str = "") -> dict[Key, Run]:
     runs: dict[Key, Run] = {}
     for d in dirs:
-        key, r = read_run(Path(d), device)
+        r = read_run(Path(d), device)
+        key = r.key
         if key not in runs:
             runs[key] = r
             continue
@@ -170,7 +171,8 @@ def table(runs: dict[Key, Run], baselines: dict, expect=()) -> str:
                     f"| {mean_std(r.wall_s)[0]:.0f} | {r.device} |"
                 )
             for dev in sorted({d for m, d in wanted if m == method}):
-                if not any(d == dev or not dev for d, _ in mine):
+                ran = any(d == dev for d, _ in mine) if dev else bool(mine)
+                if not ran:
                     lines.append(
                         f"| {p} | {method} | not run yet | {mx_s} | - | - | - | - | {dev or '-'} |"
                     )
