@@ -17,7 +17,7 @@ import typing
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["build_config", "field", "config_doc", "suggest"]
+__all__ = ["build_config", "field", "config_doc", "shaping_fields", "suggest"]
 
 
 def field(
@@ -28,10 +28,20 @@ def field(
     ge: float | None = None,
     gt: float | None = None,
     le: float | None = None,
+    shaping: bool = False,
 ) -> Any:
-    """A documented config field with optional choices and numeric bounds."""
-    meta = {"doc": doc, "choices": choices, "ge": ge, "gt": gt, "le": le}
+    """A documented config field with optional choices and numeric bounds.
+
+    ``shaping=True`` marks a field that only changes the training signal (a dense
+    reward term); evaluations reset it to its default (:func:`without_shaping`).
+    """
+    meta = {"doc": doc, "choices": choices, "ge": ge, "gt": gt, "le": le, "shaping": shaping}
     return dataclasses.field(default=default, metadata=meta)
+
+
+def shaping_fields(cls) -> tuple[str, ...]:
+    """Names of the config fields of ``cls`` declared with ``field(..., shaping=True)``."""
+    return tuple(f.name for f in dataclasses.fields(cls) if f.metadata.get("shaping"))
 
 
 def suggest(name: str, options) -> str:

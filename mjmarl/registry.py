@@ -13,12 +13,13 @@ keep in sync with them.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .config import build_config, suggest
+from .config import build_config, shaping_fields, suggest
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -87,6 +88,24 @@ def get_preset(name: str) -> Preset:
             f"unknown preset {name!r}.{suggest(name, table)} Available presets: {', '.join(table)}."
         )
     return table[name]
+
+
+def evaluation_overrides(name: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The overrides an evaluation of a policy trained with ``overrides`` runs under.
+
+    Reward-shaping fields (``field(..., shaping=True)``, e.g. delivery's
+    ``shaping``) that the preset or ``overrides`` set are reset to their
+    defaults, so evaluations report the task's own return; everything else is
+    kept.
+    """
+    preset = get_preset(name)
+    out = dict(overrides or {})
+    cls = TASKS[preset.task].Config
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    for k in shaping_fields(cls):
+        if k in out or k in preset.config:
+            out[k] = defaults[k]
+    return out
 
 
 def make_task(name: str, **overrides: Any) -> Task:

@@ -291,6 +291,48 @@ def test_a_time_limited_run_stops_early_and_is_still_evaluated(tmp_path):
     assert summary["finished"] is False and len(summary["eval_team_return_per_seed"]) == 1
 
 
+def test_training_with_reward_shaping_is_evaluated_without_it(tmp_path):
+    """A run trained with delivery's ``shaping`` reports the task's own return."""
+    from mjmarl.algos.mappo import eval_seed, evaluate
+
+    preset, over = "delivery-tiny-2ag", ("shaping=5.0", "max_steps=30")
+    args = Args(**{**TINY, "out_dir": str(tmp_path), "set": over})
+    run = train(preset, args)
+    got = run.eval_returns[0]
+    plain = make_batch(preset, TINY["eval_episodes"], max_steps=30)
+    want = evaluate(plain, load_policy(tmp_path, plain), eval_seed(args))
+    np.testing.assert_array_equal(got, want)
+    shaped = make_batch(preset, TINY["eval_episodes"], max_steps=30, shaping=5.0)
+    with_shaping = evaluate(shaped, load_policy(tmp_path, shaped), eval_seed(args))
+    assert not np.allclose(with_shaping, got)  # the shaped return would differ
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["shaping_terms"] == ["progress"]
+    lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert any("charts/task_return" in x for x in lines)
+
+
+def test_task_return_of_a_shaped_rollout_is_the_unshaped_return():
+    """Shaping changes rewards, not observations: with the same keys a shaped and an
+    unshaped rollout take the same actions, and the shaped run's task return equals
+    the unshaped run's episode return."""
+    preset = "delivery-tiny-2ag"
+    args = Args(**{**TINY, "set": ()})
+    out = {}
+    for w in (0.0, 5.0):
+        runner = Runner(preset, args, {"shaping": w, "max_steps": 10})
+        ts, carry = runner.init()
+        _, _, traj = runner._rollout_cpu(ts, carry)
+        out[w] = traj
+    plain, shaped = out[0.0], out[5.0]
+    done = np.asarray(plain.done)
+    assert done.any()
+    np.testing.assert_array_equal(np.asarray(plain.raw_action), np.asarray(shaped.raw_action))
+    ep = np.asarray(plain.episode_return)[done]
+    np.testing.assert_allclose(np.asarray(shaped.episode_task_return)[done], ep, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(plain.episode_task_return)[done], ep, atol=1e-6)
+    assert not np.allclose(np.asarray(shaped.episode_return)[done], ep)
+
+
 def test_resume_reproduces_an_uninterrupted_run(tiny_run, tmp_path):
     part = train(PRESET, Args(out_dir=str(tmp_path), stop_after=1, **TINY))
     assert not part.finished and part.updates == 1 and part.eval_returns is None

@@ -190,3 +190,91 @@ def test_carried_shelf_clears_its_own_lift_plate(robot):
     assert frozenset((plate, board)) not in pairs
     base = model.body("robot0/base").id
     assert abs(data.xpos[base][2] - model.body_pos[base][2]) < 0.01  # not pressed down
+
+
+def shaped_env(**kw):
+    env = cached_batch("delivery-tiny-2ag", 1, shaping=2.0, request_queue_size=1, **kw)
+    state, _ = env.reset(key(1))
+    return env, state
+
+
+def place(env, state, poses, **task):
+    """Teleport the robots and tell the task where they are (no progress for the jump)."""
+    xy = np.array([[p[0], p[1]] for p in poses], np.float32)[None]
+    return put(env, state._replace(task=state.task._replace(xy=xy, **task)), poses)
+
+
+def drive(env, s, steps, speed):
+    """Robot 0 drives straight at ``speed``; its per-step progress and positions."""
+    gains, xys = [], [np.asarray(env.qpos(s)[0])[env.task.robots.qpos[0, :2]]]
+    for _ in range(steps):
+        s, _, r, *_, info = env.step(s, act(env, motion={0: (speed, 0.0)}))
+        terms = info["reward_terms"]
+        np.testing.assert_allclose(r, terms["deliver"] + terms["return"] + terms["progress"])
+        gains.append(float(np.asarray(terms["progress"])[0, 0]))
+        xys.append(np.asarray(env.qpos(s)[0])[env.task.robots.qpos[0, :2]])
+    return s, np.array(gains), np.array(xys)
+
+
+def facing(src, dst):
+    return float(np.arctan2(dst[1] - src[1], dst[0] - src[0]))
+
+
+def test_shaping_rewards_progress_towards_the_requested_shelf():
+    env, state = shaped_env()
+    j = int(np.flatnonzero(np.asarray(state.task.requested)[0])[0])
+    goal = slot(env, j)  # shelves start on the slot of their index
+    free = aisle(env)
+    far = free[np.argmax(np.linalg.norm(free - goal, axis=1))]
+    other = free[np.argmax(np.linalg.norm(free - far, axis=1))]
+    s = place(env, state, [(*far, facing(far, goal)), (*other, 0.0)])
+    s, fwd, xy_f = drive(env, s, 12, 0.6)
+    _, back, xy_b = drive(env, s, 12, -0.6)
+    d = lambda p: float(np.linalg.norm(p - goal))  # noqa: E731
+    assert np.all(fwd > 0)  # every step towards the shelf earns
+    assert np.all(back[1:] < 0)  # every step away costs (the first still brakes)
+    # the term telescopes: its sum is w x (distance gained), so going back and forth
+    # earns only the net gain
+    np.testing.assert_allclose(fwd.sum(), 2.0 * (d(xy_f[0]) - d(xy_f[-1])), atol=1e-4)
+    total = fwd.sum() + back.sum()
+    np.testing.assert_allclose(total, 2.0 * (d(xy_f[0]) - d(xy_b[-1])), atol=1e-4)
+    # one step gains at most w * max_speed * dt
+    dt = env.task.cfg.timestep * env.task.cfg.substeps
+    assert fwd.max() <= 2.0 * env.task.cfg.max_speed * dt + 1e-6
+
+
+def test_shaping_goal_is_the_station_while_carrying_a_requested_shelf():
+    env, state = shaped_env()
+    j = int(np.flatnonzero(np.asarray(state.task.requested)[0])[0])
+    st = env.task.layout.stations[0]
+    c = env.task.cfg.cell_size
+    start = np.array([st[0] - 2 * c, st[1]], np.float32)  # bottom row, two cells left
+    slot_of = np.where(np.arange(8) == j, -1, np.asarray(state.task.shelf_slot))
+    s = place(
+        env,
+        state,
+        [(*start, 0.0), (*aisle(env)[0], 0.0)],
+        carried=np.array([[j, -1]], np.int32),
+        shelf_slot=slot_of,
+    )
+    _, gains, xys = drive(env, s, 10, 0.6)
+    assert np.all(gains > 0)
+    d = lambda p: float(np.linalg.norm(p - st))  # noqa: E731
+    np.testing.assert_allclose(gains.sum(), 2.0 * (d(xys[0]) - d(xys[-1])), atol=1e-4)
+
+
+def test_no_shaping_term_by_default_and_evaluations_turn_it_off():
+    from mjmarl.registry import evaluation_overrides
+
+    env, state = env_state()
+    _, *_, info = env.step(state, act(env))
+    assert set(info["reward_terms"]) == {"deliver", "return"}
+    assert env.task.cfg.shaping == 0.0
+    assert evaluation_overrides("delivery-tiny-2ag", {"shaping": 0.5, "max_steps": 9}) == {
+        "shaping": 0.0,
+        "max_steps": 9,
+    }
+    assert evaluation_overrides("delivery-tiny-2ag", {"max_steps": 9}) == {"max_steps": 9}
+    assert evaluation_overrides("picking-4ag", {"n_items": 3}) == {"n_items": 3}
+    with pytest.raises(ValueError, match="shaping"):
+        cached_batch("delivery-tiny-2ag", 1, shaping=-1.0)

@@ -55,7 +55,12 @@ of seed 0, :func:`mjmarl.record.record`; ``--no-video`` skips both).  The final
 evaluation is deterministic (Gaussian mean / arg-max): ``eval_episodes``
 episodes, the same ones for every seed (:func:`evaluate`).  A run stopped by
 ``--time-limit`` is evaluated too (``summary.json`` says ``finished: false``);
-one stopped by ``--stop-after`` is not.  ``--resume DIR``
+one stopped by ``--stop-after`` is not.  With reward shaping (the task's
+``shaping_terms``, e.g. delivery's ``--set shaping=1.0``) the agents learn from
+the shaped reward, ``charts/episode_return`` logs it and ``charts/task_return``
+(``seedK/task_return``) the return without the shaping terms; the final
+evaluation and the recording run with shaping off
+(:func:`mjmarl.registry.evaluation_overrides`).  ``--resume DIR``
 continues a run from its checkpoint: with the same machine and backend the
 continued run is identical to an uninterrupted one.
 """
@@ -353,6 +358,8 @@ class Setup:
     critic_dim: int
     loss: LossConfig
     mesh: Mesh | None = None  # several devices: the env mesh the samples are split over
+    #: the env's reward-shaping terms (Task.shaping_terms): task returns leave them out
+    shaping_terms: tuple[str, ...] = ()
 
     @classmethod
     def make(cls, args: Args, env, mesh: Mesh | None = None) -> Setup:
@@ -360,7 +367,8 @@ class Setup:
         policy = Policy.for_env(env, args.hidden, args.init_log_std)
         obs_dim = int(env.observation_space.shape[0])
         state_dim = int(env.global_state_space.shape[0])
-        return cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh)
+        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh)
+        return dataclasses.replace(setup, shaping_terms=tuple(env.task.shaping_terms))
 
     @classmethod
     def build(
@@ -415,6 +423,7 @@ class Transition(NamedTuple):
     final_global_state: jax.Array  # (B, S)
     alive: jax.Array  # (B, N) bool: False for agents dead before this step (death mask)
     episode_return: jax.Array  # (B, N) return of an episode that ended here
+    episode_task_return: jax.Array  # (B, N) the same without reward-shaping terms
 
 
 def init_train_state(setup: Setup, key) -> TrainState:
@@ -584,6 +593,11 @@ def learn(setup: Setup, ts: TrainState, traj: Transition):
 
     team = jnp.sum(traj.episode_return, -1)
     episodes = jnp.sum(traj.done)
+    if setup.shaping_terms:  # the task's own return, as evaluations report it
+        task_team = jnp.sum(traj.episode_task_return, -1)
+        metrics["charts/task_return"] = jnp.sum(jnp.where(traj.done, task_team, 0.0)) / (
+            jnp.maximum(episodes, 1)
+        )
     frac = 1.0 - ts.update.astype(jnp.float32) / a.num_updates
     metrics.update(
         {
@@ -613,6 +627,18 @@ class EnvCarry(NamedTuple):
     state: Any  # EnvState: flat (K * B) on cpu, (K, B, ...) on mjx
     obs: jax.Array  # (K, B, N, D)
     dead: jax.Array  # (K, B, N) bool: agents dead before the next step
+    task_ret: jax.Array  # (K, B, N) running episode return without reward-shaping terms
+
+
+def _task_returns(setup: Setup, task_ret, reward, terms, done):
+    """``(returns of the episodes that ended, new running returns)``, both (B, N),
+    of the reward without ``setup.shaping_terms`` (NumPy or JAX arrays)."""
+    r = reward
+    for name in setup.shaping_terms:
+        r = r - terms[name]
+    ended = task_ret + r
+    xp = np if isinstance(ended, np.ndarray) else jnp
+    return ended, xp.where(done[:, None], xp.zeros_like(ended), ended)
 
 
 def _mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
@@ -622,9 +648,10 @@ def _mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
     devices, :func:`mjmarl.multidevice.sharded_step` of it)."""
 
     def step(c, _):
-        ts, state, obs, dead = c
+        ts, state, obs, dead, task_ret = c
         ts, raw, actions = act(setup, ts, obs)
         state2, obs2, reward, terminated, _, info = env_step(sim, state, actions)
+        ended, task_ret = _task_returns(setup, task_ret, reward, info["reward_terms"], info["done"])
         tr = Transition(
             obs,
             state.global_state,
@@ -636,13 +663,14 @@ def _mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
             info["final_global_state"],
             ~dead,
             info["episode_return"],
+            ended,
         )
-        return (ts, state2, obs2, terminated & ~info["done"][:, None]), tr
+        return (ts, state2, obs2, terminated & ~info["done"][:, None], task_ret), tr
 
-    init = (ts, carry.state, carry.obs, carry.dead)
-    (ts, state, obs, dead), traj = jax.lax.scan(step, init, None, setup.args.num_steps)
+    init = (ts, carry.state, carry.obs, carry.dead, carry.task_ret)
+    (ts, state, obs, dead, task_ret), traj = jax.lax.scan(step, init, None, setup.args.num_steps)
     ts, metrics = learn(setup, ts, traj)
-    return ts, EnvCarry(state, obs, dead), metrics
+    return ts, EnvCarry(state, obs, dead, task_ret), metrics
 
 
 class Runner:
@@ -703,13 +731,14 @@ class Runner:
         keys = jax.vmap(lambda kk: jax.random.split(kk, self.b))(env_keys)  # (K, B, 2)
         n = self.setup.n_agents
         dead = jnp.zeros((self.k, self.b, n), bool)
+        task_ret = jnp.zeros((self.k, self.b, n), jnp.float32)
         if self.mesh is not None:  # each device resets its own envs
             state, obs = self._reset_sharded(self.sim, md.put(keys, self._envs))
-            return self.commit(ts, EnvCarry(state, obs, dead))
+            return self.commit(ts, EnvCarry(state, obs, dead, task_ret))
         state, obs = self.env.reset(keys.reshape(-1, 2))
         if self.args.backend == "mjx":
             state = jax.tree.map(self._split, state)
-        carry = EnvCarry(state, self._split(obs), dead)
+        carry = EnvCarry(state, self._split(obs), dead, task_ret)
         return self.commit(ts, carry)
 
     def commit(self, ts: TrainState, carry: EnvCarry):
@@ -750,6 +779,7 @@ class Runner:
         """``num_steps`` steps of the MuJoCo C backend; jitted policy inference per step."""
         state = carry.state
         obs, dead = self._join(np.asarray(carry.obs)), self._join(np.asarray(carry.dead))
+        task_ret = self._join(np.asarray(carry.task_ret))
         steps = []
         for _ in range(self.args.num_steps):
             ts, raw, actions = self._act(ts, self._split(obs))
@@ -757,6 +787,8 @@ class Runner:
             actions = self._join(np.asarray(actions))
             state, obs2, reward, terminated, _, info = self.env.step_unchecked(state, actions)
             terminated, done = np.asarray(terminated), np.asarray(info["done"])
+            terms = {k: np.asarray(info["reward_terms"][k]) for k in self.setup.shaping_terms}
+            ended, task_ret = _task_returns(self.setup, task_ret, np.asarray(reward), terms, done)
             steps.append(
                 Transition(
                     obs,
@@ -769,6 +801,7 @@ class Runner:
                     np.asarray(info["final_global_state"]),
                     ~dead,
                     np.asarray(info["episode_return"]),
+                    ended,
                 )
             )
             dead = terminated & ~done[:, None]
@@ -777,7 +810,8 @@ class Runner:
         traj = Transition(
             *(self._split(np.stack(xs), 1).swapaxes(0, 1) for xs in zip(*steps, strict=True))
         )
-        return ts, EnvCarry(state, self._split(obs), self._split(dead)), traj
+        carry = EnvCarry(state, self._split(obs), self._split(dead), self._split(task_ret))
+        return ts, carry, traj
 
 
 # ------------------------------------------------------------------------ 6. evaluation
@@ -965,7 +999,7 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
         raise
     result = TrainResult(out, ckpt_path, u, finished, wall, sps, eval_returns, ts)
     if primary:
-        _write_summary(out, preset, args, result)
+        _write_summary(out, preset, args, result, runner.setup.shaping_terms)
     return result
 
 
@@ -982,12 +1016,13 @@ class _NullLogger:
 def _log(logger, step: int, m: dict, sps: float, wall: float, k: int) -> None:
     values = {}
     for name, v in m.items():
-        if name == "charts/episode_return":
+        if name in ("charts/episode_return", "charts/task_return"):
             has = m["charts/episodes"] > 0
             if has.any():
                 values[name] = float(v[has].mean())
             if k > 1:
-                values.update({f"seed{i}/episode_return": float(v[i]) for i in range(k) if has[i]})
+                short = name.split("/")[1]
+                values.update({f"seed{i}/{short}": float(v[i]) for i in range(k) if has[i]})
         else:
             values[name] = float(v.mean())
     values["perf/env_steps_per_s"] = sps
@@ -1008,11 +1043,12 @@ def _final_eval(runner: Runner, ts: TrainState, out: Path, logger, step: int):
     envs; every seed sees the same episodes.
     """
     from ..engine import make_batch
+    from ..registry import evaluation_overrides
 
     args, env = runner.args, runner.env
-    if env.num_envs < args.eval_episodes or runner.mesh is not None:
-        n, extra = args.eval_episodes, runner.overrides
-        env = make_batch(runner.preset, n, threads=args.threads, **extra)
+    extra = evaluation_overrides(runner.preset, runner.overrides)
+    if env.num_envs < args.eval_episodes or runner.mesh is not None or extra != runner.overrides:
+        env = make_batch(runner.preset, args.eval_episodes, threads=args.threads, **extra)
     returns = []
     for i in range(runner.k):
         returns.append(evaluate(env, runner.greedy(ts, i), eval_seed(args), args.eval_episodes))
@@ -1021,7 +1057,7 @@ def _final_eval(runner: Runner, ts: TrainState, out: Path, logger, step: int):
     if args.video:
         from ..record import record
 
-        env1 = make_batch(runner.preset, 1, threads=1, **runner.overrides)
+        env1 = make_batch(runner.preset, 1, threads=1, **extra)
         pol = runner.greedy(ts, 0)
         record(
             env1,
@@ -1035,7 +1071,9 @@ def _final_eval(runner: Runner, ts: TrainState, out: Path, logger, step: int):
     return returns
 
 
-def _write_summary(out: Path, preset: str, args: Args, r: TrainResult) -> None:
+def _write_summary(
+    out: Path, preset: str, args: Args, r: TrainResult, shaping_terms: tuple[str, ...] = ()
+) -> None:
     from ..atomic import atomic_path
 
     summary = {
@@ -1048,6 +1086,8 @@ def _write_summary(out: Path, preset: str, args: Args, r: TrainResult) -> None:
         "env_steps_per_seed": r.updates * args.num_envs * args.num_steps,
         "wall_time_s": r.wall_time,
         "env_steps_per_s": r.env_steps_per_s,
+        # reward-shaping terms trained on; the evaluation ran without them
+        "shaping_terms": list(shaping_terms),
     }
     if r.eval_returns is not None:
         summary["eval_team_return_mean"] = float(r.eval_returns.mean())

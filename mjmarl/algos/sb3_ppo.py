@@ -74,7 +74,8 @@ import numpy as np
 FORMAT = "mjmarl-sb3-checkpoint/1"
 META_NAME = "mjmarl.json"
 EVAL_SEED_OFFSET = 10_000
-#: config fields that may differ between a checkpoint and the env it drives
+#: config fields that may differ between a checkpoint and the env it drives (and
+#: every reward-shaping field, see :func:`mjmarl.config.shaping_fields`)
 TOLERATED_CONFIG_FIELDS = ("max_steps", "impl", "mjx_max_geom_pairs", "mjx_max_contacts")
 _ALGOS = ("PPO", "A2C")
 
@@ -396,11 +397,15 @@ def check_compatible(
             "(action_mode or speed limits differ)"
         )
     if strict:
+        from ..config import shaping_fields
+        from ..tasks import TASKS
+
         cfg, mine = meta["config"], sig["config"]
+        tolerated = set(TOLERATED_CONFIG_FIELDS) | set(shaping_fields(TASKS[sig["task"]].Config))
         diff = [
             f"{k} (checkpoint {cfg.get(k)!r}, env {mine.get(k)!r})"
             for k in sorted(set(cfg) | set(mine))
-            if k not in TOLERATED_CONFIG_FIELDS and cfg.get(k) != mine.get(k)
+            if k not in tolerated and cfg.get(k) != mine.get(k)
         ]
         if diff:
             raise ValueError(
@@ -544,6 +549,7 @@ def train(
     from ..engine import make_batch
     from ..metrics import MetricsLogger
     from ..policies import RandomPolicy
+    from ..registry import evaluation_overrides
     from ..wrappers.sb3 import MjMarlVecEnv
 
     say = log or (lambda s: None)
@@ -560,7 +566,9 @@ def train(
     core = make_batch(preset, cfg.num_envs, threads=threads, **overrides)  # validates overrides
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    eval_env = make_batch(preset, cfg.eval_episodes, threads=threads, **overrides)
+    # evaluations (and the recording) run without reward shaping: the task's own return
+    eval_overrides = evaluation_overrides(preset, overrides)
+    eval_env = make_batch(preset, cfg.eval_episodes, threads=threads, **eval_overrides)
     eval_seed = seed + EVAL_SEED_OFFSET
     n_slots = cfg.num_envs * core.n_agents
     rollout = cfg.n_steps * n_slots
@@ -693,7 +701,16 @@ def train(
     if record_episodes and (video or rerun):
         trained = SB3Policy(model, frozen_norm())
         result.video, result.rerun = _record(
-            preset, trained, record_episodes, out, eval_seed, overrides, video, rerun, progress, say
+            preset,
+            trained,
+            record_episodes,
+            out,
+            eval_seed,
+            eval_overrides,
+            video,
+            rerun,
+            progress,
+            say,
         )
     return result
 

@@ -156,6 +156,8 @@ class Task:
     discrete_table: np.ndarray | None = None
     #: agent names are f"{agent_prefix}_{i}"
     agent_prefix: ClassVar[str] = "robot"
+    #: reward terms that only shape training (trainers report returns without them)
+    shaping_terms: tuple[str, ...] = ()
 
     @property
     def obs_dim(self) -> int:

@@ -35,6 +35,18 @@ delivering robot; ``global``: +1 to every robot per delivery; ``two_stage``
 (RWARE): +0.5 to the deliverer and +0.5 to the robot that puts a delivered
 shelf back on a free slot.
 
+**Shaping** (opt-in, term ``progress``, only present when ``shaping > 0``):
+deliveries are sparse, and random exploration almost never finds one.  With
+``shaping = w`` every robot also gets ``w`` per metre it moved towards its goal
+this step (negative when it moved away): the nearest slot holding a requested
+shelf while it carries nothing, the nearest station while it carries a requested
+shelf, the nearest free slot while it carries any other.  The goal is taken from
+the state before the step and both distances use it, so moving back and forth
+earns nothing; a step gains at most ``w * max_speed * dt`` (``dt`` the control
+step).  It changes the objective, so it is for training only: every preset has
+it off, and the trainers' evaluations and recordings reset it to 0
+(:func:`mjmarl.registry.evaluation_overrides`).
+
 **Observations** (per robot, float32, in order):
 
 ===========================  ======  ==========================================
@@ -114,6 +126,14 @@ class DeliveryConfig(GroundConfig):
     sight: float = field(1.5, "Radius (m) within which slots and robots are observed.", gt=0.0)
     obs_slots: int = field(6, "Slot entries in each observation (nearest first).", ge=0)
     obs_agents: int = field(3, "Robot entries in each observation (nearest first).", ge=0)
+    shaping: float = field(
+        0.0,
+        "Weight of the dense 'progress' reward term: reward per metre a robot moves "
+        "towards its goal of the step (see the module docs).  Changes the objective; "
+        "0 (off) in every preset, and evaluations run with it off.",
+        ge=0.0,
+        shaping=True,
+    )
 
     @property
     def queue(self) -> int:
@@ -190,6 +210,7 @@ class DeliveryState(NamedTuple):
     requested: jax.Array  # (S,) bool per shelf
     delivered: jax.Array  # (S,) bool: delivered, not yet put back (two_stage)
     key: jax.Array  # (2,) uint32 for drawing new requests
+    xy: jax.Array  # (N, 2) float32 robot positions after the last step (for shaping)
 
 
 class Delivery(Task):
@@ -224,6 +245,7 @@ class Delivery(Task):
         self.act_dim = 3
         self.action_low, self.action_high = ground_action_bounds(cfg, 1)
         self.discrete_table = ground_discrete_table(cfg)
+        self.shaping_terms = ("progress",) if cfg.shaping > 0 else ()
         self._bounds()
 
     def _build(self) -> mujoco.MjModel:
@@ -290,6 +312,7 @@ class Delivery(Task):
             requested=jnp.zeros((S,), bool).at[req].set(True),
             delivered=jnp.zeros((S,), bool),
             key=k_next,
+            xy=xy.astype(jnp.float32),
         )
         qpos = self.robots.write_pose(jnp.asarray(self.qpos0), xy, yaw)
         return state, qpos, self._mocap(state, xy)
@@ -393,16 +416,46 @@ class Delivery(Task):
 
         # rewards
         f32 = jnp.float32
+        terms = {}
         if cfg.reward == "individual":
             r_del, r_ret = deliver.astype(f32), jnp.zeros((n,), f32)
         elif cfg.reward == "global":
             r_del, r_ret = jnp.full((n,), jnp.sum(deliver), f32), jnp.zeros((n,), f32)
         else:
             r_del, r_ret = 0.5 * deliver.astype(f32), 0.5 * returned.astype(f32)
-        new = DeliveryState(shelf_slot, carried, requested, delivered, key)
+        new = DeliveryState(shelf_slot, carried, requested, delivered, key, xy.astype(f32))
         events = {"delivered": deliver, "loaded": load, "unloaded": unload, "returned": returned}
         terms = {"deliver": r_del, "return": r_ret}
+        if cfg.shaping > 0:
+            terms["progress"] = cfg.shaping * self._progress(state, xy, occupied)
         return Update(new, terms, events, jnp.zeros((n,), bool), self._mocap(new, xy))
+
+    def _progress(self, state: DeliveryState, xy, occupied):
+        """(N,) metres each robot moved towards its goal of the step.
+
+        The goal comes from the state *before* the step: the nearest slot holding a
+        requested shelf for a free robot, the nearest station for one carrying a
+        requested shelf, the nearest free slot for one carrying another.  Both
+        distances use the same goal set, so along any path with a fixed goal the
+        term sums to the distance gained (no reward for going back and forth).
+        """
+        slots = jnp.asarray(self.layout.slots)
+        at, _ = self._placement(state)
+        req_slot = jnp.any(at & state.requested[:, None], axis=0)  # (S slots,)
+        carrying = state.carried >= 0
+        carry = state.carried[:, None] == jnp.arange(self.n_slots)[None, :]
+        creq = jnp.any(carry & state.requested[None, :], axis=1)
+        slot_ok = jnp.where(carrying[:, None], ~occupied[None, :], req_slot[None, :])  # (N, S)
+
+        def dist(p):
+            ds = jnp.sqrt(jnp.sum((p[:, None, :] - slots[None, :, :]) ** 2, -1))
+            d_slot = jnp.min(jnp.where(slot_ok, ds, jnp.inf), axis=1)
+            dg = p[:, None, :] - jnp.asarray(self.layout.stations)[None, :, :]
+            d_st = jnp.min(jnp.sqrt(jnp.sum(dg * dg, -1)), axis=1)
+            return jnp.where(creq, d_st, d_slot)
+
+        gain = dist(state.xy) - dist(xy)
+        return jnp.where(jnp.isfinite(gain), gain, 0.0).astype(jnp.float32)
 
     def visual(self, state: DeliveryState, qpos) -> Visual:
         """Crates: red = requested, grey = delivered and waiting to be put back,
