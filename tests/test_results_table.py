@@ -103,6 +103,26 @@ def test_runs_on_different_devices_are_separate_rows(tmp_path):
     assert len(only_cpu) == 2 and "not run yet" in only_cpu[1] and "cpu" in only_cpu[0]
 
 
+def test_a_shaped_run_is_its_own_method_with_its_task_return_curve(tmp_path):
+    plain = _mappo_dir(tmp_path, "plain", finals=(0.1, 0.2, 0.3))
+    shaped = _mappo_dir(tmp_path, "shaped", finals=(0.5, 0.6, 0.7))
+    s = json.loads((shaped / "summary.json").read_text())
+    (shaped / "summary.json").write_text(json.dumps(s | {"shaping_terms": ["progress"]}))
+    lines = [
+        {"step": 65536, "charts/episode_return": 3.0, "charts/task_return": 0.5}
+        | {f"seed{i}/episode_return": 3.0 for i in range(3)}
+        | {f"seed{i}/task_return": 0.5 + 0.1 * i for i in range(3)}
+    ]
+    (shaped / "metrics.jsonl").write_text("\n".join(map(json.dumps, lines)))
+    runs = results.pool([plain, shaped])
+    assert set(runs) == {("picking-4ag", "mappo", "mjx"), ("picking-4ag", "mappo+shaping", "mjx")}
+    r = runs[("picking-4ag", "mappo+shaping", "mjx")]
+    assert r.finals == [0.5, 0.6, 0.7]
+    assert r.curves == [[(65536, 0.5)], [(65536, pytest.approx(0.6))], [(65536, 0.7)]]
+    rows = results.table(runs, {}, expect=[]).splitlines()[2:]
+    assert [r.split(" | ")[1] for r in rows] == ["mappo", "mappo+shaping"]
+
+
 def test_splice_keeps_prose_and_replaces_only_the_block():
     doc = "# Results\n\nintro\n\n<!-- results:begin -->\nold\n<!-- results:end -->\n\noutro\n"
     new = results.splice(doc, "new table\n")

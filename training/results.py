@@ -10,7 +10,9 @@ A run directory is what ``training/train_mappo.py`` (``summary.json``,
 writes.  Runs of the same preset and method are pooled across directories, so
 three single-seed SB3 runs make one row; runs of one method on different
 devices (``backend`` of ``summary.json``, or ``--device``) stay apart, so a CPU
-MAPPO run and an MJX one are two rows.
+MAPPO run and an MJX one are two rows.  A run trained with reward shaping
+(``shaping_terms`` in ``summary.json``) is the method ``ALGO+shaping``; its curve
+is the task return without the shaping terms, as its final evaluation.
 
 Columns of the table:
 
@@ -74,10 +76,16 @@ def read_run(d: Path, device: str = "") -> Run:
         if "eval_team_return_per_seed" not in s:
             raise ValueError(f"{d}: summary.json has no final evaluation (--eval-episodes 0?)")
         k = len(s["seeds"])
-        run = Run(s["preset"], s["algo"], device or s["backend"])
+        # a run trained on a shaped reward is its own method; its curve is the task
+        # return (without the shaping terms), which its final evaluation also reports
+        shaped = bool(s.get("shaping_terms"))
+        algo, curve = (
+            (s["algo"] + "+shaping", "task_return") if shaped else (s["algo"], "episode_return")
+        )
+        run = Run(s["preset"], algo, device or s["backend"])
         run.finals = [float(x) for x in s["eval_team_return_per_seed"]]
-        names = [f"seed{i}/episode_return" for i in range(k)] if k > 1 else []
-        names = names or ["charts/episode_return"]  # one seed logs no per-seed curve
+        names = [f"seed{i}/{curve}" for i in range(k)] if k > 1 else []
+        names = names or [f"charts/{curve}"]  # one seed logs no per-seed curve
         run.curves = [[(x["step"], x[n]) for x in lines if n in x] for n in names]
         run.env_steps = [int(s["env_steps_per_seed"])]
         run.env_steps_per_s = [float(s["env_steps_per_s"])]  # already of all k seeds
@@ -130,7 +138,7 @@ def baseline_rows(path: Path | None) -> dict[tuple[str, str], dict]:
     return rows
 
 
-METHOD_ORDER = ("random", "scripted", "sb3-ppo", "ippo", "mappo")
+METHOD_ORDER = ("random", "scripted", "sb3-ppo", "ippo", "mappo", "ippo+shaping", "mappo+shaping")
 
 
 def _expected(expect) -> list[tuple[str, str]]:
