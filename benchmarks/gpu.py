@@ -13,7 +13,9 @@ after ``--budget-s`` seconds is skipped and listed as such.
 
     python benchmarks/gpu.py --table benchmarks/results/gpu-*.json
 
-prints the rows of result files as one Markdown table (for the README).
+prints the rows of result files as one Markdown table (for the README).  The
+peak memory of a row is the process's peak so far (JAX cannot reset it): a row
+that did not raise it is printed as ``<= N``, an upper bound.
 """
 
 from __future__ import annotations
@@ -46,14 +48,18 @@ def table(paths) -> str:
     lines = []
     for path in paths:
         doc = json.loads(open(path).read())
+        high = 0.0  # the process's peak so far: a row that did not raise it is bounded by it
         for r in doc["rows"]:
             name = r["preset"] if r["backend"] != "vmas" else f"VMAS {r['preset']}"
-
+            peak = r.get("peak_gpu_mem_mb")
+            mem = num(r, "peak_gpu_mem_mb", ",.0f")
+            if peak is not None:
+                mem = f"<= {peak:,.0f}" if peak <= high else mem
+                high = max(high, peak)
             lines.append(
                 f"| {name} | {r['num_envs']:,} | {r['agent_steps_per_s']:,.0f} "
                 f"| {num(r, 'raw_agent_steps_per_s', ',.0f')} | {num(r, 'ratio', '.2f')} "
-                f"| {num(r, 'compile_s', '.1f')} | {num(r, 'peak_gpu_mem_mb', ',.0f')} "
-                f"| {r.get('device') or '-'} |"
+                f"| {num(r, 'compile_s', '.1f')} | {mem} | {r.get('device') or '-'} |"
             )
     return head + "\n".join(lines) + "\n"
 

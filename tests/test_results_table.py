@@ -177,3 +177,8 @@ def test_gpu_table_lists_ours_raw_and_vmas_rows(tmp_path):
         "| picking-4ag | 16,384 | 12,000,000 | 15,000,000 | 0.80 | 12.3 | 2,048 | NVIDIA H100 |"
     )
     assert lines[3] == "| VMAS simple_spread-4ag | 16,384 | 3,000,000 | - | - | - | - | - |"
+    # peaks are the process's high-water mark: a row that did not raise it is a bound
+    more = [rows[0] | {"peak_gpu_mem_mb": 4096.0}, rows[0] | {"peak_gpu_mem_mb": 4096.0}]
+    f.write_text(json.dumps({"meta": {}, "rows": [rows[0], *more]}))
+    peaks = [ln.split(" | ")[6] for ln in gpu.table([f]).splitlines()[2:]]
+    assert peaks == ["2,048", "4,096", "<= 4,096"]
