@@ -431,6 +431,29 @@ def test_main_writes_metrics_checkpoints_and_recordings(tmp_path):
     assert policy.model.policy.mlp_extractor.policy_net[0].out_features == 32
 
 
+def test_shaped_training_is_evaluated_and_loaded_without_shaping(tmp_path):
+    out = tmp_path / "run"
+    argv = [
+        "--total-timesteps", "256", "--num-envs", "2", "--n-steps", "32",
+        "--eval-episodes", "2", "--eval-every", "256", "--out", str(out),
+        "--no-progress", "--record-episodes", "0", "--set", "max_steps=16",
+        "--set", "shaping=5.0", "--net-arch", "16,16",
+    ]  # fmt: skip
+    assert sb3_ppo.main("delivery-tiny-2ag", argv) == 0
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    evals = [x["eval/team_return"] for x in lines if "eval/team_return" in x]
+    rand = lines[0]["baseline/random_team_return"]
+    # deliveries only: whole numbers per episode (a shaped return would not be)
+    assert evals and all(float(2 * v).is_integer() for v in [*evals, rand])
+    # the checkpoint drives the unshaped task (shaping is a tolerated difference)
+    env = mjmarl.make_batch("delivery-tiny-2ag", 2, max_steps=16)
+    policy = sb3_ppo.load_sb3_policy(out / "final.zip", env)
+    from mjmarl.evaluate import evaluate
+
+    res = evaluate(env, policy, 2, seed=sb3_ppo.EVAL_SEED_OFFSET)
+    assert res.mean_return == pytest.approx(evals[-1])
+
+
 def test_main_help_and_errors(capsys, tmp_path):
     with pytest.raises(SystemExit) as e:
         sb3_ppo.main(EASY, ["-h"])
