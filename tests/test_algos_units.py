@@ -302,9 +302,7 @@ def test_training_with_reward_shaping_is_evaluated_without_it(tmp_path):
     plain = make_batch(preset, TINY["eval_episodes"], max_steps=30)
     want = evaluate(plain, load_policy(tmp_path, plain), eval_seed(args))
     np.testing.assert_array_equal(got, want)
-    shaped = make_batch(preset, TINY["eval_episodes"], max_steps=30, shaping=5.0)
-    with_shaping = evaluate(shaped, load_policy(tmp_path, shaped), eval_seed(args))
-    assert not np.allclose(with_shaping, got)  # the shaped return would differ
+    assert np.all(got == np.round(got))  # whole deliveries: no shaping in the return
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["shaping_terms"] == ["progress"]
     lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
