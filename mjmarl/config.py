@@ -33,7 +33,8 @@ def field(
     """A documented config field with optional choices and numeric bounds.
 
     ``shaping=True`` marks a field that only changes the training signal (a dense
-    reward term); evaluations reset it to its default (:func:`without_shaping`).
+    reward term); trainers' evaluations reset it to its default
+    (:func:`mjmarl.registry.evaluation_overrides`).
     """
     meta = {"doc": doc, "choices": choices, "ge": ge, "gt": gt, "le": le, "shaping": shaping}
     return dataclasses.field(default=default, metadata=meta)

@@ -366,7 +366,7 @@ class Delivery(Task):
         press = action[:, 2] > 0
         carrying = state.carried >= 0
         carry = state.carried[:, None] == ids[None, :]  # (N, S shelves)
-        _, occupied = self._placement(state)
+        at, occupied = self._placement(state)
         earlier = jnp.tril(jnp.ones((n, n), bool), -1)
 
         # 1. deliveries: a carried requested shelf near a station
@@ -416,7 +416,6 @@ class Delivery(Task):
 
         # rewards
         f32 = jnp.float32
-        terms = {}
         if cfg.reward == "individual":
             r_del, r_ret = deliver.astype(f32), jnp.zeros((n,), f32)
         elif cfg.reward == "global":
@@ -427,11 +426,13 @@ class Delivery(Task):
         events = {"delivered": deliver, "loaded": load, "unloaded": unload, "returned": returned}
         terms = {"deliver": r_del, "return": r_ret}
         if cfg.shaping > 0:
-            terms["progress"] = cfg.shaping * self._progress(state, xy, occupied)
+            terms["progress"] = cfg.shaping * self._progress(state, xy, at, occupied, carry)
         return Update(new, terms, events, jnp.zeros((n,), bool), self._mocap(new, xy))
 
-    def _progress(self, state: DeliveryState, xy, occupied):
-        """(N,) metres each robot moved towards its goal of the step.
+    def _progress(self, state: DeliveryState, xy, at, occupied, carry):
+        """(N,) metres each robot moved towards its goal of the step (``at``,
+        ``occupied``: :meth:`_placement` of ``state``; ``carry``: (N, S) one-hot of
+        the shelf each robot carries).
 
         The goal comes from the state *before* the step: the nearest slot holding a
         requested shelf for a free robot, the nearest station for one carrying a
@@ -440,10 +441,8 @@ class Delivery(Task):
         term sums to the distance gained (no reward for going back and forth).
         """
         slots = jnp.asarray(self.layout.slots)
-        at, _ = self._placement(state)
         req_slot = jnp.any(at & state.requested[:, None], axis=0)  # (S slots,)
         carrying = state.carried >= 0
-        carry = state.carried[:, None] == jnp.arange(self.n_slots)[None, :]
         creq = jnp.any(carry & state.requested[None, :], axis=1)
         slot_ok = jnp.where(carrying[:, None], ~occupied[None, :], req_slot[None, :])  # (N, S)
 
