@@ -229,29 +229,54 @@ def raw_mjx(env, chunk: int, min_seconds: float) -> float:
     press every lift plate into the shelves and make the solver work harder than
     in any episode).
     """
+    call, _ = raw_mjx_call(env, chunk)
+    return _timed_calls(call, min_seconds) * chunk * env.num_envs * env.n_agents
+
+
+def raw_mjx_call(env, chunk: int, model=None, substeps: int | None = None):
+    """``(call, run)`` of :func:`raw_mjx`: ``call()`` advances the batch ``chunk``
+    control steps; ``run(m, d, task_state, key)`` is the jitted rollout.
+
+    ``model`` (a ``mujoco.MjModel`` of the same scene, e.g. with other options;
+    default: the env's) and ``substeps`` (default: the env's) let
+    ``benchmarks/gpu_profile.py`` time variants of the physics.
+    """
     phys = env.physics
-    B = env.num_envs
+    mjx = phys.mjx
+    k = phys.substeps if substeps is None else substeps
     state, _ = env.reset(jax.random.PRNGKey(0))
+    d0 = state.phys
+    m = phys.mjx_model
+    if model is not None:  # fresh data of that model (its constraint buffers may differ)
+        m = mjx.put_model(model, device=phys.device, impl=phys.impl)
+        one = mjx.make_data(m, device=phys.device, impl=phys.impl)
+        d0 = jax.vmap(lambda q, mp: one.replace(qpos=q, mocap_pos=mp))(d0.qpos, d0.mocap_pos)
     policy = _jax_random_policy(env)
     act = jax.vmap(partial(_act_one, env.task))
 
+    def step_one(m, d, c):
+        d = d.replace(ctrl=c.astype(d.ctrl.dtype))
+        return jax.lax.fori_loop(0, k, lambda _, x: mjx.step(m, x), d)
+
     @jax.jit
     def run(m, d, ts, key):
-        def body(d, k):
-            ctrl = act(ts, policy(None, k))
-            return jax.vmap(lambda x, c: phys.step_one(m, x, c))(d, ctrl), None
+        def body(d, key):
+            ctrl = act(ts, policy(None, key))
+            return jax.vmap(lambda x, c: step_one(m, x, c))(d, ctrl), None
 
         d, _ = jax.lax.scan(body, d, jax.random.split(key, chunk))
         return d
 
-    holder = {"d": state.phys, "k": jax.random.PRNGKey(1)}
+    holder = {"d": d0, "k": jax.random.PRNGKey(1), "run": run}
 
     def call():
         holder["k"], sub = jax.random.split(holder["k"])
-        holder["d"] = run(phys.mjx_model, holder["d"], state.task, sub)
+        holder["d"] = holder["run"](m, holder["d"], state.task, sub)
         return holder["d"]
 
-    return _timed_calls(call, min_seconds) * chunk * B * env.n_agents
+    call.args = lambda: (m, holder["d"], state.task, holder["k"])
+    call.holder = holder  # holder["run"] may be swapped for run's compiled executable
+    return call, run
 
 
 def timed_rollouts(sim, policy, steps: int, min_seconds: float) -> tuple[float, float]:
