@@ -298,7 +298,7 @@ def trace_breakdown(call, hlo: str, trace_dir: str, calls: int = 5) -> dict:
 def profile(preset, B, steps, min_seconds, trace_dir, log, only=()) -> list[dict]:
     import jax
 
-    from mjmarl.bench import _timed_calls, raw_mjx_call
+    from mjmarl.bench import _peak_mb, _timed_calls, raw_mjx_call
     from mjmarl.engine import make_batch
 
     base = make_batch(preset, B, backend="mjx")
@@ -319,22 +319,24 @@ def profile(preset, B, steps, min_seconds, trace_dir, log, only=()) -> list[dict
             per_sub = rate * steps * k * B  # env-substeps/s
             row["agent_substeps_per_s"] = per_sub * env.n_agents
             row["control_agent_steps_per_s"] = rate * steps * B * env.n_agents
-            # XLA counts a while loop's body once: cost one un-looped vmap(mjx.step) instead
-            # (the solver's own iteration loop is still counted once)
             m, d = call.args()[:2]
-            one = jax.jit(jax.vmap(env.physics.mjx.step, in_axes=(None, 0)))
-            cost = _cost(one.lower(m, d).compile())
-            row.update({f"{c} per env-substep": v / B for c, v in cost.items()})
-            d = call.args()[1]
+            if name in ("default", "no contacts"):
+                # XLA counts a while loop's body once: cost one un-looped vmap(mjx.step)
+                # instead (the solver's own iteration loop is still counted once)
+                one = jax.jit(jax.vmap(env.physics.mjx.step, in_axes=(None, 0)))
+                cost = _cost(one.lower(m, d).compile())
+                row.update({f"{c} per env-substep": v / B for c, v in cost.items()})
+                del one
             d = getattr(d, "_impl", d)  # mjx >= 4.1 keeps contacts and efc there
             row["ncon"] = int(d.contact.dist.shape[-1])
             row["nefc"] = int(d.efc_J.shape[-2]) if hasattr(d, "efc_J") else None
+            row["peak_gpu_mem_mb"] = _peak_mb()  # the process's high-water mark so far
             ref = ref or row["agent_substeps_per_s"]
             row["vs_default"] = row["agent_substeps_per_s"] / ref
             if trace_dir and name == "default":
                 hlo = compiled.as_text()
                 row["trace"] = trace_breakdown(call, hlo, os.path.join(trace_dir, preset))
-            del call, run, compiled, one, d
+            del call, run, compiled, m, d
         except Exception as e:  # e.g. out of memory without caps: record, go on
             row["error"] = f"{type(e).__name__}: {str(e)[:300]}"
         log(
