@@ -26,13 +26,6 @@ import sys
 import time
 
 
-def _write(path: str, doc: dict) -> None:
-    from mjmarl.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(doc, indent=1))
-
-
 def table(paths) -> str:
     """Markdown table of the rows of result files: ours vs raw MJX, then VMAS."""
     head = (
@@ -82,6 +75,7 @@ def main(argv=None) -> int:
         p.error("a benchmark run needs --plan and --out (or print results with --table)")
 
     from mjmarl import bench
+    from mjmarl.atomic import write_json
     from mjmarl.cli import _parse_overrides
 
     overrides = _parse_overrides(args.set)
@@ -116,16 +110,13 @@ def main(argv=None) -> int:
                 continue
             doc["rows"].append(row.as_dict())
             print(bench.format_row(row), flush=True)
-            _write(args.out, doc)
+            write_json(args.out, doc)
     if args.vmas and not over_budget("vmas"):
         vb = [int(b) for b in args.vmas.split(",") if b]
         for row in bench.bench_vmas_gpu(vb, args.steps, args.min_seconds, log=print):
             doc["rows"].append(row.as_dict())
-        _write(args.out, doc)
-    doc["wall_s"] = time.perf_counter() - t0
-    _write(args.out, doc)
-    print(f"# done in {doc['wall_s']:.0f} s; skipped: {doc['skipped']}", flush=True)
-    return 0
+        write_json(args.out, doc)
+    return bench.finish_doc(doc, args.out, t0)
 
 
 if __name__ == "__main__":

@@ -42,13 +42,6 @@ import time
 from collections import defaultdict
 
 
-def _write(path, doc):
-    from mjmarl.atomic import atomic_path
-
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(doc, indent=1))
-
-
 def ceilings(min_seconds: float) -> dict:
     """Measured device-memory bandwidth (GB/s, read + write) and f32 matmul rate (TFLOP/s)."""
     import jax
@@ -367,6 +360,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     from mjmarl import bench
+    from mjmarl.atomic import write_json
 
     t0 = time.perf_counter()
     doc = {"meta": bench.run_meta(), "ceilings": ceilings(args.min_seconds), "rows": []}
@@ -381,11 +375,8 @@ def main(argv=None) -> int:
         rows = profile(preset, int(b), args.steps, args.min_seconds, args.trace_dir, print, only)
         for row in rows:
             doc["rows"].append(row)
-            _write(args.out, doc)
-    doc["wall_s"] = time.perf_counter() - t0
-    _write(args.out, doc)
-    print(f"# done in {doc['wall_s']:.0f} s; skipped: {doc['skipped']}", flush=True)
-    return 0
+            write_json(args.out, doc)
+    return bench.finish_doc(doc, args.out, t0)
 
 
 if __name__ == "__main__":

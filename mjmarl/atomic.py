@@ -7,6 +7,7 @@ that fails (or is interrupted) leaves any previous file at the path intact.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
@@ -64,3 +65,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         discard(tmp)
         raise
     commit(tmp, path)
+
+
+def write_json(path: str | os.PathLike, doc, indent: int = 1) -> None:
+    """Write ``doc`` as JSON to ``path`` atomically (a reader never sees half a file)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=indent))

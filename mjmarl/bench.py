@@ -187,6 +187,16 @@ def run_meta(**extra) -> dict:
     }
 
 
+def finish_doc(doc: dict, path: str, t0: float) -> int:
+    """End a benchmark script's run: record its wall time, write ``doc``, say so."""
+    from .atomic import write_json
+
+    doc["wall_s"] = time.perf_counter() - t0
+    write_json(path, doc)
+    print(f"# done in {doc['wall_s']:.0f} s; skipped: {doc['skipped']}", flush=True)
+    return 0
+
+
 def _device_name() -> str:
     d = jax.devices()[0]
     return f"{d.platform}:{getattr(d, 'device_kind', d.platform)}"

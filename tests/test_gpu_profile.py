@@ -108,3 +108,19 @@ def test_without_an_xla_ops_line_the_busiest_stream_is_used():
     ops, _, used = prof._device_ops(pd)
     assert used.endswith("Stream #7(Compute)")
     assert ops == {"loop_fusion_3": 3e-3, "add_2": 1e-3}
+
+
+def test_finish_doc_writes_the_whole_doc_atomically(tmp_path, capsys):
+    import json
+    import time
+
+    from mjmarl import bench
+
+    out = tmp_path / "r.json"
+    out.write_text("old")
+    doc = {"rows": [{"a": 1}], "skipped": ["x B=1"]}
+    assert bench.finish_doc(doc, str(out), time.perf_counter()) == 0
+    back = json.loads(out.read_text())
+    assert back["rows"] == [{"a": 1}] and back["wall_s"] >= 0
+    assert "skipped: ['x B=1']" in capsys.readouterr().out
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]  # no temporary left behind
