@@ -19,14 +19,16 @@ remove or cheapen one part of the physics:
 ==================  ==========================================================
 
 Every row reports agent-steps/s per *physics substep* (control-step rate x
-substeps), so rows compare at equal physics work, plus XLA's cost analysis of
-the jitted rollout (flops and bytes accessed per env per substep), the
-contact/constraint buffer sizes, and the memory-bandwidth and matmul ceilings
-measured on the same card (METHOD.md's "two numbers").  With ``--trace-dir`` the
-default variant is traced with ``jax.profiler`` and the device time is summed
-per MJX source file (the ``source_file`` of each fused kernel's HLO metadata):
-collision, constraint assembly, solver, smooth dynamics, integration.
-Results are written atomically after every row.
+substeps), so rows compare at equal physics work, the contact/constraint
+buffer sizes and the peak GPU memory so far.  The ``default`` and ``no
+contacts`` rows add XLA's cost analysis (flops and bytes accessed per env per
+substep) of one un-looped ``vmap(mjx.step)``, as XLA counts a while loop's body
+once.  The document also holds the memory-bandwidth and matmul ceilings measured
+on the same card (METHOD.md's "two numbers").  With ``--trace-dir`` the default
+variant is traced with ``jax.profiler`` and the device time is summed per MJX
+named scope (``forward/solve``, ``forward/fwd_position``, ...) and source file,
+read from the stack-frame tables of the compiled HLO.  Results are written
+atomically after every row.
 """
 
 from __future__ import annotations
@@ -97,13 +99,15 @@ def _variants(task_model, substeps):
     yield "no caps", None, substeps, {"mjx_max_geom_pairs": -1, "mjx_max_contacts": -1}
 
 
-def _cost(compiled) -> dict:
+def _cost(compiled, per: int) -> dict:
+    """XLA's flops and bytes accessed of ``compiled``, divided by ``per``, as row fields."""
     try:
         c = compiled.cost_analysis()
         c = c[0] if isinstance(c, (list, tuple)) else c
-        return {k: float(v) for k, v in c.items() if k in ("flops", "bytes accessed")}
-    except Exception as e:  # cost analysis is optional in some XLA builds
-        return {"error": f"{type(e).__name__}: {e}"[:200]}
+        keys = ("flops", "bytes accessed")
+        return {f"{k} per env-substep": float(v) / per for k, v in c.items() if k in keys}
+    except Exception as e:  # cost analysis is optional in some XLA builds: keep the timing
+        return {"cost_error": f"{type(e).__name__}: {e}"[:200]}
 
 
 _WRAPPERS = re.compile(
@@ -317,8 +321,7 @@ def profile(preset, B, steps, min_seconds, trace_dir, log, only=()) -> list[dict
                 # XLA counts a while loop's body once: cost one un-looped vmap(mjx.step)
                 # instead (the solver's own iteration loop is still counted once)
                 one = jax.jit(jax.vmap(env.physics.mjx.step, in_axes=(None, 0)))
-                cost = _cost(one.lower(m, d).compile())
-                row.update({f"{c} per env-substep": v / B for c, v in cost.items()})
+                row.update(_cost(one.lower(m, d).compile(), B))
                 del one
             d = getattr(d, "_impl", d)  # mjx >= 4.1 keeps contacts and efc there
             row["ncon"] = int(d.contact.dist.shape[-1])
@@ -363,15 +366,15 @@ def main(argv=None) -> int:
     from mjmarl.atomic import write_json
 
     t0 = time.perf_counter()
-    doc = {"meta": bench.run_meta(), "ceilings": ceilings(args.min_seconds), "rows": []}
-    doc["skipped"] = []
+    doc = {"meta": bench.run_meta(), "ceilings": ceilings(args.min_seconds)}
+    doc |= {"rows": [], "skipped": []}
     print(json.dumps(doc["meta"]), json.dumps(doc["ceilings"]), flush=True)
+    only = tuple(v.strip() for v in args.variants.split(",") if v.strip())
     for item in args.plan:
         preset, _, b = item.partition(":")
         if time.perf_counter() - t0 > args.budget_s:
             doc["skipped"].append(item)
             continue
-        only = tuple(v.strip() for v in args.variants.split(",") if v.strip())
         rows = profile(preset, int(b), args.steps, args.min_seconds, args.trace_dir, print, only)
         for row in rows:
             doc["rows"].append(row)

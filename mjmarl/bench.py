@@ -252,27 +252,21 @@ def raw_mjx_call(env, chunk: int, model=None, substeps: int | None = None):
     ``benchmarks/gpu_profile.py`` time variants of the physics.
     """
     phys = env.physics
-    mjx = phys.mjx
-    k = phys.substeps if substeps is None else substeps
     state, _ = env.reset(jax.random.PRNGKey(0))
     d0 = state.phys
     m = phys.mjx_model
     if model is not None:  # fresh data of that model (its constraint buffers may differ)
-        m = mjx.put_model(model, device=phys.device, impl=phys.impl)
-        one = mjx.make_data(m, device=phys.device, impl=phys.impl)
-        d0 = jax.vmap(lambda q, mp: one.replace(qpos=q, mocap_pos=mp))(d0.qpos, d0.mocap_pos)
+        m = phys.mjx.put_model(model, device=phys.device, impl=phys.impl)
+        data0 = phys.mjx.make_data(m, device=phys.device, impl=phys.impl)
+        d0 = phys.reset_batch(data0, d0.qpos, d0.mocap_pos)
     policy = _jax_random_policy(env)
     act = jax.vmap(partial(_act_one, env.task))
-
-    def step_one(m, d, c):
-        d = d.replace(ctrl=c.astype(d.ctrl.dtype))
-        return jax.lax.fori_loop(0, k, lambda _, x: mjx.step(m, x), d)
 
     @jax.jit
     def run(m, d, ts, key):
         def body(d, key):
             ctrl = act(ts, policy(None, key))
-            return jax.vmap(lambda x, c: step_one(m, x, c))(d, ctrl), None
+            return jax.vmap(lambda x, c: phys.step_one(m, x, c, substeps))(d, ctrl), None
 
         d, _ = jax.lax.scan(body, d, jax.random.split(key, chunk))
         return d

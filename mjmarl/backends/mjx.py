@@ -62,10 +62,11 @@ class MjxPhysics:
         """An env at rest at ``qpos`` (like MuJoCo C's mj_resetData + qpos)."""
         return data0.replace(qpos=qpos.astype(data0.qpos.dtype), mocap_pos=mocap_pos)
 
-    def step_one(self, m, d, ctrl):
-        """``substeps`` physics steps of one env with controls ``ctrl``."""
+    def step_one(self, m, d, ctrl, substeps: int | None = None):
+        """``substeps`` (default: the backend's) physics steps of one env with ``ctrl``."""
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
-        return jax.lax.fori_loop(0, self.substeps, lambda _, x: self.mjx.step(m, x), d)
+        n = self.substeps if substeps is None else substeps
+        return jax.lax.fori_loop(0, n, lambda _, x: self.mjx.step(m, x), d)
 
     def reset_batch(self, data0, qpos, mocap_pos):
         """:meth:`reset_one` of B envs: ``qpos`` (B, nq), ``mocap_pos`` (B, nmocap, 3)."""
