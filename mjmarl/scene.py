@@ -18,6 +18,8 @@ WALL_HALF_HEIGHT = 0.15
 #: where removed props (collected items, dead drones) are parked: far below
 #: the floor, out of reach of every collision geom
 PARK_Z = -10.0
+#: constraint solvers by config name (``CommonConfig.solver``)
+SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 
 
 def load_part(name: str) -> mujoco.MjSpec:
@@ -31,6 +33,7 @@ def arena_spec(
     timestep: float,
     iterations: int,
     ls_iterations: int,
+    solver: str = "newton",
     wall_height: float = 2 * WALL_HALF_HEIGHT,
 ) -> mujoco.MjSpec:
     """Arena of ``size`` = (width, depth) metres centred on the origin, with walls.
@@ -42,6 +45,7 @@ def arena_spec(
     spec.option.timestep = timestep
     spec.option.iterations = iterations
     spec.option.ls_iterations = ls_iterations
+    spec.option.solver = SOLVERS[solver]
     w, d = size
     hw, hd = w / 2, d / 2
     spec.geom("floor").size = [hw + 1.0, hd + 1.0, 0.1]

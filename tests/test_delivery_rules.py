@@ -74,8 +74,9 @@ def drive_into_block(env, state, steps=40):
     return s, x0
 
 
-def test_unloaded_robot_passes_under_loaded_robot_is_stopped():
-    env, state = env_state()
+@pytest.mark.parametrize("solver", ["newton", "cg"])
+def test_unloaded_robot_passes_under_loaded_robot_is_stopped(solver):
+    env, state = env_state(solver=solver)
     s, x0 = drive_into_block(env, state)
     x_unloaded = env.qpos(s)[0][env.task.robots.qpos[0, 0]]
     assert x_unloaded > x0 + 0.3  # drove under both shelves of the row

@@ -18,16 +18,18 @@ def drive(env, state, motion, steps, agent=0):
     return state
 
 
-def start(mode="unicycle", pose=(0.0, 0.0, 0.0)):
-    env = cached_batch("picking-4ag", 1, action_mode=mode)
+def start(mode="unicycle", pose=(0.0, 0.0, 0.0), **kw):
+    env = cached_batch("picking-4ag", 1, action_mode=mode, **kw)
     state, _ = env.reset(key(0))
     robots = [pose] + FAR[1:]
     return env, place(env, state, robots=robots, items=ITEMS_AWAY)
 
 
-@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])
-def test_forward_speed_gives_expected_displacement(yaw):
-    env, state = start(pose=(-0.5 * np.cos(yaw), -0.5 * np.sin(yaw), yaw))
+@pytest.mark.parametrize(
+    "yaw, solver", [(0.0, "newton"), (0.7, "newton"), (-2.0, "newton"), (0.7, "cg")]
+)
+def test_forward_speed_gives_expected_displacement(yaw, solver):
+    env, state = start(pose=(-0.5 * np.cos(yaw), -0.5 * np.sin(yaw), yaw), solver=solver)
     dt = env.task.control_dt
     steps = int(round(1.0 / dt))  # 1 s at 0.6 m/s
     p0 = robot_xy(env, state)[0, 0].copy()
@@ -96,8 +98,10 @@ def test_out_of_range_actions_are_clipped():
     np.testing.assert_array_equal(o1[0].phys, o2[0].phys)
 
 
-def test_no_overlap_after_1000_random_steps():
-    env = cached_batch("picking-4ag", 8)
+@pytest.mark.parametrize("solver", ["newton", "cg"])
+def test_no_overlap_after_1000_random_steps(solver):
+    env = cached_batch("picking-4ag", 8, solver=solver)
+    assert env.task.model.opt.solver == {"newton": 2, "cg": 1}[solver]  # mjtSolver
     state, _ = env.reset(key(11))
     rng = np.random.default_rng(3)
     r = 0.15
@@ -112,5 +116,6 @@ def test_no_overlap_after_1000_random_steps():
         d[:, np.arange(4), np.arange(4)] = np.inf
         worst_pair = max(worst_pair, 2 * r - d.min())
         worst_wall = max(worst_wall, (np.abs(xy) + r - [hw, hd]).max())
-    assert worst_pair < 0.03, worst_pair  # soft contacts: at most a few cm, never through
+    # soft contacts: at most a few cm, never through (measured 2.3 cm Newton, 2.9 cm CG)
+    assert worst_pair < 0.03, worst_pair
     assert worst_wall < 0.03, worst_wall

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -177,6 +178,18 @@ def test_rollout_matches_steps_and_compiles_once():
     env.rollout(s1, o1, counted, 10, jax.random.PRNGKey(2))
     env.rollout(state, obs, counted, 10, jax.random.PRNGKey(3))
     chex.clear_trace_counter()
+
+
+def test_mjx_model_carries_the_solver_option():
+    from mujoco import mjx
+
+    for solver, code in [
+        ("newton", mujoco.mjtSolver.mjSOL_NEWTON),
+        ("cg", mujoco.mjtSolver.mjSOL_CG),
+    ]:
+        env = mjmarl.make_batch("picking-2ag-easy", 2, solver=solver)
+        assert env.task.model.opt.solver == code
+        assert int(mjx.put_model(env.task.model).opt.solver) == int(code)
 
 
 def test_mjx_rejects_wheeled_and_bad_impl():

@@ -67,6 +67,14 @@ class CommonConfig:
     )
     solver_iterations: int = field(4, "Constraint solver iterations (opt.iterations).", ge=1)
     ls_iterations: int = field(6, "Line-search iterations (opt.ls_iterations).", ge=1)
+    solver: str = field(
+        "newton",
+        'Constraint solver (opt.solver): "newton" (MuJoCo\'s default; converges in few '
+        'iterations) or "cg" (conjugate gradient: no Cholesky factorisation, 1.4x the '
+        "raw MJX-JAX speed of picking-4ag on an H200, contacts slightly softer at the "
+        "same iterations).  Both backends honour it.",
+        choices=("newton", "cg"),
+    )
     divergence_qvel: float = field(
         100.0,
         "A joint speed above this (m/s or rad/s) counts as a physics divergence: the "
@@ -221,6 +229,7 @@ def scene_spec(cfg: CommonConfig, size, **kw) -> mujoco.MjSpec:
         timestep=cfg.timestep,
         iterations=cfg.solver_iterations,
         ls_iterations=cfg.ls_iterations,
+        solver=cfg.solver,
         **kw,
     )
     pairs, contacts = mjx_contact_caps(cfg)
