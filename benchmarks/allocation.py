@@ -21,11 +21,9 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import os
 import platform
 import sys
-import tempfile
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -36,6 +34,7 @@ import scipy
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mjmarl.allocation import METHODS, solve  # noqa: E402
+from mjmarl.atomic import write_json, write_text  # noqa: E402
 
 FAMILIES = ("one-to-one", "capacity", "count", "level")
 DEFAULT_SIZES = ("4x4", "8x8", "16x16", "32x32", "64x64")
@@ -188,19 +187,6 @@ def fmt(value: float | None) -> str:
     return "" if value is None else f"{value:.2f}"
 
 
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes it private
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def parse_size(text: str) -> tuple[int, int]:
     try:
         a, t = (int(v) for v in text.lower().split("x"))
@@ -242,8 +228,9 @@ def main(argv: list[str] | None = None) -> None:
         "sizes": [f"{a}x{t}" for a, t in args.sizes],
         "seed": args.seed,
     }
-    write_atomic(args.out, json.dumps({"meta": meta, **result}, indent=2) + "\n")
-    write_atomic(args.out.with_suffix(".md"), markdown(meta, result))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    write_json(args.out, {"meta": meta, **result}, indent=2)
+    write_text(args.out.with_suffix(".md"), markdown(meta, result))
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
 
 

@@ -89,12 +89,11 @@ def default_out(m: dict) -> Path:
 
 
 def write(path: Path, doc: dict) -> None:
-    from mjmarl.atomic import atomic_path
+    from mjmarl.atomic import write_json
     from mjmarl.multidevice import is_primary
 
     if is_primary():
-        with atomic_path(path) as tmp:
-            tmp.write_text(json.dumps(doc, indent=1) + "\n")
+        write_json(path, doc)
 
 
 # ------------------------------------------------------------------ measurements

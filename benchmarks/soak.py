@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import gc
-import json
 import os
 import platform
 import shlex
@@ -52,7 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 
 import mjmarl  # noqa: E402
-from mjmarl.atomic import atomic_path  # noqa: E402
+from mjmarl.atomic import write_json, write_text  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 MIB = 1024.0 * 1024.0
@@ -266,10 +265,8 @@ def markdown(result: dict) -> str:
 def write_results(result: dict, out_dir: Path, stem: str) -> tuple[Path, Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     jpath, mpath = out_dir / f"{stem}.json", out_dir / f"{stem}.md"
-    with atomic_path(jpath) as tmp:
-        tmp.write_text(json.dumps(result, indent=2) + "\n")
-    with atomic_path(mpath) as tmp:
-        tmp.write_text(markdown(result))
+    write_json(jpath, result, indent=2)
+    write_text(mpath, markdown(result))
     return jpath, mpath
 
 

@@ -67,7 +67,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     commit(tmp, path)
 
 
-def write_json(path: str | os.PathLike, doc, indent: int = 1) -> None:
-    """Write ``doc`` as JSON to ``path`` atomically (a reader never sees half a file)."""
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically (a reader never sees half a file)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(doc, indent=indent))
+        tmp.write_text(text, encoding="utf-8")
+
+
+def write_json(path: str | os.PathLike, doc, indent: int = 1, allow_nan: bool = True) -> None:
+    """Write ``doc`` as JSON (and a final newline) to ``path`` atomically.
+
+    ``allow_nan=False`` raises ValueError on NaN or infinite numbers instead of
+    writing JSON that strict parsers reject."""
+    write_text(path, json.dumps(doc, indent=indent, allow_nan=allow_nan) + "\n")

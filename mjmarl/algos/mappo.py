@@ -71,7 +71,6 @@ import argparse
 import ast
 import dataclasses
 import inspect
-import json
 import math
 import os
 import sys
@@ -1074,7 +1073,7 @@ def _final_eval(runner: Runner, ts: TrainState, out: Path, logger, step: int):
 def _write_summary(
     out: Path, preset: str, args: Args, r: TrainResult, shaping_terms: tuple[str, ...] = ()
 ) -> None:
-    from ..atomic import atomic_path
+    from ..atomic import write_json
 
     summary = {
         "preset": preset,
@@ -1092,8 +1091,7 @@ def _write_summary(
     if r.eval_returns is not None:
         summary["eval_team_return_mean"] = float(r.eval_returns.mean())
         summary["eval_team_return_per_seed"] = r.eval_returns.mean(-1).tolist()
-    with atomic_path(out / "summary.json") as tmp:
-        tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    write_json(out / "summary.json", summary)
 
 
 # ------------------------------------------------------------------------ 8. command line

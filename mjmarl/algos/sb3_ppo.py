@@ -315,7 +315,7 @@ def save_checkpoint(model, path, meta: dict[str, Any]) -> Path:
     The zip is complete before it replaces ``path``; an error leaves an older
     file at ``path`` untouched.  Returns the sidecar's path.
     """
-    from ..atomic import atomic_path
+    from ..atomic import atomic_path, write_text
 
     path = Path(path)
     if path.suffix != ".zip":
@@ -326,8 +326,7 @@ def save_checkpoint(model, path, meta: dict[str, Any]) -> Path:
         with zipfile.ZipFile(tmp, "a") as zf:
             zf.writestr(META_NAME, text)
     sidecar = path.with_suffix(".json")
-    with atomic_path(sidecar) as tmp:
-        tmp.write_text(text + "\n", encoding="utf-8")
+    write_text(sidecar, text + "\n")
     return sidecar
 
 
@@ -573,7 +572,7 @@ def train(
     n_slots = cfg.num_envs * core.n_agents
     rollout = cfg.n_steps * n_slots
     batch_size = max(rollout // cfg.n_minibatches, 1)
-    from ..atomic import atomic_path
+    from ..atomic import write_json
 
     run_info = {
         "algo": "sb3-ppo",
@@ -586,8 +585,7 @@ def train(
         "batch_size": batch_size,
         "versions": versions(),
     }
-    with atomic_path(out / "run.json") as tmp:
-        tmp.write_text(json.dumps(run_info, indent=1) + "\n", encoding="utf-8")
+    write_json(out / "run.json", run_info)
 
     base = MjMarlVecEnv(core, seed=seed)
     venv = VecMonitor(base)
