@@ -27,6 +27,7 @@ import numpy as np
 
 from ..config import field
 from ..robots import ROBOT_RADIUS, DriveLimits, motion_bounds
+from ..scene import SOLVERS
 from ..visual import Visual
 
 
@@ -73,7 +74,7 @@ class CommonConfig:
         'iterations) or "cg" (conjugate gradient: no Cholesky factorisation, 1.4x the '
         "raw MJX-JAX speed of picking-4ag on an H200, contacts slightly softer at the "
         "same iterations).  Both backends honour it.",
-        choices=("newton", "cg"),
+        choices=tuple(SOLVERS),
     )
     divergence_qvel: float = field(
         100.0,
