@@ -112,6 +112,20 @@ def _act_one(task: Task, ts, action):
     return task.act(ts, _continuous(task, action))
 
 
+def _act_packed(task: Task, packer: Packer, blobs, action):
+    """:func:`_act_one` of the task state in the previous step's packed outputs."""
+    return _act_one(task, packer.unpack_one(blobs)["task"], action)
+
+
+def _post_packed(task: Task, packer: Packer, blobs, action, qv):
+    """:func:`_post_one`, packed, of the state in the previous step's packed
+    outputs and one (nq + nv,) array of qpos then qvel."""
+    prev = packer.unpack_one(blobs)
+    nq = task.model.nq
+    out = _post_one(task, prev["task"], prev["t"], prev["ret"], action, qv[:nq], qv[nq:])
+    return packer.pack(out)
+
+
 def _post_one(task: Task, ts, t, ret, action, qpos, qvel):
     """Everything after the physics substeps of one env, before any auto-reset."""
     action = _continuous(task, action)
@@ -304,9 +318,14 @@ class BatchEnv:
         )
         jit = jax.jit if backend == "mjx" else _cpu_jit
         self._reset = jit(jax.vmap(partial(_reset_one, task)))
-        self._act = jit(jax.vmap(partial(_act_one, task)))
         self._packer = Packer(self._post_shapes())
-        self._post = jit(jax.vmap(lambda *a: self._packer.pack(_post_one(task, *a))))
+        if backend != "mjx":
+            # the CPU step's task logic takes the previous step's packed outputs
+            # (see _state_blobs) and qpos, qvel as one array
+            self._act = jit(jax.vmap(partial(_act_packed, task, self._packer)))
+            self._post = jit(jax.vmap(partial(_post_packed, task, self._packer)))
+            self._last = None  # (task, t, ret, blobs) of the state the last step returned
+            self._zero_out = None  # zero outputs, the fill of a state packed on the host
         self._autoreset = jit(jax.vmap(partial(_autoreset_out, task)))
         self._mask = jit(jax.vmap(_mask_diverged_one))
         if backend == "mjx":
@@ -349,20 +368,19 @@ class BatchEnv:
             return self._fused(
                 self.physics.mjx_model, self.physics.data0, *self._carry(state), actions
             )
-        ctrl = self._act(state.task, actions)
+        blobs = self._state_blobs(state)
+        ctrl = self._act(blobs, actions)
         rows, warned = self.physics.step(state.phys, np.asarray(ctrl))
-        qpos, qvel = self.physics.read(rows)
-        out = self._packer.unpack(self._post(state.task, state.t, state.ret, actions, qpos, qvel))
+        out_blobs = self._post(blobs, actions, self.physics.read_qv(rows))
+        out = self._packer.unpack(out_blobs)
         # the post-physics jit flags non-finite and too-fast states itself (cheaper
         # than NumPy passes here); a rare diverged env has its step undone and the
         # task logic rerun on the restored physics (see _mask_diverged_one)
         bad = warned | out["unstable"]
-        if bad.any():
+        any_bad = bad.any()
+        if any_bad:
             rows[bad] = state.phys[bad]
-            qpos, qvel = self.physics.read(rows)
-            out = self._packer.unpack(
-                self._post(state.task, state.t, state.ret, actions, qpos, qvel)
-            )
+            out = self._packer.unpack(self._post(blobs, actions, self.physics.read_qv(rows)))
             out = jax.tree.map(np.asarray, self._mask(bad, state.task, state.ret, out))
         done = out["done"]
         obs = out["obs"]
@@ -375,9 +393,10 @@ class BatchEnv:
             "done": done,
             "diverged": bad,
         }
-        div = state.divergences + bad if bad.any() else state.divergences
+        div = state.divergences + bad if any_bad else state.divergences
         key, qpos_reset, final = state.key, None, None
-        if done.any():
+        any_done = done.any()
+        if any_done:
             # only steps in which an episode ends pay for drawing new episodes
             final_phys = self.physics.with_mocap(rows, out["mocap_pos"])
             final = self._state_from(final_phys, key, out, div)
@@ -385,10 +404,35 @@ class BatchEnv:
             out = {**out, **r}
             key, qpos_reset = r["key"], r["qpos_reset"]
             obs = out["obs"]
-        phys = self.physics.merge(rows, done, qpos_reset, out["mocap_pos"])
+        phys = self.physics.merge(rows, done, qpos_reset, out["mocap_pos"], any_done)
         new = self._state_from(phys, key, out, div)
+        if not (any_bad or any_done):  # new.task, .t, .ret are views of out_blobs
+            self._last = (new.task, new.t, new.ret, out_blobs)
         info["final_state"] = new if final is None else final
         return new, obs, out["reward"], out["terminated"], out["truncated"], info
+
+    def _state_blobs(self, state: EnvState):
+        """``state``'s task state, step count and return packed as the CPU task
+        logic takes them: the last step's own output blobs (no conversion at the
+        jit boundary) when ``state`` is the state that step returned, else packed
+        here (after resets, or for a state built elsewhere)."""
+        last = self._last
+        if (
+            last is not None
+            and last[0] is state.task
+            and last[1] is state.t
+            and last[2] is state.ret
+        ):
+            return last[3]
+        if self._zero_out is None:
+            self._zero_out = self._packer.unpack(self._packer.zeros(self.num_envs))
+        # JAX arrays like the step's own outputs: jit caches NumPy and JAX arguments
+        # separately, and one kind for both keeps the task logic compiled once
+        return jax.device_put(
+            self._packer.pack_host(
+                {**self._zero_out, "task": state.task, "t": state.t, "ret": state.ret}
+            )
+        )
 
     @staticmethod
     def _state_from(phys, key, out, div) -> EnvState:
@@ -518,7 +562,7 @@ class BatchEnv:
         if self.backend_name == "mjx":
             jax.block_until_ready(self.step_unchecked(state, jnp.asarray(zeros)))
             return self
-        blobs = self._post(state.task, state.t, state.ret, zeros, *self.physics.read(state.phys))
+        blobs = self._post(self._state_blobs(state), zeros, self.physics.read_qv(state.phys))
         out = self._packer.unpack(blobs)
         done = np.ones((self.num_envs,), bool)
         self._autoreset_all(done, state.key, out)

@@ -3,7 +3,10 @@
 Returning many small arrays from a jitted function costs a few microseconds
 per array on the CPU; at B = 1 that dominated a step.  The CPU engine packs
 its per-step outputs into one ``(B, P)`` blob per dtype inside ``jit`` and
-unpacks them on the host as NumPy views (no copies).
+unpacks them on the host as NumPy views (no copies).  The next step takes
+those blobs back as they are (:meth:`Packer.unpack_one` slices its own inputs
+out of them inside ``jit``): handing ``jit`` a few JAX arrays instead of a
+dozen NumPy arrays saves the per-argument conversion.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ class Packer:
             size = int(np.prod(leaf.shape, dtype=np.int64))
             self.slots.append((self.dtypes.index(dt), sizes[dt], size, tuple(leaf.shape)))
             sizes[dt] += size
+        self.sizes = [sizes[dt] for dt in self.dtypes]
 
     def pack(self, tree):
         """Inside jit, for one env: a tuple of 1-D arrays, one per dtype."""
@@ -37,6 +41,29 @@ class Packer:
         for leaf, (g, _, _, _) in zip(leaves, self.slots, strict=True):
             parts[g].append(jnp.reshape(leaf, (-1,)))
         return tuple(jnp.concatenate(p) for p in parts)
+
+    def unpack_one(self, blobs):
+        """Inside jit, for one env: the pytree of :meth:`pack`'s 1-D blobs."""
+        leaves = [
+            jnp.reshape(blobs[g][off : off + size], shape) for g, off, size, shape in self.slots
+        ]
+        return jax.tree.unflatten(self.treedef, leaves)
+
+    def zeros(self, batch: int):
+        """On the host: all-zero (B, P) NumPy blobs."""
+        return tuple(
+            np.zeros((batch, n), dt) for dt, n in zip(self.dtypes, self.sizes, strict=True)
+        )
+
+    def pack_host(self, tree):
+        """On the host: the (B, P) NumPy blobs of a pytree with a leading batch axis
+        (what the jitted :meth:`pack` of each env returns, stacked)."""
+        leaves = jax.tree.leaves(tree)
+        batch = np.shape(leaves[0])[0]
+        blobs = self.zeros(batch)
+        for leaf, (g, off, size, _) in zip(leaves, self.slots, strict=True):
+            blobs[g][:, off : off + size] = np.reshape(leaf, (batch, size))
+        return blobs
 
     def unpack(self, blobs):
         """On the host: the pytree with a leading batch axis, as NumPy views."""

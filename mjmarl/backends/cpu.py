@@ -54,8 +54,13 @@ class CpuPhysics:
         mujoco.mj_resetData(model, data)
         self.default_row = np.empty(self.rows.shape[1], np.float64)
         mujoco.mj_getState(model, data, self.default_row, _SPEC)
-        # live view of the bad-state warning counters (B, 4), read before/after a step
+        # live view of the bad-state warning counters (B, 4) and their per-env sums
+        # after the last step (only this object steps the batch, so they are also
+        # the sums before the next one)
         self._bad_count = self.batch.warning[:, _BAD_SLICE, 1]
+        self._bad_before = self._bad_count.sum(1)
+        assert self.sl_qvel.start == self.sl_qpos.stop  # read_qv's one slice
+        self.sl_qv = slice(self.sl_qpos.start, self.sl_qvel.stop)
 
     def initial(self, qpos: np.ndarray, mocap_pos: np.ndarray) -> np.ndarray:
         """Rows (B, nstate) of envs at rest with the given qpos and mocap positions."""
@@ -75,21 +80,20 @@ class CpuPhysics:
         """
         self.rows[...] = rows
         self.rows[:, self.sl_ctrl] = ctrl
-        before = self._bad_count.sum(1)
         self.batch.step(nstep=self.substeps)
-        warned = self._bad_count.sum(1) > before
+        after = self._bad_count.sum(1)
+        warned = after > self._bad_before
+        self._bad_before = after
         return self.rows.copy(), warned
 
-    def read(self, rows: np.ndarray):
-        """float32 (qpos, qvel) of every env, for the task logic."""
-        return (
-            rows[:, self.sl_qpos].astype(np.float32),
-            rows[:, self.sl_qvel].astype(np.float32),
-        )
+    def read_qv(self, rows: np.ndarray) -> np.ndarray:
+        """float32 (B, nq + nv) qpos then qvel of every env: one array for the jit."""
+        return rows[:, self.sl_qv].astype(np.float32)
 
-    def merge(self, rows, done, qpos_reset, mocap_pos) -> np.ndarray:
-        """Next rows: envs that are ``done`` restart at ``qpos_reset``; mocap updated."""
-        if done.any():
+    def merge(self, rows, done, qpos_reset, mocap_pos, any_done=None) -> np.ndarray:
+        """Next rows: envs that are ``done`` restart at ``qpos_reset``; mocap updated
+        (``any_done``: ``done.any()`` if the caller has it)."""
+        if done.any() if any_done is None else any_done:
             rows = rows.copy() if not rows.flags.writeable else rows
             rows[done] = self.default_row
             rows[done, self.sl_qpos] = qpos_reset[done]
