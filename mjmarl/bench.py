@@ -352,10 +352,25 @@ def _gym_peer(env_id: str, steps: int, min_seconds: float) -> float:
     return counter["n"] / (time.perf_counter() - t0)
 
 
-def _mpe_peer(n_agents: int, steps: int, min_seconds: float) -> float:
-    from mpe2 import simple_spread_v3
+def _mpe_spread():
+    """``(name, module)`` of mpe2's simple_spread: ``simple_spread_v4`` since mpe2
+    1.2, ``simple_spread_v3`` before (ImportError without mpe2)."""
+    import importlib
 
-    env = simple_spread_v3.parallel_env(N=n_agents, max_cycles=100, continuous_actions=False)
+    import mpe2
+
+    for version in ("v4", "v3"):
+        name = f"simple_spread_{version}"
+        try:
+            return name, importlib.import_module(f"mpe2.{name}")
+        except ImportError:
+            continue
+    raise ImportError(f"mpe2 {getattr(mpe2, '__version__', '?')} has no simple_spread_v4/v3")
+
+
+def _mpe_peer(n_agents: int, steps: int, min_seconds: float) -> float:
+    _, spread = _mpe_spread()
+    env = spread.parallel_env(N=n_agents, max_cycles=100, continuous_actions=False)
     env.reset(seed=0)
     for a in env.possible_agents:
         env.action_space(a).seed(0)
@@ -450,9 +465,13 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
             continue
         rows.append(Row(env_id, name, "gym", 1, rate, n_agents=n_agents))
     try:
+        name = _mpe_spread()[0]
+    except ImportError as e:
+        log(f"# mpe2 skipped: {e}")
+    else:
         rows.append(
             Row(
-                f"simple_spread_v3-{n_agents}ag",
+                f"{name}-{n_agents}ag",
                 "mpe2",
                 "pettingzoo",
                 1,
@@ -460,8 +479,6 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
                 n_agents=n_agents,
             )
         )
-    except ImportError:
-        log("# mpe2 not installed: skipped")
     try:
         import vmas  # noqa: F401
 

@@ -2,7 +2,9 @@
 
 import json
 
-from mjmarl import cli, list_tasks
+import pytest
+
+from mjmarl import bench, cli, list_tasks
 
 
 def test_list_shows_every_preset(capsys):
@@ -51,3 +53,16 @@ def test_bench_json_rows(capsys):
         assert set(r) == keys
         assert r["agent_steps_per_s"] > 0 and r["raw_agent_steps_per_s"] > 0
         assert abs(r["ratio"] - r["agent_steps_per_s"] / r["raw_agent_steps_per_s"]) < 1e-9
+
+
+def test_bench_peers_measure_every_installed_peer():
+    """Each peer of ``bench --peers`` that is installed gives a row; mpe2 1.2
+    renamed simple_spread_v3 to _v4, which once made the MPE row vanish as
+    "not installed" (skipped in CI, which installs no peers)."""
+    pytest.importorskip("mpe2")
+    logged = []
+    rows = bench.bench_peers(2, [1], steps=3, min_seconds=0, log=logged.append)
+    names = {r.backend for r in rows}
+    assert "mpe2" in names, logged
+    mpe = next(r for r in rows if r.backend == "mpe2")
+    assert mpe.preset == f"{bench._mpe_spread()[0]}-2ag" and mpe.agent_steps_per_s > 0
