@@ -70,3 +70,47 @@ def test_unstable_flag_matches_the_numpy_check():
     expect = ~np.isfinite(qpos).all(1) | ~(np.abs(qvel) <= bound).all(1)
     np.testing.assert_array_equal(out["unstable"], expect)
     np.testing.assert_array_equal(expect, [False, True, True, True])
+
+
+def _copy_state(state):
+    """The same values in new arrays: the engine cannot recognise it as its own."""
+    return jax.tree.map(np.array, state)
+
+
+def _trajectory(env, state, acts, before_step):
+    hits, out = 0, []
+    for a in acts:
+        state = before_step(state)
+        hits += env._last is not None and env._last[0] is state.task
+        state, obs, rew, *_ = env.step(state, a)
+        out.append([np.asarray(x) for x in (obs, rew, *jax.tree.leaves(state))])
+    return hits, out
+
+
+def test_state_blobs_fast_path_equals_the_packed_state():
+    """A state the last step returned reuses that step's output blobs; a copy of
+    it (or any other state) is packed on the host.  Both give the same steps,
+    over episode ends and with another env's steps interleaved, and the task
+    logic stays compiled once."""
+    env = mjmarl.make_batch("delivery-tiny-2ag", 3, max_steps=40).warmup()
+    rng = np.random.default_rng(0)
+    acts = [rng.uniform(-1, 1, env.action_shape).astype(np.float32) for _ in range(100)]
+    start = env.reset(key(3))[0]
+    other = [env.reset(key(4))[0]]
+
+    def interleave(state):
+        other[0] = env.step(other[0], acts[0])[0]
+        return state
+
+    hits, fast = _trajectory(env, start, acts, lambda s: s)
+    # all but the first step after the reset and after each episode end
+    assert hits == len(acts) - 1 - len(acts) // 40
+    # misses: every step of copies; interleaved, all but the steps after one of
+    # `other`'s episode ends (which leave the engine's last state as it was)
+    for before, most_hits in ((_copy_state, 0), (interleave, len(acts) // 40)):
+        hits, slow = _trajectory(env, start, acts, before)
+        assert hits <= most_hits
+        for f, s in zip(fast, slow, strict=True):
+            for x, y in zip(f, s, strict=True):
+                np.testing.assert_array_equal(x, y)
+    assert env._act._cache_size() == env._post._cache_size() == 1
