@@ -217,6 +217,17 @@ def _autoreset_out(task: Task, done, key, out):
     )
 
 
+def _autoreset_packed(task: Task, packer: Packer, done, key, blobs):
+    """:func:`_autoreset_out` of one env's packed post-physics outputs: those
+    outputs (packed) with the new episode's task state, step count, return,
+    observation, global state and mocap poses if ``done``, the env's next key and
+    the new episode's qpos.  The step's reward, events, ... stay as they were."""
+    out = packer.unpack_one(blobs)
+    r = _autoreset_out(task, done, key, out)
+    fresh = ("task", "t", "ret", "obs", "global_state", "mocap_pos")
+    return packer.pack({**out, **{k: r[k] for k in fresh}}), r["key"], r["qpos_reset"]
+
+
 def _fused_one(task: Task, physics, m, data0, d, ts, t, key, ret, div, action):
     """One control step of one env on MJX: actions, substeps, task logic, auto-reset.
 
@@ -324,9 +335,9 @@ class BatchEnv:
             # (see _state_blobs) and qpos, qvel as one array
             self._act = jit(jax.vmap(partial(_act_packed, task, self._packer)))
             self._post = jit(jax.vmap(partial(_post_packed, task, self._packer)))
+            self._autoreset = jit(jax.vmap(partial(_autoreset_packed, task, self._packer)))
             self._last = None  # (task, t, ret, blobs) of the state the last step returned
             self._zero_out = None  # zero outputs, the fill of a state packed on the host
-        self._autoreset = jit(jax.vmap(partial(_autoreset_out, task)))
         self._mask = jit(jax.vmap(_mask_diverged_one))
         if backend == "mjx":
             one = partial(_fused_one, task, self.physics)
@@ -382,6 +393,7 @@ class BatchEnv:
             rows[bad] = state.phys[bad]
             out = self._packer.unpack(self._post(blobs, actions, self.physics.read_qv(rows)))
             out = jax.tree.map(np.asarray, self._mask(bad, state.task, state.ret, out))
+            out_blobs = jax.device_put(self._packer.pack_host(out))
         done = out["done"]
         obs = out["obs"]
         info = {
@@ -400,14 +412,13 @@ class BatchEnv:
             # only steps in which an episode ends pay for drawing new episodes
             final_phys = self.physics.with_mocap(rows, out["mocap_pos"])
             final = self._state_from(final_phys, key, out, div)
-            r = jax.tree.map(np.asarray, self._autoreset_all(done, state.key, out))
-            out = {**out, **r}
-            key, qpos_reset = r["key"], r["qpos_reset"]
+            out_blobs, key, qpos_reset = self._autoreset(done, state.key, out_blobs)
+            key, qpos_reset = np.asarray(key), np.asarray(qpos_reset)
+            out = self._packer.unpack(out_blobs)  # reward, terminated, ... unchanged
             obs = out["obs"]
         phys = self.physics.merge(rows, done, qpos_reset, out["mocap_pos"], any_done)
         new = self._state_from(phys, key, out, div)
-        if not (any_bad or any_done):  # new.task, .t, .ret are views of out_blobs
-            self._last = (new.task, new.t, new.ret, out_blobs)
+        self._last = (new.task, new.t, new.ret, out_blobs)  # views of out_blobs
         info["final_state"] = new if final is None else final
         return new, obs, out["reward"], out["terminated"], out["truncated"], info
 
@@ -437,10 +448,6 @@ class BatchEnv:
     @staticmethod
     def _state_from(phys, key, out, div) -> EnvState:
         return EnvState(phys, out["task"], out["t"], key, out["ret"], out["global_state"], div)
-
-    def _autoreset_all(self, done, key, out):
-        """New episodes for the envs that are ``done``, given the post-physics ``out``."""
-        return self._autoreset(done, key, out)
 
     @property
     def sim(self):
@@ -563,9 +570,7 @@ class BatchEnv:
             jax.block_until_ready(self.step_unchecked(state, jnp.asarray(zeros)))
             return self
         blobs = self._post(self._state_blobs(state), zeros, self.physics.read_qv(state.phys))
-        out = self._packer.unpack(blobs)
-        done = np.ones((self.num_envs,), bool)
-        self._autoreset_all(done, state.key, out)
+        self._autoreset(np.ones((self.num_envs,), bool), state.key, blobs)
         self.step_unchecked(state, zeros)
         return self
 

@@ -88,10 +88,10 @@ def _trajectory(env, state, acts, before_step):
 
 
 def test_state_blobs_fast_path_equals_the_packed_state():
-    """A state the last step returned reuses that step's output blobs; a copy of
-    it (or any other state) is packed on the host.  Both give the same steps,
-    over episode ends and with another env's steps interleaved, and the task
-    logic stays compiled once."""
+    """A state the last step returned (auto-reset or not) reuses that step's
+    output blobs; a copy of it (or any other state) is packed on the host.  Both
+    give the same steps, over episode ends and with another env's steps
+    interleaved, and the task logic stays compiled once."""
     env = mjmarl.make_batch("delivery-tiny-2ag", 3, max_steps=40).warmup()
     rng = np.random.default_rng(0)
     acts = [rng.uniform(-1, 1, env.action_shape).astype(np.float32) for _ in range(100)]
@@ -103,14 +103,12 @@ def test_state_blobs_fast_path_equals_the_packed_state():
         return state
 
     hits, fast = _trajectory(env, start, acts, lambda s: s)
-    # all but the first step after the reset and after each episode end
-    assert hits == len(acts) - 1 - len(acts) // 40
-    # misses: every step of copies; interleaved, all but the steps after one of
-    # `other`'s episode ends (which leave the engine's last state as it was)
-    for before, most_hits in ((_copy_state, 0), (interleave, len(acts) // 40)):
+    assert hits == len(acts) - 1  # all but the first step after reset()
+    for before in (_copy_state, interleave):
         hits, slow = _trajectory(env, start, acts, before)
-        assert hits <= most_hits
+        assert hits == 0
         for f, s in zip(fast, slow, strict=True):
             for x, y in zip(f, s, strict=True):
                 np.testing.assert_array_equal(x, y)
     assert env._act._cache_size() == env._post._cache_size() == 1
+    assert env._autoreset._cache_size() == 1
