@@ -33,6 +33,12 @@ class Packer:
             self.slots.append((self.dtypes.index(dt), sizes[dt], size, tuple(leaf.shape)))
             sizes[dt] += size
         self.sizes = [sizes[dt] for dt in self.dtypes]
+        # how unpack takes each leaf out of a (B, P) blob: an int index for a
+        # scalar and a slice for a vector need no reshape (0.6 us a leaf)
+        self._host = [
+            (g, off if shape == () else slice(off, off + size), shape if len(shape) > 1 else None)
+            for g, off, size, shape in self.slots
+        ]
 
     def pack(self, tree):
         """Inside jit, for one env: a tuple of 1-D arrays, one per dtype."""
@@ -70,7 +76,7 @@ class Packer:
         blobs = [np.asarray(b) for b in blobs]
         batch = blobs[0].shape[0]
         leaves = [
-            blobs[g][:, off : off + size].reshape((batch,) + shape)
-            for g, off, size, shape in self.slots
+            blobs[g][:, idx] if shape is None else blobs[g][:, idx].reshape((batch,) + shape)
+            for g, idx, shape in self._host
         ]
         return jax.tree.unflatten(self.treedef, leaves)

@@ -112,3 +112,28 @@ def test_state_blobs_fast_path_equals_the_packed_state():
                 np.testing.assert_array_equal(x, y)
     assert env._act._cache_size() == env._post._cache_size() == 1
     assert env._autoreset._cache_size() == 1
+
+
+def test_packer_round_trips_every_leaf_shape_and_dtype():
+    """pack (in jit, per env) and pack_host give the same blobs, and unpack /
+    unpack_one give back every leaf: scalars, vectors, matrices of three dtypes."""
+    from mjmarl.packing import Packer
+
+    rng = np.random.default_rng(0)
+    b = 3
+    tree = {
+        "s": rng.normal(size=(b,)).astype(np.float32),
+        "v": rng.integers(-5, 5, (b, 4)).astype(np.int32),
+        "m": rng.normal(size=(b, 2, 3)).astype(np.float32),
+        "flags": {"one": rng.random((b,)) < 0.5, "many": rng.random((b, 5)) < 0.5},
+    }
+    packer = Packer(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), tree))
+    blobs = jax.jit(jax.vmap(packer.pack))(tree)
+    for x, y in zip(blobs, packer.pack_host(tree), strict=True):
+        np.testing.assert_array_equal(x, y)
+    again = jax.jit(jax.vmap(packer.unpack_one))(blobs)
+    for back in (packer.unpack(blobs), again):
+        assert jax.tree.structure(back) == jax.tree.structure(tree)
+        for x, y in zip(jax.tree.leaves(back), jax.tree.leaves(tree), strict=True):
+            assert x.shape == y.shape and x.dtype == y.dtype
+            np.testing.assert_array_equal(x, y)
