@@ -52,8 +52,11 @@ def run_child(code: str, tmp_path) -> dict:
 
 
 def last_json(stdout: str) -> dict:
-    """The last line of ``stdout`` that holds a JSON object (libraries print too)."""
-    return json.loads([line for line in stdout.splitlines() if line.startswith("{")][-1])
+    """The last JSON object that starts a line of ``stdout``.  Libraries print too,
+    and C++ ones (Gloo's "[Gloo] Rank 0 is connected to 1 peer ranks") write to
+    the same pipe unbuffered, so their text can follow the object on its line."""
+    line = [line for line in stdout.splitlines() if line.startswith("{")][-1]
+    return json.JSONDecoder().raw_decode(line)[0]
 
 
 def assert_trees_close(a: dict, b: dict, what: str, rtol=1e-4, atol=1e-5):
