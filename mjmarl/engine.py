@@ -416,7 +416,7 @@ class BatchEnv:
             key, qpos_reset = np.asarray(key), np.asarray(qpos_reset)
             out = self._packer.unpack(out_blobs)  # reward, terminated, ... unchanged
             obs = out["obs"]
-        phys = self.physics.merge(rows, done, qpos_reset, out["mocap_pos"], any_done)
+        phys = self.physics.merge(rows, done, any_done, qpos_reset, out["mocap_pos"])
         new = self._state_from(phys, key, out, div)
         self._last = (new.task, new.t, new.ret, out_blobs)  # views of out_blobs
         info["final_state"] = new if final is None else final

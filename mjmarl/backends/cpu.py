@@ -90,10 +90,10 @@ class CpuPhysics:
         """float32 (B, nq + nv) qpos then qvel of every env: one array for the jit."""
         return rows[:, self.sl_qv].astype(np.float32)
 
-    def merge(self, rows, done, qpos_reset, mocap_pos, any_done=None) -> np.ndarray:
-        """Next rows: envs that are ``done`` restart at ``qpos_reset``; mocap updated
-        (``any_done``: ``done.any()`` if the caller has it)."""
-        if done.any() if any_done is None else any_done:
+    def merge(self, rows, done, any_done: bool, qpos_reset, mocap_pos) -> np.ndarray:
+        """Next rows: envs that are ``done`` (``any_done``: ``done.any()``, which the
+        caller has already computed) restart at ``qpos_reset``; mocap updated."""
+        if any_done:
             rows = rows.copy() if not rows.flags.writeable else rows
             rows[done] = self.default_row
             rows[done, self.sl_qpos] = qpos_reset[done]
