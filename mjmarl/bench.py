@@ -368,8 +368,8 @@ def _mpe_spread():
     raise ImportError(f"mpe2 {getattr(mpe2, '__version__', '?')} has no simple_spread_v4/v3")
 
 
-def _mpe_peer(n_agents: int, steps: int, min_seconds: float) -> float:
-    _, spread = _mpe_spread()
+def _mpe_peer(spread, n_agents: int, steps: int, min_seconds: float) -> float:
+    """Agent-steps/s of mpe2's simple_spread module ``spread`` (see _mpe_spread)."""
     env = spread.parallel_env(N=n_agents, max_cycles=100, continuous_actions=False)
     env.reset(seed=0)
     for a in env.possible_agents:
@@ -465,7 +465,7 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
             continue
         rows.append(Row(env_id, name, "gym", 1, rate, n_agents=n_agents))
     try:
-        name = _mpe_spread()[0]
+        name, spread = _mpe_spread()
     except ImportError as e:
         log(f"# mpe2 skipped: {e}")
     else:
@@ -475,7 +475,7 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
                 "mpe2",
                 "pettingzoo",
                 1,
-                _mpe_peer(n_agents, steps, min_seconds),
+                _mpe_peer(spread, n_agents, steps, min_seconds),
                 n_agents=n_agents,
             )
         )
