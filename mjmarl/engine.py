@@ -71,6 +71,15 @@ from .tasks import Phys, Task
 CPU_COMPILER_OPTIONS = {"xla_cpu_scheduler_type": "CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED"}
 
 
+#: A post-physics output with at least this many elements over the batch (e.g.
+#: the observations at large B) is returned as an array of its own instead of
+#: being concatenated into its dtype's shared blob (see :class:`Packer`): XLA:CPU
+#: copies about 2 ns an element into a concatenation and an extra output costs a
+#: few microseconds, so from ~4096 elements on the copy costs more.  Measured at
+#: B = 1024: the task logic of coverage-64ag 156 -> 83 ms.
+OWN_BLOB_ELEMENTS = 4096
+
+
 def _cpu_jit(fn):
     """``jax.jit(fn)`` with :data:`CPU_COMPILER_OPTIONS` when JAX computes on the
     CPU, unless the user's ``XLA_FLAGS`` choose a scheduler themselves."""
@@ -329,7 +338,8 @@ class BatchEnv:
         )
         jit = jax.jit if backend == "mjx" else _cpu_jit
         self._reset = jit(jax.vmap(partial(_reset_one, task)))
-        self._packer = Packer(self._post_shapes())
+        # a leaf of >= OWN_BLOB_ELEMENTS elements over the batch is a blob of its own
+        self._packer = Packer(self._post_shapes(), own_blob=-(-OWN_BLOB_ELEMENTS // self.num_envs))
         if backend != "mjx":
             # the CPU step's task logic takes the previous step's packed outputs
             # (see _state_blobs) and qpos, qvel as one array

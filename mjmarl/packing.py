@@ -17,22 +17,36 @@ import numpy as np
 
 
 class Packer:
-    """Layout of a pytree whose leaves are the arrays of one env."""
+    """Layout of a pytree whose leaves are the arrays of one env.
 
-    def __init__(self, example):
+    Leaves share one blob per dtype, except a leaf with at least ``own_blob``
+    elements per env, which is a blob of its own: at large B, concatenating big
+    leaves costs more than it saves (XLA:CPU copies them element by element; at
+    64 drones and B = 1024 packing the observations took a quarter of the task
+    logic's time), while a blob of its own is the leaf itself, reshaped.
+    """
+
+    def __init__(self, example, own_blob: int | None = None):
         leaves, self.treedef = jax.tree.flatten(example)
-        self.dtypes: list[np.dtype] = []
-        self.slots: list[tuple[int, int, int, tuple]] = []  # (group, offset, size, shape)
-        sizes: dict[np.dtype, int] = {}
+        self.dtypes: list[np.dtype] = []  # of each blob
+        self.slots: list[tuple[int, int, int, tuple]] = []  # (blob, offset, size, shape)
+        shared: dict[np.dtype, int] = {}  # blob index of each dtype's shared blob
+        sizes: list[int] = []
         for leaf in leaves:
             dt = np.dtype(leaf.dtype)
-            if dt not in sizes:
-                sizes[dt] = 0
-                self.dtypes.append(dt)
             size = int(np.prod(leaf.shape, dtype=np.int64))
-            self.slots.append((self.dtypes.index(dt), sizes[dt], size, tuple(leaf.shape)))
-            sizes[dt] += size
-        self.sizes = [sizes[dt] for dt in self.dtypes]
+            if own_blob is not None and size >= own_blob:
+                g = len(self.dtypes)
+            elif dt in shared:
+                g = shared[dt]
+            else:
+                g = shared[dt] = len(self.dtypes)
+            if g == len(self.dtypes):
+                self.dtypes.append(dt)
+                sizes.append(0)
+            self.slots.append((g, sizes[g], size, tuple(leaf.shape)))
+            sizes[g] += size
+        self.sizes = sizes
         # how unpack takes each leaf out of a (B, P) blob: an int index for a
         # scalar and a slice for a vector need no reshape (0.6 us a leaf)
         self._host = [

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import numpy as np
+import pytest
 
 import mjmarl
 from mjmarl import engine
@@ -87,12 +88,18 @@ def _trajectory(env, state, acts, before_step):
     return hits, out
 
 
-def test_state_blobs_fast_path_equals_the_packed_state():
+@pytest.mark.parametrize("own_blob_elements", [engine.OWN_BLOB_ELEMENTS, 1])
+def test_state_blobs_fast_path_equals_the_packed_state(monkeypatch, own_blob_elements):
     """A state the last step returned (auto-reset or not) reuses that step's
     output blobs; a copy of it (or any other state) is packed on the host.  Both
     give the same steps, over episode ends and with another env's steps
-    interleaved, and the task logic stays compiled once."""
+    interleaved, and the task logic stays compiled once; also with every output
+    in a blob of its own (``OWN_BLOB_ELEMENTS = 1``, as big outputs are at large B)."""
+    monkeypatch.setattr(engine, "OWN_BLOB_ELEMENTS", own_blob_elements)
     env = mjmarl.make_batch("delivery-tiny-2ag", 3, max_steps=40).warmup()
+    n_leaves = len(env._packer.slots)
+    # bool, float32, int32 and the uint32 PRNG key of the task state
+    assert len(env._packer.dtypes) == (n_leaves if own_blob_elements == 1 else 4)
     rng = np.random.default_rng(0)
     acts = [rng.uniform(-1, 1, env.action_shape).astype(np.float32) for _ in range(100)]
     start = env.reset(key(3))[0]
@@ -114,9 +121,11 @@ def test_state_blobs_fast_path_equals_the_packed_state():
     assert env._autoreset._cache_size() == 1
 
 
-def test_packer_round_trips_every_leaf_shape_and_dtype():
+@pytest.mark.parametrize("own_blob", [None, 4])
+def test_packer_round_trips_every_leaf_shape_and_dtype(own_blob):
     """pack (in jit, per env) and pack_host give the same blobs, and unpack /
-    unpack_one give back every leaf: scalars, vectors, matrices of three dtypes."""
+    unpack_one give back every leaf: scalars, vectors, matrices of three dtypes,
+    sharing one blob per dtype or (``own_blob``) big leaves in blobs of their own."""
     from mjmarl.packing import Packer
 
     rng = np.random.default_rng(0)
@@ -127,8 +136,13 @@ def test_packer_round_trips_every_leaf_shape_and_dtype():
         "m": rng.normal(size=(b, 2, 3)).astype(np.float32),
         "flags": {"one": rng.random((b,)) < 0.5, "many": rng.random((b, 5)) < 0.5},
     }
-    packer = Packer(jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), tree))
+    shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), tree)
+    packer = Packer(shapes, own_blob=own_blob)
+    # own_blob=4: "flags/many", "m" and "v" (5, 6 and 4 elements) alone; the two
+    # scalars share the bool and the float32 blob with nothing else
+    assert len(packer.dtypes) == (3 if own_blob is None else 5)
     blobs = jax.jit(jax.vmap(packer.pack))(tree)
+    assert [x.shape for x in blobs] == [(b, n) for n in packer.sizes]
     for x, y in zip(blobs, packer.pack_host(tree), strict=True):
         np.testing.assert_array_equal(x, y)
     again = jax.jit(jax.vmap(packer.unpack_one))(blobs)
@@ -136,4 +150,19 @@ def test_packer_round_trips_every_leaf_shape_and_dtype():
         assert jax.tree.structure(back) == jax.tree.structure(tree)
         for x, y in zip(jax.tree.leaves(back), jax.tree.leaves(tree), strict=True):
             assert x.shape == y.shape and x.dtype == y.dtype
+            np.testing.assert_array_equal(x, y)
+
+
+def test_blob_layout_changes_no_step(monkeypatch):
+    """Shared blobs and a blob per output give the same trajectories bit for bit
+    (coverage-8ag-k2, whose episodes end early when all targets are covered)."""
+    runs = []
+    for own in (10**9, 1):
+        monkeypatch.setattr(engine, "OWN_BLOB_ELEMENTS", own)
+        env = mjmarl.make_batch("coverage-8ag-k2", 2, max_steps=30)
+        rng = np.random.default_rng(1)
+        acts = [rng.uniform(-1, 1, env.action_shape).astype(np.float32) for _ in range(70)]
+        runs.append(_trajectory(env, env.reset(key(5))[0], acts, lambda s: s)[1])
+    for f, s in zip(*runs, strict=True):
+        for x, y in zip(f, s, strict=True):
             np.testing.assert_array_equal(x, y)

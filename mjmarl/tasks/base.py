@@ -320,16 +320,34 @@ class SpawnGrid(NamedTuple):
         return jnp.asarray(self.centers)[idx] + off
 
 
+def _offsets(a, b):
+    """(N, M) x and y offsets from points ``a`` (N, 2) to points ``b`` (M, 2)."""
+    return b[None, :, 0] - a[:, None, 0], b[None, :, 1] - a[:, None, 1]
+
+
+def sq_dist(a, b):
+    """(N, M) squared distances from points ``a`` (N, 2) to points ``b`` (M, 2).
+
+    Computed per coordinate, never through an (N, M, 2) array of differences:
+    XLA:CPU sums a size-2 minor axis poorly, and for 64 drones at B = 1024
+    ``jnp.sum(d * d, -1)`` of that array took 32 ms against 0.4 ms this way, with
+    the same values bit for bit (``0 + dx**2 + dy**2`` either way).
+    """
+    dx, dy = _offsets(a, b)
+    return dx * dx + dy * dy
+
+
 def relative(xy, cos, sin, targets):
     """``targets`` (M, 2) seen from N robot frames at ``xy`` (N, 2) with heading (cos, sin).
 
     Returns offsets in each robot's frame (N, M, 2) and squared distances
-    (N, M); no trigonometry or square roots (they are slow on XLA:CPU).
+    (N, M); no trigonometry or square roots (they are slow on XLA:CPU), and the
+    distances per coordinate as in :func:`sq_dist`.
     """
-    d = targets[None, :, :] - xy[:, None, :]
+    dx, dy = _offsets(xy, targets)
     c, s = cos[:, None], sin[:, None]
-    rel = jnp.stack([c * d[..., 0] + s * d[..., 1], c * d[..., 1] - s * d[..., 0]], -1)
-    return rel, jnp.sum(d * d, -1)
+    rel = jnp.stack([c * dx + s * dy, c * dy - s * dx], -1)
+    return rel, dx * dx + dy * dy
 
 
 def nearest_index(dist, visible, k: int):

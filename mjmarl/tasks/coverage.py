@@ -82,6 +82,7 @@ from .base import (
     mocap_ids,
     nearest_index,
     scene_spec,
+    sq_dist,
 )
 
 _DRONE_COLOURS = [
@@ -169,12 +170,6 @@ class CoverageState(NamedTuple):
     seen_target: jax.Array  # (N, T) bool: position known
     known_covered: jax.Array  # (N, T) bool: known to be covered
     seen_hazard: jax.Array  # (N, H) bool
-
-
-def _d2(a, b):
-    """(N, M) squared distances from points ``a`` (N, 2) to points ``b`` (M, 2)."""
-    d = b[None, :, :] - a[:, None, :]
-    return jnp.sum(d * d, -1)
 
 
 class Coverage(Task):
@@ -276,14 +271,14 @@ class Coverage(Task):
         cfg = self.cfg
         s2 = cfg.sight**2
         alive = state.alive[:, None]
-        d2t = _d2(xy, state.target_xy)
+        d2t = sq_dist(xy, state.target_xy)
         see_t = alive & (d2t <= s2)
         seen_t = state.seen_target | see_t
         known = jnp.where(see_t, state.covered[None, :], state.known_covered)
         if cfg.comm != "none":
             seen_t = seen_t | state.covered[None, :]
             known = known | state.covered[None, :]
-        d2h = _d2(xy, state.hazard_xy)
+        d2h = sq_dist(xy, state.hazard_xy)
         seen_h = state.seen_hazard | (alive & (d2h <= s2))
         return state._replace(seen_target=seen_t, known_covered=known, seen_hazard=seen_h)
 
@@ -313,10 +308,10 @@ class Coverage(Task):
         cfg = self.cfg
         xy = self.drones.position(phys.qpos)[:, :2]
         was_alive = state.alive
-        d2h = _d2(xy, state.hazard_xy)
+        d2h = sq_dist(xy, state.hazard_xy)
         died = was_alive & jnp.any(d2h < cfg.hazard_radius**2, axis=1)
         alive = was_alive & ~died
-        d2t = _d2(xy, state.target_xy)
+        d2t = sq_dist(xy, state.target_xy)
         near = alive[:, None] & (d2t <= cfg.cover_radius**2)  # (N, T)
         count = jnp.sum(near, axis=0)
         new = ~state.covered & (count >= cfg.agents_per_target)
@@ -372,17 +367,17 @@ class Coverage(Task):
             cols = [rel, *(f[..., None] for f in flags), jnp.ones_like(rel[..., :1])]
             return (jnp.concatenate(cols, -1) * ok[..., None]).reshape(n, -1)
 
-        d2t = _d2(xy, state.target_xy)
+        d2t = sq_dist(xy, state.target_xy)
         kc = state.known_covered.astype(jnp.float32)
         big = 4.0 * (hw * hw + hd * hd) + 1.0  # uncovered targets rank first
         idx, ok = nearest_index(d2t + big * kc, state.seen_target, self.k_t)
         parts.append(picked(state.target_xy[idx], ok, jnp.take_along_axis(kc, idx, -1)))
 
-        d2h = _d2(xy, state.hazard_xy)
+        d2h = sq_dist(xy, state.hazard_xy)
         idx, ok = nearest_index(d2h, state.seen_hazard, self.k_h)
         parts.append(picked(state.hazard_xy[idx], ok))
 
-        d2a = _d2(xy, xy)
+        d2a = sq_dist(xy, xy)
         within = d2a <= cfg.sight**2
         vis = state.alive[None, :] & ~jnp.eye(n, dtype=bool)
         if cfg.comm != "positions":

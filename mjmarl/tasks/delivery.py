@@ -95,6 +95,7 @@ from .base import (
     nearest,
     relative,
     scene_spec,
+    sq_dist,
 )
 
 #: lift plate height when carrying (m), and how high a carried shelf rides
@@ -370,8 +371,8 @@ class Delivery(Task):
         earlier = jnp.tril(jnp.ones((n, n), bool), -1)
 
         # 1. deliveries: a carried requested shelf near a station
-        d_st = xy[:, None, :] - jnp.asarray(self.layout.stations)[None, :, :]
-        at_station = jnp.any(jnp.sum(d_st * d_st, -1) <= cfg.station_radius**2, axis=1)
+        d2_st = sq_dist(xy, jnp.asarray(self.layout.stations))
+        at_station = jnp.any(d2_st <= cfg.station_radius**2, axis=1)
         deliver = jnp.any(carry & state.requested[None, :], axis=1) & at_station
         delivered_shelves = jnp.any(carry & deliver[:, None], axis=0)
         requested = state.requested & ~delivered_shelves
@@ -389,8 +390,7 @@ class Delivery(Task):
         delivered = state.delivered | delivered_shelves
 
         # 2. unload onto the nearest free slot within load_radius
-        d_slot = xy[:, None, :] - jnp.asarray(self.layout.slots)[None, :, :]
-        d2 = jnp.sum(d_slot * d_slot, -1)  # (N, S slots)
+        d2 = sq_dist(xy, jnp.asarray(self.layout.slots))  # (N, S slots)
         r2 = cfg.load_radius**2
         free_near = ~occupied[None, :] & (d2 <= r2)
         slot_t = jnp.argmin(jnp.where(free_near, d2, jnp.inf), axis=1)
@@ -447,10 +447,9 @@ class Delivery(Task):
         slot_ok = jnp.where(carrying[:, None], ~occupied[None, :], req_slot[None, :])  # (N, S)
 
         def dist(p):
-            ds = jnp.sqrt(jnp.sum((p[:, None, :] - slots[None, :, :]) ** 2, -1))
+            ds = jnp.sqrt(sq_dist(p, slots))
             d_slot = jnp.min(jnp.where(slot_ok, ds, jnp.inf), axis=1)
-            dg = p[:, None, :] - jnp.asarray(self.layout.stations)[None, :, :]
-            d_st = jnp.min(jnp.sqrt(jnp.sum(dg * dg, -1)), axis=1)
+            d_st = jnp.min(jnp.sqrt(sq_dist(p, jnp.asarray(self.layout.stations))), axis=1)
             return jnp.where(creq, d_st, d_slot)
 
         gain = dist(state.xy) - dist(xy)

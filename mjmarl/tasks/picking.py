@@ -75,6 +75,7 @@ from .base import (
     nearest,
     relative,
     scene_spec,
+    sq_dist,
 )
 
 ITEM_Z = 0.0
@@ -237,8 +238,7 @@ class Picking(Task):
 
         Returns (collected (M,) bool, collector (N, M) bool, level sums (M,)).
         """
-        d = xy[:, None, :] - state.item_xy[None, :, :]
-        d2 = jnp.sum(d * d, -1)
+        d2 = sq_dist(xy, state.item_xy)
         reach = state.present[None, :] & (d2 <= self.cfg.pick_radius**2)
         target = jnp.argmin(jnp.where(reach, d2, jnp.inf), axis=1)
         active = pick & jnp.any(reach, axis=1)
