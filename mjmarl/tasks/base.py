@@ -355,23 +355,31 @@ def nearest_index(dist, visible, k: int):
     (..., k) slot mask (empty slots hold index 0).
 
     ``dist`` (any increasing, non-negative function of distance) and
-    ``visible`` are (..., M).  Ties are broken by index.  Up to 16 entities,
-    each entity's rank comes from pairwise comparisons and the entity of rank s
-    fills slot s: at these sizes that runs several times faster on XLA:CPU than
-    ``top_k``.  Larger M use k rounds of one min reduction over int32 keys: the
-    float32 bits of the distance (ordered like the distance, for non-negative
-    floats) with the entity index in the lowest ceil(log2 M) bits, so one
-    minimum gives both the nearest entity and its index; the entity axis is
-    moved first so that XLA:CPU reduces contiguous rows (2-4x faster than
-    reducing each short row).  Distances that agree in all but those lowest
-    mantissa bits (relative difference < M * 2**-23, 7.6e-6 at M = 64) rank as
-    ties.
+    ``visible`` are (..., M).  Ties are broken by index.  Two ways:
+
+    - M <= 2k: each entity's rank comes from pairwise comparisons (M**2
+      elements per row, in a few XLA ops) and the entity of rank s fills slot s.
+    - M > 2k: k rounds of one min reduction and one masking pass (2kM
+      elements per row, but 2k XLA ops, which is what costs at B = 1) over
+      int32 keys: the float32 bits of the distance (ordered like the
+      distance, for non-negative floats) with the entity index in the lowest
+      ceil(log2 M) bits, so one minimum gives both the nearest entity and its
+      index; the entity axis is moved first so that XLA:CPU reduces contiguous
+      rows (2-4x faster than reducing each short row).  Distances that agree in
+      all but those lowest mantissa bits (relative difference < M * 2**-23,
+      7.6e-6 at M = 64) rank as ties.
+
+    Both run several times faster than ``top_k`` on XLA:CPU.  Measured for 16
+    agents at B = 1024: M = 16, k = 4 1.6 ms by ranks, 0.7 ms by rounds; M = 8,
+    k = 3 1.4 vs 0.4 ms; at B = 1 the two are within a few microseconds, except
+    that ranks win at M = 8, k = 6 (delivery's slots).  The choice depends on M
+    and k alone, never on B, so a batch and a single env pick the same way.
     """
     m = dist.shape[-1]
     shape = dist.shape[:-1]
     if k == 0:
         return jnp.zeros(shape + (0,), jnp.int32), jnp.zeros(shape + (0,), bool)
-    if m > 16:
+    if m > 2 * k:
         low = (1 << (m - 1).bit_length()) - 1
         score = jnp.where(visible, jnp.maximum(dist, 0.0), jnp.inf).astype(jnp.float32)
         bits = jax.lax.bitcast_convert_type(jnp.moveaxis(score, -1, 0), jnp.int32)
