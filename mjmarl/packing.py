@@ -35,15 +35,14 @@ class Packer:
         for leaf in leaves:
             dt = np.dtype(leaf.dtype)
             size = int(np.prod(leaf.shape, dtype=np.int64))
-            if own_blob is not None and size >= own_blob:
+            own = own_blob is not None and size >= own_blob
+            g = None if own else shared.get(dt)
+            if g is None:  # a new blob: this leaf's own, or its dtype's first shared one
                 g = len(self.dtypes)
-            elif dt in shared:
-                g = shared[dt]
-            else:
-                g = shared[dt] = len(self.dtypes)
-            if g == len(self.dtypes):
                 self.dtypes.append(dt)
                 sizes.append(0)
+                if not own:
+                    shared[dt] = g
             self.slots.append((g, sizes[g], size, tuple(leaf.shape)))
             sizes[g] += size
         self.sizes = sizes
