@@ -24,8 +24,24 @@ if (
 # Runner.init in mjmarl/algos/mappo.py.)  It only applies when JAX has not started
 # yet; GPUs ignore it.
 _flags = _os.environ.get("XLA_FLAGS", "")
-if "jax" not in _sys.modules and "xla_cpu_multi_thread_eigen" not in _flags:
+_jax_started = "jax" in _sys.modules
+if not _jax_started and "xla_cpu_multi_thread_eigen" not in _flags:
     _os.environ["XLA_FLAGS"] = (_flags + " --xla_cpu_multi_thread_eigen=false").strip()
+
+# JAX's CPU client runs each jitted call on a worker thread by default (async
+# dispatch).  A CPU step of ours is a few jitted calls of tens of microseconds,
+# each followed at once by a NumPy read of its result, so the hand-off to that
+# thread and back is pure cost: inline execution gave 10-60 % more PettingZoo
+# agent-steps/s (B = 1) on 7 presets, with B = 1024 unchanged within noise
+# (benchmarks/results/cpu-async-dispatch-2026-12-17.json).  Like the flag above
+# it is only set when JAX has not started yet; it takes effect when JAX creates
+# its CPU client (first use), so ``jax.config.update(
+# "jax_cpu_enable_async_dispatch", True)`` after importing mjmarl restores it.
+# GPUs ignore it.
+if not _jax_started:
+    import jax as _jax
+
+    _jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 from .engine import BatchEnv, EnvState, make_batch  # noqa: E402
 from .registry import get_preset, list_tasks, make_task  # noqa: E402

@@ -8,6 +8,10 @@ if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
+
+# mjmarl runs JAX's CPU computations inline (see mjmarl/__init__.py); JAX is
+# imported first here, so set it the same way
+jax.config.update("jax_cpu_enable_async_dispatch", False)
 import pytest  # noqa: E402
 
 import mjmarl  # noqa: E402

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import jax
 import numpy as np
 import pytest
@@ -38,6 +41,22 @@ def test_a_scheduler_in_xla_flags_wins(monkeypatch):
     flags = "--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_DEFAULT"
     seen = _jit_options(monkeypatch, XLA_FLAGS=flags)
     assert engine.CPU_COMPILER_OPTIONS not in seen
+
+
+def _async_dispatch_after(code: str) -> bool:
+    """jax_cpu_enable_async_dispatch in a fresh interpreter after ``code``."""
+    code += "; print(jax.config.values['jax_cpu_enable_async_dispatch'])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return {"True": True, "False": False}[out.stdout.strip()]
+
+
+def test_importing_mjmarl_first_turns_off_cpu_async_dispatch():
+    assert _async_dispatch_after("import mjmarl, jax") is False
+    # JAX started by the user first: its settings are left alone
+    assert _async_dispatch_after("import jax, mjmarl") is True
+    # and the user can turn it back on after importing mjmarl, before JAX's first use
+    code = "import mjmarl, jax; jax.config.update('jax_cpu_enable_async_dispatch', True)"
+    assert _async_dispatch_after(code) is True
 
 
 def test_pettingzoo_actions_after_a_death_reach_the_right_agents():
