@@ -121,11 +121,6 @@ def _act_one(task: Task, ts, action):
     return task.act(ts, _continuous(task, action))
 
 
-def _act_packed(task: Task, packer: Packer, blobs, action):
-    """:func:`_act_one` of the task state in the previous step's packed outputs."""
-    return _act_one(task, packer.unpack_one(blobs)["task"], action)
-
-
 def _post_packed(task: Task, packer: Packer, blobs, action, qv):
     """:func:`_post_one`, packed, of the state in the previous step's packed
     outputs and one (nq + nv,) array of qpos then qvel."""
@@ -343,7 +338,8 @@ class BatchEnv:
         if backend != "mjx":
             # the CPU step's task logic takes the previous step's packed outputs
             # (see _state_blobs) and qpos, qvel as one array
-            self._act = jit(jax.vmap(partial(_act_packed, task, self._packer)))
+            # act runs on the host, under NumPy (see _host_act)
+            self._table = None if task.discrete_table is None else np.asarray(task.discrete_table)
             self._post = jit(jax.vmap(partial(_post_packed, task, self._packer)))
             self._autoreset = jit(jax.vmap(partial(_autoreset_packed, task, self._packer)))
             self._last = None  # (task, t, ret, blobs) of the state the last step returned
@@ -390,8 +386,7 @@ class BatchEnv:
                 self.physics.mjx_model, self.physics.data0, *self._carry(state), actions
             )
         blobs = self._state_blobs(state)
-        ctrl = self._act(blobs, actions)
-        rows, warned = self.physics.step(state.phys, np.asarray(ctrl))
+        rows, warned = self.physics.step(state.phys, self._host_act(state, actions))
         out_blobs = self._post(blobs, actions, self.physics.read_qv(rows))
         out = self._packer.unpack(out_blobs)
         # the post-physics jit flags non-finite and too-fast states itself (cheaper
@@ -431,6 +426,21 @@ class BatchEnv:
         self._last = (new.task, new.t, new.ret, out_blobs)  # views of out_blobs
         info["final_state"] = new if final is None else final
         return new, obs, out["reward"], out["terminated"], out["truncated"], info
+
+    def _host_act(self, state: EnvState, actions) -> np.ndarray:
+        """Controls (B, nu) of ``actions``: ``task.act`` on the host, under NumPy.
+
+        The task's act is a few array ops; a jitted call of it cost more than
+        the ops (33-36 us of a 240-270 us PettingZoo step at B = 1), so the CPU
+        engine runs the same function on NumPy batches (see
+        :mod:`mjmarl.arrays`; the MJX backend traces it)."""
+        actions = np.asarray(actions)
+        if self._table is not None:
+            actions = self._table[actions]
+        ts = state.task
+        if self._last is None or ts is not self._last[0]:  # not the last step's NumPy views
+            ts = jax.tree.map(np.asarray, ts)
+        return self.task.act(ts, actions)
 
     def _state_blobs(self, state: EnvState):
         """``state``'s task state, step count and return packed as the CPU task
@@ -569,7 +579,8 @@ class BatchEnv:
         return actions
 
     def warmup(self) -> BatchEnv:
-        """Compile every jitted piece now (reset, act, post-physics, auto-reset).
+        """Compile every jitted piece now (reset, post-physics, auto-reset; on MJX
+        the fused step).
 
         Otherwise the auto-reset compiles at the first episode end, inside
         whatever loop is running then (benchmarks call this first).

@@ -19,12 +19,14 @@ Action modes (``action_mode`` config field):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from .arrays import array_namespace, set_last
 from .paths import assets_dir
 
 #: collision bits shared by every scene
@@ -47,27 +49,43 @@ class DriveLimits:
         return self.max_speed / self.wheel_radius
 
 
+@functools.lru_cache(maxsize=64)
 def motion_bounds(mode: str, lim: DriveLimits) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper bounds of the 2 motion channels of an action."""
+    """Lower and upper bounds (read-only float32) of the 2 motion channels of an action."""
     if mode in ("unicycle", "discrete"):  # discrete actions map to unicycle commands
         hi = np.array([lim.max_speed, lim.max_yaw_rate], np.float32)
     elif mode == "wheels":
         hi = np.full(2, lim.max_wheel_speed, np.float32)
     else:
         raise ValueError(f"unknown action_mode {mode!r}")
-    return -hi, hi
+    lo = -hi
+    hi.flags.writeable = lo.flags.writeable = False
+    return lo, hi
+
+
+def clip_motion(mode: str, lim: DriveLimits, motion):
+    """(..., 2) motion channels clipped to :func:`motion_bounds` (NumPy or JAX, like
+    ``motion``: see :mod:`mjmarl.arrays`; ``minimum(maximum())`` is what
+    ``jnp.clip`` computes, and under NumPy a few times faster than ``np.clip``)."""
+    xp = array_namespace(motion)
+    lo, hi = motion_bounds(mode, lim)
+    return xp.minimum(xp.maximum(motion, lo), hi)
 
 
 def motion_to_twist(mode: str, lim: DriveLimits, motion):
-    """(..., 2) motion channels -> (v, w) arrays, clipped as documented."""
-    lo, hi = motion_bounds(mode, lim)
-    m = jnp.clip(motion, lo, hi)
+    """(..., 2) motion channels -> float32 (v, w) arrays, clipped as documented
+    (NumPy or JAX, like ``motion``)."""
+    xp = array_namespace(motion)
+    m = clip_motion(mode, lim, motion)
     if mode in ("unicycle", "discrete"):
         return m[..., 0], m[..., 1]
     wl, wr = m[..., 0], m[..., 1]
-    v = lim.wheel_radius * (wl + wr) / 2.0
-    w = lim.wheel_radius * (wr - wl) / lim.track_width
-    return v, jnp.clip(w, -lim.max_yaw_rate, lim.max_yaw_rate)
+    # one multiply by a float32 constant each: XLA and NumPy round it alike
+    # (XLA rewrote r * d / track_width into other roundings)
+    v = np.float32(lim.wheel_radius / 2.0) * (wl + wr)
+    w = np.float32(lim.wheel_radius / lim.track_width) * (wr - wl)
+    wmax = np.float32(lim.max_yaw_rate)
+    return v, xp.minimum(xp.maximum(w, -wmax), wmax)
 
 
 def diff_drive_spec(lim: DriveLimits, rgba=None) -> mujoco.MjSpec:
@@ -118,13 +136,21 @@ class PlanarRobotIds:
         return qpos.at[self.qpos[:, 2]].set(jnp.asarray(yaw, qpos.dtype))
 
     def write_ctrl(self, ctrl, v, w):
-        ctrl = ctrl.at[self.ctrl[:, 0]].set(jnp.asarray(v, ctrl.dtype))
-        return ctrl.at[self.ctrl[:, 1]].set(jnp.asarray(w, ctrl.dtype))
+        """``ctrl`` (..., nu) with each robot's (..., N) commands written in."""
+        return set_last(set_last(ctrl, self.ctrl[:, 0], v), self.ctrl[:, 1], w)
 
     @staticmethod
     def twist(cfg, motion):
         """(v, w) commands from the motion channels of a ground task's actions."""
         return motion_to_twist(cfg.action_mode, cfg.limits, motion)
+
+    def command(self, cfg, ctrl, motion):
+        """``ctrl`` (..., nu) with the commands of the (..., N, 2) motion channels
+        written in (NumPy or JAX).  (v, w) modes write the clipped motion as it
+        is: the actuators are (forward, turn), in that order."""
+        if cfg.action_mode == "wheels":
+            return self.write_ctrl(ctrl, *self.twist(cfg, motion))
+        return set_last(ctrl, self.ctrl, clip_motion(cfg.action_mode, cfg.limits, motion))
 
     def kinematics(self, cfg, phys):
         """xy, cos, sin, forward speed, yaw rate, world velocity (speeds clipped to 2x limits)."""
@@ -175,11 +201,17 @@ class WheeledRobotIds(PlanarRobotIds):
         )
         return qpos.at[self.qpos].set(jnp.asarray(q, qpos.dtype))
 
+    def command(self, cfg, ctrl, motion):
+        return self.write_ctrl(ctrl, *self.twist(cfg, motion))
+
     def write_ctrl(self, ctrl, v, w):
-        r = self.lim.wheel_radius
-        half = self.lim.track_width / 2
-        ctrl = ctrl.at[self.ctrl[:, 0]].set(jnp.asarray((v - w * half) / r, ctrl.dtype))
-        return ctrl.at[self.ctrl[:, 1]].set(jnp.asarray((v + w * half) / r, ctrl.dtype))
+        # wheel speeds (v -+ w * track / 2) / r; XLA:CPU fuses each multiply-add into
+        # one FMA while NumPy rounds the products first, so the CPU engine's host act
+        # and a jitted one differ here by up to an ulp
+        inv_r = np.float32(1.0 / self.lim.wheel_radius)
+        k = np.float32(self.lim.track_width / 2 / self.lim.wheel_radius)
+        ctrl = set_last(ctrl, self.ctrl[:, 0], inv_r * v - k * w)
+        return set_last(ctrl, self.ctrl[:, 1], inv_r * v + k * w)
 
 
 #: height of the wheeled robot's base (its wheel axles) above the floor

@@ -52,7 +52,7 @@ def rollout_obs(env, seed, steps=STEPS):
 def test_observations_finite_typed_inside_space_and_varying(preset):
     env = cached_batch(preset, 8)
     env.warmup()
-    jitted = {n: getattr(env, n) for n in ("_reset", "_act", "_post", "_autoreset", "_mask")}
+    jitted = {n: getattr(env, n) for n in ("_reset", "_post", "_autoreset", "_mask")}
     compiled = {n: f._cache_size() for n, f in jitted.items()}
     obs = rollout_obs(env, 0)
     # no recompiles after warm-up (chex.assert_max_traces's concern): steps, auto-resets

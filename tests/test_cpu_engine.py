@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from functools import partial
 
 import jax
 import numpy as np
@@ -33,8 +34,8 @@ def _jit_options(monkeypatch, **env):
 
 def test_task_logic_compiles_with_the_memory_optimised_schedule(monkeypatch):
     seen = _jit_options(monkeypatch)
-    # reset, act, post-physics, auto-reset and divergence masking
-    assert seen.count(engine.CPU_COMPILER_OPTIONS) == 5
+    # reset, post-physics, auto-reset and divergence masking (act runs on the host)
+    assert seen.count(engine.CPU_COMPILER_OPTIONS) == 4
 
 
 def test_a_scheduler_in_xla_flags_wins(monkeypatch):
@@ -92,6 +93,49 @@ def test_unstable_flag_matches_the_numpy_check():
     np.testing.assert_array_equal(expect, [False, True, True, True])
 
 
+_ACT_CASES = [(p, {}) for p in mjmarl.list_tasks()] + [
+    ("picking-2ag-easy", {"action_mode": "wheels"}),
+    ("picking-2ag-easy", {"action_mode": "discrete"}),
+    ("delivery-tiny-2ag", {"robot": "wheeled"}),
+    ("delivery-tiny-2ag", {"robot": "wheeled", "action_mode": "wheels"}),
+    ("delivery-tiny-2ag", {"action_mode": "discrete"}),
+    ("coverage-4ag", {"action_mode": "discrete"}),
+]
+
+
+@pytest.mark.parametrize(("preset", "overrides"), _ACT_CASES, ids=lambda c: str(c))
+def test_host_act_equals_the_jitted_act(preset, overrides):
+    """The CPU engine runs ``task.act`` under NumPy on the whole batch; the MJX
+    backend traces it per env.  Both give the same controls, for actions inside
+    and far outside the action box and task states with shelves carried and
+    drones dead: bit for bit, except the wheeled robot's wheel speeds, where
+    XLA:CPU fuses a multiply-add into an FMA (NumPy does not)."""
+    env = mjmarl.make_batch(preset, 5, **overrides)
+    state, _ = env.reset(key(1))
+    jitted = jax.jit(jax.vmap(partial(engine._act_one, env.task)))
+    rng = np.random.default_rng(0)
+    ts = state.task
+    n = env.n_agents
+    for trial in range(6):
+        if hasattr(ts, "carried"):  # delivery: some robots carry a shelf
+            ts = ts._replace(carried=rng.integers(-1, 3, (5, n)).astype(np.int32))
+        if hasattr(ts, "alive"):  # coverage: some drones dead
+            ts = ts._replace(alive=rng.random((5, n)) < 0.6)
+        if env.discrete:
+            acts = rng.integers(0, env.action_space.n, env.action_shape).astype(np.int32)
+        else:
+            lo = np.broadcast_to(env.action_space.low, env.action_shape)
+            hi = np.broadcast_to(env.action_space.high, env.action_shape)
+            acts = (rng.uniform(lo, hi) * (1 + 2 * (trial % 2))).astype(np.float32)
+        host = env._host_act(state._replace(task=ts), acts)
+        assert host.dtype == np.float32 and host.shape == (5, env.task.model.nu)
+        if overrides.get("robot") == "wheeled":
+            # rad/s up to ~60: an ulp of the products, wherever the sum cancels
+            np.testing.assert_allclose(host, np.asarray(jitted(ts, acts)), rtol=0, atol=1e-5)
+        else:
+            np.testing.assert_array_equal(host, np.asarray(jitted(ts, acts)))
+
+
 def _copy_state(state):
     """The same values in new arrays: the engine cannot recognise it as its own."""
     return jax.tree.map(np.array, state)
@@ -136,7 +180,7 @@ def test_state_blobs_fast_path_equals_the_packed_state(monkeypatch, own_blob_ele
         for f, s in zip(fast, slow, strict=True):
             for x, y in zip(f, s, strict=True):
                 np.testing.assert_array_equal(x, y)
-    assert env._act._cache_size() == env._post._cache_size() == 1
+    assert env._post._cache_size() == 1
     assert env._autoreset._cache_size() == 1
 
 

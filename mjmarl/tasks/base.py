@@ -6,6 +6,10 @@ backends call them unchanged:
 
 - ``init(key) -> (task_state, qpos, mocap_pos)``: a new episode.
 - ``act(task_state, action) -> ctrl``: actions (N, A) to actuator controls.
+  Unlike the others it must also run under NumPy, batched: the CPU engine
+  calls it on the host with NumPy arrays of shape (B, N, A) and the (B, ...)
+  task state (a jitted call cost more than the few array ops it runs, see
+  :func:`mjmarl.arrays.array_namespace`), and the MJX backend traces it per env.
 - ``update(task_state, action, phys) -> Update``: events, rewards and
   termination after the physics substeps, and where mocap bodies go next.
 - ``observe(task_state, phys) -> (obs (N, D), global_state (S,))``.
@@ -25,10 +29,17 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from ..arrays import array_namespace
 from ..config import field
 from ..robots import ROBOT_RADIUS, DriveLimits, motion_bounds
 from ..scene import SOLVERS
 from ..visual import Visual
+
+
+def zero_ctrl(model: mujoco.MjModel, action):
+    """All-zero float32 controls (..., nu) for continuous actions (..., N, A)."""
+    xp = array_namespace(action)
+    return xp.zeros(action.shape[:-2] + (model.nu,), xp.float32)
 
 
 class Phys(NamedTuple):

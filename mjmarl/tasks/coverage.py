@@ -68,6 +68,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from ..arrays import array_namespace, set_last
 from ..config import field
 from ..robots import DRONE_PARK_Z, DroneIds, drone_spec
 from ..scene import PARK_Z, attach, load_part
@@ -83,6 +84,7 @@ from .base import (
     nearest_index,
     scene_spec,
     sq_dist,
+    zero_ctrl,
 )
 
 _DRONE_COLOURS = [
@@ -296,13 +298,13 @@ class Coverage(Task):
         return pos.at[self.hazard_mocap].set(hz.astype(f))
 
     def act(self, state: CoverageState, action):
-        cfg = self.cfg
-        v = jnp.clip(action, -cfg.max_speed, cfg.max_speed) * state.alive[:, None]
-        v = v.astype(jnp.float32)
-        z = jnp.where(state.alive, cfg.cruise_altitude, DRONE_PARK_Z).astype(jnp.float32)
-        ctrl = jnp.zeros((self.model.nu,), jnp.float32)
-        ctrl = ctrl.at[self.drones.ctrl[:, 0]].set(v[:, 0]).at[self.drones.ctrl[:, 1]].set(v[:, 1])
-        return ctrl.at[self.drones.ctrl[:, 2]].set(z)
+        xp = array_namespace(action)
+        vmax = np.float32(self.cfg.max_speed)
+        alive = state.alive
+        v = xp.minimum(xp.maximum(action, -vmax), vmax) * alive[..., None]  # (..., N, 2)
+        z = xp.where(alive, np.float32(self.cfg.cruise_altitude), np.float32(DRONE_PARK_Z))
+        ctrl = set_last(zero_ctrl(self.model, action), self.drones.ctrl[:, :2], v)
+        return set_last(ctrl, self.drones.ctrl[:, 2], z)
 
     def update(self, state: CoverageState, action, phys: Phys) -> Update:
         cfg = self.cfg

@@ -80,6 +80,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from ..arrays import set_last
 from ..config import field
 from ..robots import make_robot
 from ..scene import PARK_Z, attach, load_part
@@ -96,6 +97,7 @@ from .base import (
     relative,
     scene_spec,
     sq_dist,
+    zero_ctrl,
 )
 
 #: lift plate height when carrying (m), and how high a carried shelf rides
@@ -335,12 +337,9 @@ class Delivery(Task):
         )
 
     def act(self, state: DeliveryState, action):
-        v, w = self.robots.twist(self.cfg, action[:, :2])
-        ctrl = jnp.zeros((self.model.nu,), jnp.float32)
-        ctrl = self.robots.write_ctrl(ctrl, v, w)
-        return ctrl.at[self.lift_ctrl].set(
-            jnp.asarray(jnp.where(state.carried >= 0, LIFT_UP, 0.0), ctrl.dtype)
-        )
+        ctrl = self.robots.command(self.cfg, zero_ctrl(self.model, action), action[..., :2])
+        # a bool times a float32 is that float32 or 0 (faster than where under NumPy)
+        return set_last(ctrl, self.lift_ctrl, (state.carried >= 0) * np.float32(LIFT_UP))
 
     @staticmethod
     def _first_claims(target, valid, size):

@@ -76,6 +76,7 @@ from .base import (
     relative,
     scene_spec,
     sq_dist,
+    zero_ctrl,
 )
 
 ITEM_Z = 0.0
@@ -229,9 +230,7 @@ class Picking(Task):
         )
 
     def act(self, state, action):
-        v, w = self.robots.twist(self.cfg, action[:, :2])
-        ctrl = jnp.zeros((self.model.nu,), jnp.float32)
-        return self.robots.write_ctrl(ctrl, v, w)
+        return self.robots.command(self.cfg, zero_ctrl(self.model, action), action[..., :2])
 
     def collect(self, state: PickingState, xy, pick):
         """Which items are collected and by whom, given positions and pick flags.
