@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["array_namespace", "set_last"]
+__all__ = ["array_namespace", "clip", "set_last"]
 
 
 def array_namespace(x):
@@ -27,3 +27,10 @@ def set_last(arr, idx, val):
         arr[..., idx] = val
         return arr
     return arr.at[..., idx].set(jnp.asarray(val, arr.dtype))
+
+
+def clip(x, lo, hi):
+    """``x`` clipped to [lo, hi] as ``minimum(maximum(x, lo), hi)``: what ``jnp.clip``
+    computes, and under NumPy a few times faster than ``np.clip`` on small arrays."""
+    xp = array_namespace(x)
+    return xp.minimum(xp.maximum(x, lo), hi)

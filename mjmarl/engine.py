@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .arrays import array_namespace
 from .backends import BACKENDS, CpuPhysics
 from .config import suggest
 from .packing import Packer
@@ -111,13 +112,15 @@ def _reset_one(task: Task, key):
 
 
 def _continuous(task: Task, action):
-    """Discrete actions (N,) -> their continuous commands (N, A); others unchanged."""
+    """Discrete actions (..., N) -> their continuous commands (..., N, A); others
+    unchanged (NumPy or JAX, like ``action``)."""
     if task.discrete_table is None:
         return action
-    return jnp.asarray(task.discrete_table)[action]
+    return array_namespace(action).asarray(task.discrete_table)[action]
 
 
 def _act_one(task: Task, ts, action):
+    """Controls of one env's actions (traced), or of a NumPy batch's (the CPU host act)."""
     return task.act(ts, _continuous(task, action))
 
 
@@ -339,7 +342,6 @@ class BatchEnv:
             # the CPU step's task logic takes the previous step's packed outputs
             # (see _state_blobs) and qpos, qvel as one array
             # act runs on the host, under NumPy (see _host_act)
-            self._table = None if task.discrete_table is None else np.asarray(task.discrete_table)
             self._post = jit(jax.vmap(partial(_post_packed, task, self._packer)))
             self._autoreset = jit(jax.vmap(partial(_autoreset_packed, task, self._packer)))
             self._last = None  # (task, t, ret, blobs) of the state the last step returned
@@ -434,13 +436,10 @@ class BatchEnv:
         the ops (33-36 us of a 240-270 us PettingZoo step at B = 1), so the CPU
         engine runs the same function on NumPy batches (see
         :mod:`mjmarl.arrays`; the MJX backend traces it)."""
-        actions = np.asarray(actions)
-        if self._table is not None:
-            actions = self._table[actions]
         ts = state.task
         if self._last is None or ts is not self._last[0]:  # not the last step's NumPy views
             ts = jax.tree.map(np.asarray, ts)
-        return self.task.act(ts, actions)
+        return _act_one(self.task, ts, np.asarray(actions))
 
     def _state_blobs(self, state: EnvState):
         """``state``'s task state, step count and return packed as the CPU task

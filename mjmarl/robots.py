@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from .arrays import array_namespace, set_last
+from .arrays import clip, set_last
 from .paths import assets_dir
 
 #: collision bits shared by every scene
@@ -65,17 +65,13 @@ def motion_bounds(mode: str, lim: DriveLimits) -> tuple[np.ndarray, np.ndarray]:
 
 def clip_motion(mode: str, lim: DriveLimits, motion):
     """(..., 2) motion channels clipped to :func:`motion_bounds` (NumPy or JAX, like
-    ``motion``: see :mod:`mjmarl.arrays`; ``minimum(maximum())`` is what
-    ``jnp.clip`` computes, and under NumPy a few times faster than ``np.clip``)."""
-    xp = array_namespace(motion)
-    lo, hi = motion_bounds(mode, lim)
-    return xp.minimum(xp.maximum(motion, lo), hi)
+    ``motion``: see :mod:`mjmarl.arrays`)."""
+    return clip(motion, *motion_bounds(mode, lim))
 
 
 def motion_to_twist(mode: str, lim: DriveLimits, motion):
     """(..., 2) motion channels -> float32 (v, w) arrays, clipped as documented
     (NumPy or JAX, like ``motion``)."""
-    xp = array_namespace(motion)
     m = clip_motion(mode, lim, motion)
     if mode in ("unicycle", "discrete"):
         return m[..., 0], m[..., 1]
@@ -85,7 +81,7 @@ def motion_to_twist(mode: str, lim: DriveLimits, motion):
     v = np.float32(lim.wheel_radius / 2.0) * (wl + wr)
     w = np.float32(lim.wheel_radius / lim.track_width) * (wr - wl)
     wmax = np.float32(lim.max_yaw_rate)
-    return v, xp.minimum(xp.maximum(w, -wmax), wmax)
+    return v, clip(w, -wmax, wmax)
 
 
 def diff_drive_spec(lim: DriveLimits, rgba=None) -> mujoco.MjSpec:

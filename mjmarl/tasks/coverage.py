@@ -68,7 +68,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..arrays import array_namespace, set_last
+from ..arrays import array_namespace, clip, set_last
 from ..config import field
 from ..robots import DRONE_PARK_Z, DroneIds, drone_spec
 from ..scene import PARK_Z, attach, load_part
@@ -301,7 +301,7 @@ class Coverage(Task):
         xp = array_namespace(action)
         vmax = np.float32(self.cfg.max_speed)
         alive = state.alive
-        v = xp.minimum(xp.maximum(action, -vmax), vmax) * alive[..., None]  # (..., N, 2)
+        v = clip(action, -vmax, vmax) * alive[..., None]  # (..., N, 2)
         z = xp.where(alive, np.float32(self.cfg.cruise_altitude), np.float32(DRONE_PARK_Z))
         ctrl = set_last(zero_ctrl(self.model, action), self.drones.ctrl[:, :2], v)
         return set_last(ctrl, self.drones.ctrl[:, 2], z)
