@@ -31,8 +31,8 @@ if not _jax_started and "xla_cpu_multi_thread_eigen" not in _flags:
 # JAX's CPU client runs each jitted call on a worker thread by default (async
 # dispatch).  A CPU step of ours is a few jitted calls of tens of microseconds,
 # each followed at once by a NumPy read of its result, so the hand-off to that
-# thread and back is pure cost: inline execution gave 10-60 % more PettingZoo
-# agent-steps/s (B = 1) on 7 presets, with B = 1024 unchanged within noise
+# thread and back is pure cost: inline execution gave 1.04-2.0x the PettingZoo
+# agent-steps/s (B = 1) on 7 presets, with B = 1024 0.94-1.17x (noise)
 # (benchmarks/results/cpu-async-dispatch-2026-12-17.json).  Like the flag above
 # it is only set when JAX has not started yet; it takes effect when JAX creates
 # its CPU client (first use), so ``jax.config.update(
