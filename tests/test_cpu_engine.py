@@ -161,8 +161,9 @@ def test_state_blobs_fast_path_equals_the_packed_state(monkeypatch, own_blob_ele
     monkeypatch.setattr(engine, "OWN_BLOB_ELEMENTS", own_blob_elements)
     env = mjmarl.make_batch("delivery-tiny-2ag", 3, max_steps=40).warmup()
     n_leaves = len(env._packer.slots)
-    # bool, float32, int32 and the uint32 PRNG key of the task state
-    assert len(env._packer.dtypes) == (n_leaves if own_blob_elements == 1 else 4)
+    # bool, float32, int32 and the uint32 PRNG key of the task state share the
+    # word blob
+    assert len(env._packer.dtypes) == (n_leaves if own_blob_elements == 1 else 1)
     rng = np.random.default_rng(0)
     acts = [rng.uniform(-1, 1, env.action_shape).astype(np.float32) for _ in range(100)]
     start = env.reset(key(3))[0]
@@ -187,33 +188,50 @@ def test_state_blobs_fast_path_equals_the_packed_state(monkeypatch, own_blob_ele
 @pytest.mark.parametrize("own_blob", [None, 4])
 def test_packer_round_trips_every_leaf_shape_and_dtype(own_blob):
     """pack (in jit, per env) and pack_host give the same blobs, and unpack /
-    unpack_one give back every leaf: scalars, vectors, matrices of three dtypes,
-    sharing one blob per dtype or (``own_blob``) big leaves in blobs of their own."""
+    unpack_one give back every leaf bit for bit: scalars, vectors, matrices of
+    float32 (NaN, inf and -0.0 included), int32, uint32, bool (sharing the
+    uint32 word blob) and int8 / float16 (a shared blob per dtype), or
+    (``own_blob``) big leaves in blobs of their own."""
     from mjmarl.packing import Packer
 
     rng = np.random.default_rng(0)
     b = 3
+    m = rng.normal(size=(b, 2, 3)).astype(np.float32)
+    m[0, 0, :] = [np.nan, -np.inf, -0.0]
     tree = {
         "s": rng.normal(size=(b,)).astype(np.float32),
-        "v": rng.integers(-5, 5, (b, 4)).astype(np.int32),
-        "m": rng.normal(size=(b, 2, 3)).astype(np.float32),
-        "flags": {"one": rng.random((b,)) < 0.5, "many": rng.random((b, 5)) < 0.5},
+        "v": rng.integers(-(2**31), 2**31 - 1, (b, 4)).astype(np.int32),
+        "m": m,
+        "key": rng.integers(0, 2**32 - 1, (b, 2), dtype=np.uint32),
+        "flags": {
+            "one": rng.random((b,)) < 0.5,
+            "many": rng.random((b, 5)) < 0.5,
+            "grid": rng.random((b, 2, 2)) < 0.5,
+        },
+        "small": {
+            "i8": rng.integers(-100, 100, (b, 3)).astype(np.int8),
+            "f16": rng.normal(size=(b,)).astype(np.float16),
+        },
     }
     shapes = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), tree)
     packer = Packer(shapes, own_blob=own_blob)
-    # own_blob=4: "flags/many", "m" and "v" (5, 6 and 4 elements) alone; the two
-    # scalars share the bool and the float32 blob with nothing else
-    assert len(packer.dtypes) == (3 if own_blob is None else 5)
+    # own_blob=4: "flags/many", "flags/grid", "m" and "v" (5, 4, 6 and 4
+    # elements) alone; "s", "key" and "flags/one" in the word blob, "i8"
+    # (3 elements) and "f16" in a blob each of their dtype
+    assert len(packer.dtypes) == (3 if own_blob is None else 7)
+    assert packer.dtypes[0] == np.uint32
     blobs = jax.jit(jax.vmap(packer.pack))(tree)
     assert [x.shape for x in blobs] == [(b, n) for n in packer.sizes]
     for x, y in zip(blobs, packer.pack_host(tree), strict=True):
+        assert x.dtype == y.dtype
         np.testing.assert_array_equal(x, y)
     again = jax.jit(jax.vmap(packer.unpack_one))(blobs)
     for back in (packer.unpack(blobs), again):
         assert jax.tree.structure(back) == jax.tree.structure(tree)
         for x, y in zip(jax.tree.leaves(back), jax.tree.leaves(tree), strict=True):
             assert x.shape == y.shape and x.dtype == y.dtype
-            np.testing.assert_array_equal(x, y)
+            x, y = np.ascontiguousarray(x), np.ascontiguousarray(y)
+            np.testing.assert_array_equal(x.view(np.uint8), y.view(np.uint8))
 
 
 def test_blob_layout_changes_no_step(monkeypatch):
