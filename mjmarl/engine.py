@@ -346,6 +346,7 @@ class BatchEnv:
             self._autoreset = jit(jax.vmap(partial(_autoreset_packed, task, self._packer)))
             self._last = None  # (task, t, ret, blobs) of the state the last step returned
             self._zero_out = None  # zero outputs, the fill of a state packed on the host
+            self._out_buffers = None  # see _reuse_outputs
         self._mask = jit(jax.vmap(_mask_diverged_one))
         if backend == "mjx":
             one = partial(_fused_one, task, self.physics)
@@ -390,7 +391,7 @@ class BatchEnv:
         blobs = self._state_blobs(state)
         rows, warned = self.physics.step(state.phys, self._host_act(state, actions))
         out_blobs = self._post(blobs, actions, self.physics.read_qv(rows))
-        out = self._packer.unpack(out_blobs)
+        out = self._packer.unpack(out_blobs) if self._out_buffers is None else self._into(out_blobs)
         # the post-physics jit flags non-finite and too-fast states itself (cheaper
         # than NumPy passes here); a rare diverged env has its step undone and the
         # task logic rerun on the restored physics (see _mask_diverged_one)
@@ -428,6 +429,38 @@ class BatchEnv:
         self._last = (new.task, new.t, new.ret, out_blobs)  # views of out_blobs
         info["final_state"] = new if final is None else final
         return new, obs, out["reward"], out["terminated"], out["truncated"], info
+
+    def _reuse_outputs(self) -> BatchEnv:
+        """Have each step write its task outputs into one of two alternating host
+        buffers whose views (the output pytree) are built once, instead of building
+        views of every step's own outputs: a slice, a dtype view or reshape per leaf
+        and the pytree cost ~45 us of a ~270 us PettingZoo step at B = 1.
+
+        For an owner of the states only (the PettingZoo wrapper): it passes
+        ``step`` nothing but the state the last step (or ``reset``) returned, and
+        is done with a step's results (observations, rewards, infos, the state)
+        before the step after next overwrites them.  Steps give the same values
+        either way.  CPU backend."""
+        if self.backend_name == "mjx":
+            raise ValueError("_reuse_outputs is for the CPU backend")
+        if self._out_buffers is None:
+            pairs = []
+            for _ in range(2):
+                bufs = self._packer.zeros(self.num_envs)
+                pairs.append((bufs, self._packer.unpack(bufs)))
+            self._out_buffers = pairs
+            self._next_buffer = 0
+        return self
+
+    def _into(self, blobs):
+        """The output pytree of ``blobs``: copied into the buffer the step before
+        last filled (see :meth:`_reuse_outputs`)."""
+        j = self._next_buffer
+        self._next_buffer = 1 - j
+        bufs, views = self._out_buffers[j]
+        for dst, src in zip(bufs, blobs, strict=True):
+            np.copyto(dst, src)
+        return views
 
     def _host_act(self, state: EnvState, actions) -> np.ndarray:
         """Controls (B, nu) of ``actions``: ``task.act`` on the host, under NumPy.

@@ -3,6 +3,8 @@ the same seed and actions, final/terminal observations included."""
 
 from __future__ import annotations
 
+import copy
+
 import jax
 import numpy as np
 import pytest
@@ -12,11 +14,16 @@ import mjmarl
 MAX_STEPS = 25
 
 
-@pytest.mark.parametrize("name", ["picking-4ag", "coverage-16ag-hazards"])
+@pytest.mark.parametrize("name", ["picking-4ag", "coverage-16ag-hazards", "delivery-tiny-2ag"])
 def test_pettingzoo_equals_batched_core(name):
+    """Also: what the env returned stays as it was over later steps (its core
+    writes each step's outputs into two reused buffers, see
+    ``BatchEnv._reuse_outputs``; the plain core here builds fresh arrays)."""
     pz = mjmarl.parallel_env(name, max_steps=MAX_STEPS)
     core = mjmarl.make_batch(name, 1, max_steps=MAX_STEPS)
+    assert pz.core._out_buffers is not None and core._out_buffers is None
     rng = np.random.default_rng(0)
+    returned, expected = [], []
     for seed in (3, 4):
         obs_pz, _ = pz.reset(seed=seed)
         state, obs = core.reset(jax.random.PRNGKey(seed)[None])  # the wrapper's seeding
@@ -28,18 +35,33 @@ def test_pettingzoo_equals_batched_core(name):
             acts = rng.uniform(core.action_space.low, core.action_space.high, core.action_shape)
             acts = acts.astype(np.float32)
             live = list(pz.agents)
-            obs_pz, rew, term, trunc, _ = pz.step(
-                {a: acts[0, pz.possible_agents.index(a)] for a in live}
-            )
+            out = pz.step({a: acts[0, pz.possible_agents.index(a)] for a in live})
+            obs_pz, rew, term, trunc, infos = out
             state, obs, reward, terminated, truncated, info = core.step(state, acts)
+            np.testing.assert_array_equal(pz.state(), np.asarray(state.global_state)[0])
             for a in live:
                 i = pz.possible_agents.index(a)
                 # PettingZoo returns the terminal observation on the last step
                 np.testing.assert_array_equal(obs_pz[a], np.asarray(info["final_obs"])[0, i])
                 assert rew[a] == pytest.approx(float(np.asarray(reward)[0, i]))
                 assert term[a] == bool(np.asarray(terminated)[0, i])
+                assert trunc[a] == bool(np.asarray(truncated)[0])
+                assert infos[a]["reward_terms"] == pytest.approx(
+                    {k: float(np.asarray(v)[0, i]) for k, v in info["reward_terms"].items()}
+                )
+            returned.append((out, pz.state()))
+            expected.append(copy.deepcopy((out, pz.state())))
             if not pz.agents:
                 assert bool(info["done"][0])
+    for (got, gs), (want, ws) in zip(returned, expected, strict=True):
+        np.testing.assert_array_equal(gs, ws)
+        for g, w in zip(got, want, strict=True):
+            assert g.keys() == w.keys()
+            for a in g:
+                if isinstance(g[a], np.ndarray):
+                    np.testing.assert_array_equal(g[a], w[a])
+                else:
+                    assert g[a] == w[a]
 
 
 def test_sb3_adapter_equals_batched_core():

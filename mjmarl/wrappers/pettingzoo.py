@@ -33,7 +33,9 @@ class MjMarlParallelEnv(ParallelEnv):
     ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.core = make_batch(name, 1, threads=1, **overrides)
+        # the env keeps its state private and copies or converts what it returns,
+        # so the core may write each step's outputs into reused buffers
+        self.core = make_batch(name, 1, threads=1, **overrides)._reuse_outputs()
         task = self.core.task
         self.preset = name
         self.render_mode = render_mode
