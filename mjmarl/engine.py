@@ -433,8 +433,9 @@ class BatchEnv:
     def _reuse_outputs(self) -> BatchEnv:
         """Have each step write its task outputs into one of two alternating host
         buffers whose views (the output pytree) are built once, instead of building
-        views of every step's own outputs: a slice, a dtype view or reshape per leaf
-        and the pytree cost ~45 us of a ~270 us PettingZoo step at B = 1.
+        views of every step's own outputs (a slice, a dtype view or reshape per leaf
+        and the pytree): in an in-process A/B at B = 1 the PettingZoo step of
+        delivery-tiny-2ag took ~25 us less of its ~275 us.
 
         For an owner of the states only (the PettingZoo wrapper): it passes
         ``step`` nothing but the state the last step (or ``reset``) returned, and
