@@ -347,6 +347,7 @@ class BatchEnv:
             self._last = None  # (task, t, ret, blobs) of the state the last step returned
             self._zero_out = None  # zero outputs, the fill of a state packed on the host
             self._out_buffers = None  # see _reuse_outputs
+            self._auto_reset = True  # see _without_autoreset
         self._mask = jit(jax.vmap(_mask_diverged_one))
         if backend == "mjx":
             one = partial(_fused_one, task, self.physics)
@@ -416,7 +417,7 @@ class BatchEnv:
         div = state.divergences + bad if any_bad else state.divergences
         key, qpos_reset, final = state.key, None, None
         any_done = done.any()
-        if any_done:
+        if any_done and self._auto_reset:
             # only steps in which an episode ends pay for drawing new episodes
             final_phys = self.physics.with_mocap(rows, out["mocap_pos"])
             final = self._state_from(final_phys, key, out, div)
@@ -424,7 +425,9 @@ class BatchEnv:
             key, qpos_reset = np.asarray(key), np.asarray(qpos_reset)
             out = self._packer.unpack(out_blobs)  # reward, terminated, ... unchanged
             obs = out["obs"]
-        phys = self.physics.merge(rows, done, any_done, qpos_reset, out["mocap_pos"])
+        phys = self.physics.merge(
+            rows, done, any_done and self._auto_reset, qpos_reset, out["mocap_pos"]
+        )
         new = self._state_from(phys, key, out, div)
         self._last = (new.task, new.t, new.ret, out_blobs)  # views of out_blobs
         info["final_state"] = new if final is None else final
@@ -451,6 +454,20 @@ class BatchEnv:
                 pairs.append((bufs, self._packer.unpack(bufs)))
             self._out_buffers = pairs
             self._next_buffer = 0
+        return self
+
+    def _without_autoreset(self) -> BatchEnv:
+        """Leave envs whose episode ended at their final state instead of starting
+        new episodes in them: the returned state is then ``info["final_state"]``.
+
+        For an owner that resets by itself and never steps an ended env (the
+        PettingZoo wrapper, whose ``agents`` empty at an episode end): it skips the
+        auto-reset's work and its compile (~1-2 s at the first episode end unless
+        :meth:`warmup` ran), and its state, ``state()`` and ``render()`` stay at the
+        episode's last step.  CPU backend."""
+        if self.backend_name == "mjx":
+            raise ValueError("_without_autoreset is for the CPU backend")
+        self._auto_reset = False
         return self
 
     def _into(self, blobs):
@@ -624,7 +641,8 @@ class BatchEnv:
             jax.block_until_ready(self.step_unchecked(state, jnp.asarray(zeros)))
             return self
         blobs = self._post(self._state_blobs(state), zeros, self.physics.read_qv(state.phys))
-        self._autoreset(np.ones((self.num_envs,), bool), state.key, blobs)
+        if self._auto_reset:
+            self._autoreset(np.ones((self.num_envs,), bool), state.key, blobs)
         self.step_unchecked(state, zeros)
         return self
 

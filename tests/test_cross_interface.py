@@ -18,10 +18,13 @@ MAX_STEPS = 25
 def test_pettingzoo_equals_batched_core(name):
     """Also: what the env returned stays as it was over later steps (its core
     writes each step's outputs into two reused buffers, see
-    ``BatchEnv._reuse_outputs``; the plain core here builds fresh arrays)."""
+    ``BatchEnv._reuse_outputs``; the plain core here builds fresh arrays), and
+    after an episode's last step ``state()`` and the physics are that step's (its
+    core does not auto-reset, see ``BatchEnv._without_autoreset``)."""
     pz = mjmarl.parallel_env(name, max_steps=MAX_STEPS)
     core = mjmarl.make_batch(name, 1, max_steps=MAX_STEPS)
     assert pz.core._out_buffers is not None and core._out_buffers is None
+    assert not pz.core._auto_reset and core._auto_reset
     rng = np.random.default_rng(0)
     returned, expected = [], []
     for seed in (3, 4):
@@ -38,7 +41,12 @@ def test_pettingzoo_equals_batched_core(name):
             out = pz.step({a: acts[0, pz.possible_agents.index(a)] for a in live})
             obs_pz, rew, term, trunc, infos = out
             state, obs, reward, terminated, truncated, info = core.step(state, acts)
-            np.testing.assert_array_equal(pz.state(), np.asarray(state.global_state)[0])
+            # after the last step the env stays at it (no auto-reset)
+            final = info["final_state"] if pz.agents == [] else state
+            np.testing.assert_array_equal(pz.state(), np.asarray(final.global_state)[0])
+            np.testing.assert_array_equal(
+                pz.core.qpos(pz._state)[0], np.asarray(core.qpos(final))[0]
+            )
             for a in live:
                 i = pz.possible_agents.index(a)
                 # PettingZoo returns the terminal observation on the last step

@@ -34,8 +34,10 @@ class MjMarlParallelEnv(ParallelEnv):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         # the env keeps its state private and copies or converts what it returns,
-        # so the core may write each step's outputs into reused buffers
-        self.core = make_batch(name, 1, threads=1, **overrides)._reuse_outputs()
+        # so the core may write each step's outputs into reused buffers; it resets
+        # by itself, so an ended episode stays at its last step (state(), render())
+        core = make_batch(name, 1, threads=1, **overrides)
+        self.core = core._reuse_outputs()._without_autoreset()
         task = self.core.task
         self.preset = name
         self.render_mode = render_mode
