@@ -6,7 +6,8 @@ shape or a non-finite value raises ``ValueError`` naming the agent.  Actions
 outside the action box are clipped (see the task's docs).
 
 When an episode ends, the returned observations are the terminal ones and
-``agents`` becomes empty; call ``reset()`` to start again.  ``reset(seed=s)``
+``agents`` becomes empty; ``state()`` and ``render()`` then show that last step
+until ``reset()`` starts the next episode.  ``reset(seed=s)``
 reproduces an episode exactly; ``reset()`` without a seed draws the next seed
 from a generator owned by the env (seeded by the last seed given, never from
 global state).
