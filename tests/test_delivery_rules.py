@@ -279,3 +279,38 @@ def test_no_shaping_term_by_default_and_evaluations_turn_it_off():
     assert evaluation_overrides("picking-4ag", {"n_items": 3}) == {"n_items": 3}
     with pytest.raises(ValueError, match="shaping"):
         cached_batch("delivery-tiny-2ag", 1, shaping=-1.0)
+
+
+def test_step_uniform_draws_are_uniform_independent_and_reproducible():
+    """The per-step draw of new requests (a counter hash, not jax.random; see
+    ``step_uniform``): floats in [0, 1), uniform over 10 bins and over which of 8
+    shelves scores best, uncorrelated between steps, no key repeated along a
+    chain of 4000 steps, and the same key gives the same draw."""
+    import jax
+
+    from mjmarl.tasks.base import step_uniform
+
+    def chain(key, steps, n=8):
+        def body(k, _):
+            k, u = step_uniform(k, n)
+            return k, (k, u)
+
+        return jax.lax.scan(body, key, None, length=steps)[1]
+
+    keys, u = (np.asarray(x) for x in jax.jit(chain, static_argnums=1)(np.uint32([0, 1]), 4000))
+    assert u.dtype == np.float32 and u.min() >= 0.0 and u.max() < 1.0
+    counts = np.histogram(u, bins=10, range=(0, 1))[0]
+    expected = u.size / 10
+    assert ((counts - expected) ** 2 / expected).sum() < 27.9  # chi-square, 9 dof, p = 0.001
+    assert np.abs(u.mean(axis=0) - 0.5).max() < 0.02  # no counter position is biased
+    best = np.bincount(u.argmax(axis=1), minlength=8)
+    assert np.abs(best - 500).max() < 4 * np.sqrt(500 * 7 / 8)
+    lag = np.corrcoef(u[:-1].ravel(), u[1:].ravel())[0, 1]
+    assert abs(lag) < 0.05
+    assert len({tuple(k) for k in keys}) == len(keys)
+    k1, u1 = step_uniform(np.uint32([7, 9]), 5)
+    k2, u2 = step_uniform(np.uint32([7, 9]), 5)
+    np.testing.assert_array_equal(u1, u2)
+    np.testing.assert_array_equal(k1, k2)
+    for other in ([8, 9], [7, 10]):
+        assert not np.array_equal(step_uniform(np.uint32(other), 5)[1], u1)

@@ -423,3 +423,31 @@ def nearest(dist, visible, feats, k: int):
     idx, ok = nearest_index(dist, visible, k)
     out = jnp.take_along_axis(feats, idx[..., None], -2) * ok[..., None]
     return out, ok
+
+
+def _mix32(x):
+    """Wellons' ``lowbias32``: a bijective, well-avalanching mix of uint32 words."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def step_uniform(key, n: int):
+    """The next raw (2,) uint32 key and ``n`` uniform float32 in [0, 1) drawn from
+    ``key``, for randomness a task needs in *every* step (one env, traced).
+
+    A counter-based hash, ``mix(mix(i * golden ^ key[0]) + key[1])`` for the
+    counters i = 0 .. n + 1: the first two words are the next key, the others
+    give the floats (their top 23 bits as the mantissa, as ``jax.random.uniform``
+    makes them).  It is a few integer ops that XLA fuses into one kernel, where
+    ``jax.random.split`` and ``uniform`` run threefry, which XLA:CPU executes as
+    a rolled loop (5 iterations of ~20 small kernels per call) -- most of the
+    delivery task's per-step logic at B = 1.  Episode set-up (``init``) keeps
+    using ``jax.random``."""
+    ctr = jnp.arange(n + 2, dtype=jnp.uint32) * jnp.uint32(0x9E3779B9)
+    key = jnp.asarray(key, jnp.uint32)
+    h = _mix32(_mix32(ctr ^ key[0]) + key[1])
+    mant = (h[2:] >> 9) | jnp.uint32(0x3F800000)  # a float in [1, 2)
+    return h[:2], jax.lax.bitcast_convert_type(mant, jnp.float32) - 1.0

@@ -27,8 +27,9 @@ robot index wins and the others do nothing.
 requested at any time.  A robot carrying a requested shelf within
 ``station_radius`` of a station **delivers** it: the shelf is no longer
 requested, a new request is drawn uniformly from the stored, unrequested
-shelves, and the robot keeps carrying the shelf until it unloads it on a free
-slot.
+shelves (from the env's key by :func:`~mjmarl.tasks.base.step_uniform`, so the
+same seed and actions give the same requests), and the robot keeps carrying the
+shelf until it unloads it on a free slot.
 
 **Rewards** (terms ``deliver``, ``return``): ``individual``: +1 to the
 delivering robot; ``global``: +1 to every robot per delivery; ``two_stage``
@@ -97,6 +98,7 @@ from .base import (
     relative,
     scene_spec,
     sq_dist,
+    step_uniform,
     zero_ctrl,
 )
 
@@ -378,9 +380,9 @@ class Delivery(Task):
         # new requests: one random score per shelf; the k-th delivering robot (by
         # index) requests the k-th best-scoring stored, unrequested shelf -- a
         # uniform draw without replacement, one random vector per step
-        key, sub = jax.random.split(state.key)
+        key, u = step_uniform(state.key, S)  # not jax.random: see step_uniform
         cand = (state.shelf_slot >= 0) & ~requested
-        sc = jnp.where(cand, jax.random.uniform(sub, (S,)), -1.0)
+        sc = jnp.where(cand, u, -1.0)
         better = (sc[None, :] > sc[:, None]) | ((sc[None, :] == sc[:, None]) & (ids < ids[:, None]))
         rank = jnp.sum(better, axis=1)  # (S,) 0 = best
         order = jnp.sum(earlier & deliver[None, :], axis=1)  # deliverers before robot i
