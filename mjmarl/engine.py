@@ -417,7 +417,8 @@ class BatchEnv:
         div = state.divergences + bad if any_bad else state.divergences
         key, qpos_reset, final = state.key, None, None
         any_done = done.any()
-        if any_done and self._auto_reset:
+        new_episodes = any_done and self._auto_reset
+        if new_episodes:
             # only steps in which an episode ends pay for drawing new episodes
             final_phys = self.physics.with_mocap(rows, out["mocap_pos"])
             final = self._state_from(final_phys, key, out, div)
@@ -425,9 +426,7 @@ class BatchEnv:
             key, qpos_reset = np.asarray(key), np.asarray(qpos_reset)
             out = self._packer.unpack(out_blobs)  # reward, terminated, ... unchanged
             obs = out["obs"]
-        phys = self.physics.merge(
-            rows, done, any_done and self._auto_reset, qpos_reset, out["mocap_pos"]
-        )
+        phys = self.physics.merge(rows, done, new_episodes, qpos_reset, out["mocap_pos"])
         new = self._state_from(phys, key, out, div)
         self._last = (new.task, new.t, new.ret, out_blobs)  # views of out_blobs
         info["final_state"] = new if final is None else final

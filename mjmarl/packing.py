@@ -68,7 +68,8 @@ class Packer:
             members[g].append(i)
         # the word blob first, and in it each dtype's leaves side by side (one
         # host view per dtype)
-        order = sorted(range(len(members)), key=lambda g: g not in (shared.get("w"),))
+        w = shared.get("w")
+        order = ([] if w is None else [w]) + [g for g in range(len(members)) if g != w]
         self.dtypes = [self.dtypes[g] for g in order]
         members = [sorted(members[g], key=lambda i: str(self._leaf_dtypes[i])) for g in order]
         self.slots: list[tuple[int, int, int, tuple]] = [None] * len(leaves)
@@ -82,7 +83,8 @@ class Packer:
                 off += size
             self.sizes.append(off)
         self._members = members
-        self._words = [dt == _WORD for dt in self.dtypes]
+        # which blob is the word blob (an own blob of a uint32 leaf is not one)
+        self._words = [w is not None and g == 0 for g in range(len(members))]
         self._host_plan()
 
     def _host_plan(self):
