@@ -91,6 +91,16 @@ def _cpu_jit(fn):
     return jax.jit(fn, compiler_options=CPU_COMPILER_OPTIONS)
 
 
+def seed_key(seed: int) -> np.ndarray:
+    """``jax.random.PRNGKey(seed)`` as a NumPy (2,) uint32 array, built without
+    JAX for ``0 <= seed < 2**32`` (whose default-PRNG key is ``[0, seed]``): the
+    JAX call and its conversion cost ~450 us of each PettingZoo reset."""
+    seed = int(seed)
+    if 0 <= seed < 2**32:
+        return np.array([0, seed], np.uint32)
+    return np.asarray(jax.random.PRNGKey(seed))
+
+
 class EnvState(NamedTuple):
     """State of B envs (leading axis B everywhere)."""
 
@@ -548,10 +558,13 @@ class BatchEnv:
         return self._initial_state(phys, ts, key_next, gs, keys.shape[0]), obs
 
     def _initial_state(self, phys, ts, key, global_state, b: int) -> EnvState:
-        """The state of ``b`` envs at the start of their first episode."""
-        zeros = jnp.zeros((b, self.n_agents), jnp.float32)
-        t = jnp.zeros((b,), jnp.int32)
-        return EnvState(phys, ts, t, key, zeros, global_state, jnp.zeros((b,), jnp.int32))
+        """The state of ``b`` envs at the start of their first episode (its zeros
+        made by NumPy on the CPU backend: each ``jnp.zeros`` is a dispatched
+        computation, ~200 us of an ~840 us PettingZoo reset there)."""
+        xp = jnp if self.backend_name == "mjx" else np
+        zeros = xp.zeros((b, self.n_agents), np.float32)
+        t = xp.zeros((b,), np.int32)
+        return EnvState(phys, ts, t, key, zeros, global_state, xp.zeros((b,), np.int32))
 
     def _need_mjx(self, what: str) -> None:
         if self.backend_name != "mjx":
@@ -670,14 +683,18 @@ class BatchEnv:
         )
 
     def _keys(self, key):
-        key = jnp.asarray(key)
-        if key.dtype != jnp.uint32 or key.shape[-1:] != (2,) or key.ndim not in (1, 2):
+        """(B, 2) env keys of ``reset(key)``: NumPy on the CPU backend, whose reset
+        is a host call (a JAX conversion of a (1, 2) key cost ~60 us of it), and
+        one kind of array either way, so the reset compiles once."""
+        xp = jnp if self.backend_name == "mjx" else np
+        key = xp.asarray(key)
+        if key.dtype != np.uint32 or key.shape[-1:] != (2,) or key.ndim not in (1, 2):
             raise ValueError(
                 "reset(key) needs a jax.random.PRNGKey (shape (2,), uint32) or a (B, 2) "
                 f"array of them; got shape {key.shape} dtype {key.dtype}"
             )
         if key.ndim == 1:
-            return jax.random.split(key, self.num_envs)
+            return xp.asarray(jax.random.split(key, self.num_envs))
         if key.shape[0] != self.num_envs:
             raise ValueError(f"reset got {key.shape[0]} keys for num_envs={self.num_envs}")
         return key

@@ -247,3 +247,25 @@ def test_blob_layout_changes_no_step(monkeypatch):
     for f, s in zip(*runs, strict=True):
         for x, y in zip(f, s, strict=True):
             np.testing.assert_array_equal(x, y)
+
+
+def test_seed_key_equals_jax_prngkey():
+    for seed in [0, 1, 12345, 2**31 - 1, 2**31, 2**32 - 1, 2**32, -1, -7, 2**40 + 3]:
+        got = engine.seed_key(seed)
+        assert got.dtype == np.uint32 and got.shape == (2,)
+        np.testing.assert_array_equal(got, np.asarray(jax.random.PRNGKey(seed)))
+
+
+def test_reset_compiles_once_for_every_kind_of_key():
+    env = mjmarl.make_batch("picking-2ag-easy", 2)
+    a = env.reset(jax.random.PRNGKey(3))  # one JAX key: split into 2
+    b = env.reset(np.asarray(jax.random.split(jax.random.PRNGKey(3), 2)))  # NumPy keys
+    c = env.reset(jax.random.split(jax.random.PRNGKey(3), 2))  # JAX keys
+    assert env._reset._cache_size() == 1
+    for x, y in [(a, b), (a, c)]:
+        jax.tree.map(np.testing.assert_array_equal, x, y)
+    # the state is host arrays, as the step's are (no second compile of the step)
+    assert all(isinstance(leaf, np.ndarray) for leaf in jax.tree.leaves(a[0]))
+    state, *_ = env.step(a[0], np.zeros(env.action_shape, np.float32))
+    env.step(state, np.zeros(env.action_shape, np.float32))
+    assert env._post._cache_size() == 1

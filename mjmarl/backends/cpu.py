@@ -64,7 +64,8 @@ class CpuPhysics:
 
     def initial(self, qpos: np.ndarray, mocap_pos: np.ndarray) -> np.ndarray:
         """Rows (B, nstate) of envs at rest with the given qpos and mocap positions."""
-        rows = np.broadcast_to(self.default_row, self.rows.shape).copy()
+        rows = np.empty_like(self.rows)
+        rows[...] = self.default_row  # (broadcast_to().copy() is several times slower)
         rows[:, self.sl_qpos] = qpos
         rows[:, self.sl_mocap] = mocap_pos.reshape(len(rows), -1)
         return rows

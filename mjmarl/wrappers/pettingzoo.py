@@ -17,11 +17,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-import jax
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from ..engine import make_batch
+from ..engine import make_batch, seed_key
 
 
 class MjMarlParallelEnv(ParallelEnv):
@@ -82,7 +81,7 @@ class MjMarlParallelEnv(ParallelEnv):
             self._rng = np.random.default_rng(seed)
         else:
             seed = int(self._rng.integers(0, 2**31 - 1))
-        self._state, obs = self.core.reset(jax.random.PRNGKey(seed)[None])
+        self._state, obs = self.core.reset(seed_key(seed)[None])
         self.agents = list(self.possible_agents)
         # every agent alive: a slice, so writing their actions is a plain copy (an
         # index array made it a fancy-index assignment, 13 us of a 300 us step)
