@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .arrays import array_namespace
+from .arrays import all_along, array_namespace
 from .backends import BACKENDS, CpuPhysics
 from .config import suggest
 from .packing import Packer
@@ -163,7 +163,7 @@ def _post_one(task: Task, ts, t, ret, action, qpos, qvel):
         reward=reward,
         terminated=upd.terminated,
         truncated=truncated,
-        done=jnp.all(upd.terminated) | truncated,
+        done=all_along(upd.terminated, 0) | truncated,
         reward_terms=upd.reward_terms,
         events=upd.events,
     )

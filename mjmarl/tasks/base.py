@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..arrays import array_namespace
+from ..arrays import any_along, array_namespace, min_along, sum_along
 from ..config import field
 from ..robots import ROBOT_RADIUS, DriveLimits, motion_bounds
 from ..scene import SOLVERS
@@ -399,7 +399,7 @@ def nearest_index(dist, visible, k: int):
         inf_key = 0x7F800000  # keys of +inf (and taken entries) are >= this
         picks, oks = [], []
         for _ in range(k):
-            kmin = jnp.min(key, 0)
+            kmin = min_along(key, 0)
             oks.append(kmin < inf_key)
             picks.append(jnp.where(oks[-1], kmin & low, 0))
             key = jnp.where(key == kmin, jnp.int32(0x7FFFFFFF), key)
@@ -409,10 +409,10 @@ def nearest_index(dist, visible, k: int):
     before = (score[..., None, :] < score[..., :, None]) | (
         (score[..., None, :] == score[..., :, None]) & (ids[None, :] < ids[:, None])
     )
-    rank = jnp.sum(before, -1)  # (..., M)
+    rank = sum_along(before, -1)  # (..., M)
     slot = rank[..., None, :] == jnp.arange(k)[:, None]  # (..., k, M)
-    idx = jnp.sum(jnp.where(slot, ids, 0), -1).astype(jnp.int32)  # entity in each slot
-    ok = jnp.any(slot & visible[..., None, :], -1)
+    idx = sum_along(jnp.where(slot, ids, 0), -1).astype(jnp.int32)  # entity in each slot
+    ok = any_along(slot & visible[..., None, :], -1)
     return jnp.where(ok, idx, 0), ok
 
 

@@ -68,7 +68,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..arrays import array_namespace, clip, set_last
+from ..arrays import any_along, array_namespace, clip, set_last, sum_along
 from ..config import field
 from ..robots import DRONE_PARK_Z, DroneIds, drone_spec
 from ..scene import PARK_Z, attach, load_part
@@ -311,18 +311,18 @@ class Coverage(Task):
         xy = self.drones.position(phys.qpos)[:, :2]
         was_alive = state.alive
         d2h = sq_dist(xy, state.hazard_xy)
-        died = was_alive & jnp.any(d2h < cfg.hazard_radius**2, axis=1)
+        died = was_alive & any_along(d2h < cfg.hazard_radius**2, 1)
         alive = was_alive & ~died
         d2t = sq_dist(xy, state.target_xy)
         near = alive[:, None] & (d2t <= cfg.cover_radius**2)  # (N, T)
-        count = jnp.sum(near, axis=0)
+        count = sum_along(near, 0)
         new = ~state.covered & (count >= cfg.agents_per_target)
         covered = state.covered | new
         if cfg.cover_reward == "shared":
             cover = jnp.sum(new).astype(jnp.float32) * alive
         else:
             share = jnp.where(new, 1.0 / jnp.maximum(count, 1), 0.0)
-            cover = jnp.sum(near * share[None, :], axis=1)
+            cover = sum_along(near * share[None, :], 1)
         known = state.known_covered | (near & new[None, :])
         state = state._replace(covered=covered, alive=alive, known_covered=known)
         state = self._perceive(state, xy)

@@ -81,7 +81,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..arrays import set_last
+from ..arrays import any_along, min_along, set_last, sum_along
 from ..config import field
 from ..robots import make_robot
 from ..scene import PARK_Z, attach, load_part
@@ -329,7 +329,7 @@ class Delivery(Task):
         )
         # carried shelves ride above their robot
         onehot = state.carried[:, None] == jnp.arange(self.n_slots)[None, :]  # (N, S)
-        carrier_xy = jnp.sum(onehot[..., None] * robot_xy[:, None, :], axis=0)
+        carrier_xy = sum_along(onehot[..., None] * robot_xy[:, None, :], 0)
         carried = jnp.concatenate([carrier_xy, jnp.full((self.n_slots, 1), self.carry_z)], -1)
         pos = jnp.where((state.shelf_slot >= 0)[:, None], stored, carried)
         return (
@@ -349,7 +349,7 @@ class Delivery(Task):
         n = target.shape[0]
         earlier = jnp.tril(jnp.ones((n, n), bool), -1)  # earlier[i, j]: j < i
         rival = earlier & valid[None, :] & (target[None, :] == target[:, None])  # (N, N)
-        return valid & (target >= 0) & (target < size) & ~jnp.any(rival, axis=1)
+        return valid & (target >= 0) & (target < size) & ~any_along(rival, 1)
 
     def _placement(self, state: DeliveryState):
         """(S shelves, S slots) one-hot of where stored shelves are, and slot occupancy.
@@ -358,7 +358,7 @@ class Delivery(Task):
         products much faster, and a carried shelf (slot -1) matches no slot.
         """
         at = state.shelf_slot[:, None] == jnp.arange(self.n_slots)[None, :]
-        return at, jnp.any(at, axis=0)
+        return at, any_along(at, 0)
 
     def update(self, state: DeliveryState, action, phys: Phys) -> Update:
         cfg = self.cfg
@@ -373,9 +373,9 @@ class Delivery(Task):
 
         # 1. deliveries: a carried requested shelf near a station
         d2_st = sq_dist(xy, jnp.asarray(self.layout.stations))
-        at_station = jnp.any(d2_st <= cfg.station_radius**2, axis=1)
-        deliver = jnp.any(carry & state.requested[None, :], axis=1) & at_station
-        delivered_shelves = jnp.any(carry & deliver[:, None], axis=0)
+        at_station = any_along(d2_st <= cfg.station_radius**2, 1)
+        deliver = any_along(carry & state.requested[None, :], 1) & at_station
+        delivered_shelves = any_along(carry & deliver[:, None], 0)
         requested = state.requested & ~delivered_shelves
         # new requests: one random score per shelf; the k-th delivering robot (by
         # index) requests the k-th best-scoring stored, unrequested shelf -- a
@@ -384,10 +384,10 @@ class Delivery(Task):
         cand = (state.shelf_slot >= 0) & ~requested
         sc = jnp.where(cand, u, -1.0)
         better = (sc[None, :] > sc[:, None]) | ((sc[None, :] == sc[:, None]) & (ids < ids[:, None]))
-        rank = jnp.sum(better, axis=1)  # (S,) 0 = best
-        order = jnp.sum(earlier & deliver[None, :], axis=1)  # deliverers before robot i
+        rank = sum_along(better, 1)  # (S,) 0 = best
+        order = sum_along(earlier & deliver[None, :], 1)  # deliverers before robot i
         pick = deliver[:, None] & cand[None, :] & (rank[None, :] == order[:, None])
-        requested = requested | jnp.any(pick, axis=0)
+        requested = requested | any_along(pick, 0)
         delivered = state.delivered | delivered_shelves
 
         # 2. unload onto the nearest free slot within load_radius
@@ -395,25 +395,25 @@ class Delivery(Task):
         r2 = cfg.load_radius**2
         free_near = ~occupied[None, :] & (d2 <= r2)
         slot_t = jnp.argmin(jnp.where(free_near, d2, jnp.inf), axis=1)
-        unload = carrying & press & jnp.any(free_near, axis=1)
+        unload = carrying & press & any_along(free_near, 1)
         unload = unload & self._first_claims(slot_t, unload, S)
         put = carry & unload[:, None]  # (N, S shelves): shelf put down by robot i
-        new_slot = jnp.sum(put * slot_t[:, None], axis=0).astype(jnp.int32)
-        shelf_slot = jnp.where(jnp.any(put, axis=0), new_slot, state.shelf_slot)
-        returned = unload & jnp.any(carry & delivered[None, :], axis=1)
-        delivered = delivered & ~jnp.any(put, axis=0)
+        new_slot = sum_along(put * slot_t[:, None], 0).astype(jnp.int32)
+        shelf_slot = jnp.where(any_along(put, 0), new_slot, state.shelf_slot)
+        returned = unload & any_along(carry & delivered[None, :], 1)
+        delivered = delivered & ~any_along(put, 0)
 
         # 3. load the nearest stored shelf within load_radius (robots not carrying)
         stored_near = occupied[None, :] & (d2 <= r2)  # slots holding a shelf (before unloads)
         load_slot = jnp.argmin(jnp.where(stored_near, d2, jnp.inf), axis=1)
-        load = ~carrying & press & jnp.any(stored_near, axis=1)
+        load = ~carrying & press & any_along(stored_near, 1)
         load = load & self._first_claims(load_slot, load, S)
         # (N, S shelves): the shelf stored on the slot robot i loads from
         taken = load[:, None] & (state.shelf_slot[None, :] == load_slot[:, None])
-        new_shelf = jnp.sum(taken * ids[None, :], axis=1).astype(jnp.int32)
+        new_shelf = sum_along(taken * ids[None, :], 1).astype(jnp.int32)
         carried = jnp.where(unload, -1, state.carried)
         carried = jnp.where(load, new_shelf, carried)
-        shelf_slot = jnp.where(jnp.any(taken, axis=0), -1, shelf_slot)
+        shelf_slot = jnp.where(any_along(taken, 0), -1, shelf_slot)
 
         # rewards
         f32 = jnp.float32
@@ -442,15 +442,15 @@ class Delivery(Task):
         term sums to the distance gained (no reward for going back and forth).
         """
         slots = jnp.asarray(self.layout.slots)
-        req_slot = jnp.any(at & state.requested[:, None], axis=0)  # (S slots,)
+        req_slot = any_along(at & state.requested[:, None], 0)  # (S slots,)
         carrying = state.carried >= 0
-        creq = jnp.any(carry & state.requested[None, :], axis=1)
+        creq = any_along(carry & state.requested[None, :], 1)
         slot_ok = jnp.where(carrying[:, None], ~occupied[None, :], req_slot[None, :])  # (N, S)
 
         def dist(p):
             ds = jnp.sqrt(sq_dist(p, slots))
-            d_slot = jnp.min(jnp.where(slot_ok, ds, jnp.inf), axis=1)
-            d_st = jnp.min(jnp.sqrt(sq_dist(p, jnp.asarray(self.layout.stations))), axis=1)
+            d_slot = min_along(jnp.where(slot_ok, ds, jnp.inf), 1)
+            d_st = min_along(jnp.sqrt(sq_dist(p, jnp.asarray(self.layout.stations))), 1)
             return jnp.where(creq, d_st, d_slot)
 
         gain = dist(state.xy) - dist(xy)
@@ -477,13 +477,13 @@ class Delivery(Task):
         pos = jnp.clip(xy, jnp.array([-hw, -hd]), jnp.array([hw, hd]))
         carrying = (state.carried >= 0).astype(jnp.float32)
         carry = state.carried[:, None] == jnp.arange(S)[None, :]
-        creq = jnp.any(carry & state.requested[None, :], axis=1).astype(jnp.float32)
+        creq = any_along(carry & state.requested[None, :], 1).astype(jnp.float32)
         parts = [jnp.stack([pos[:, 0], pos[:, 1], cos, sin, fwd, wz, carrying, creq], -1)]
         rel_st, _ = relative(xy, cos, sin, jnp.asarray(self.layout.stations))
         parts.append(rel_st.reshape(n, -1))
 
         at, occupied = self._placement(state)
-        req_slot = jnp.any(at & state.requested[:, None], axis=0)
+        req_slot = any_along(at & state.requested[:, None], 0)
         rel, d2 = relative(xy, cos, sin, jnp.asarray(self.layout.slots))
         rel = jnp.clip(rel, -cfg.sight, cfg.sight)
         ones = jnp.ones_like(d2)

@@ -58,6 +58,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from ..arrays import any_along, sum_along
 from ..config import field
 from ..robots import ITEM_BIT, make_robot
 from ..scene import PARK_Z, attach, load_part
@@ -240,9 +241,9 @@ class Picking(Task):
         d2 = sq_dist(xy, state.item_xy)
         reach = state.present[None, :] & (d2 <= self.cfg.pick_radius**2)
         target = jnp.argmin(jnp.where(reach, d2, jnp.inf), axis=1)
-        active = pick & jnp.any(reach, axis=1)
+        active = pick & any_along(reach, 1)
         contrib = jax.nn.one_hot(target, self.cfg.n_items, dtype=bool) & active[:, None]
-        lsum = jnp.sum(contrib * state.agent_level[:, None], axis=0)
+        lsum = sum_along(contrib * state.agent_level[:, None], 0)
         collected = state.present & (lsum > 0) & (lsum >= state.item_level)
         return collected, contrib & collected[None, :], lsum
 
@@ -253,7 +254,7 @@ class Picking(Task):
         collected, collector, lsum = self.collect(state, xy, pick)
         share = jnp.where(collected, state.item_level / jnp.maximum(lsum, 1), 0.0)
         share = share / state.total_level
-        r = jnp.sum(collector * share[None, :], axis=1) * state.agent_level
+        r = sum_along(collector * share[None, :], 1) * state.agent_level
         if cfg.reward == "shared":
             r = jnp.full_like(r, jnp.sum(r))
         n = cfg.n_agents
