@@ -405,9 +405,10 @@ class BatchEnv:
         out = self._packer.unpack(out_blobs) if self._out_buffers is None else self._into(out_blobs)
         # the post-physics jit flags non-finite and too-fast states itself (cheaper
         # than NumPy passes here); a rare diverged env has its step undone and the
-        # task logic rerun on the restored physics (see _mask_diverged_one)
-        bad = warned | out["unstable"]
-        any_bad = bad.any()
+        # task logic rerun on the restored physics (see _mask_diverged_one).
+        # np.count_nonzero: a fraction of the cost of ndarray.any() on small arrays
+        bad = out["unstable"] if warned is None else warned | out["unstable"]
+        any_bad = np.count_nonzero(bad) > 0
         if any_bad:
             rows[bad] = state.phys[bad]
             out = self._packer.unpack(self._post(blobs, actions, self.physics.read_qv(rows)))
@@ -426,7 +427,7 @@ class BatchEnv:
         }
         div = state.divergences + bad if any_bad else state.divergences
         key, qpos_reset, final = state.key, None, None
-        any_done = done.any()
+        any_done = np.count_nonzero(done) > 0
         new_episodes = any_done and self._auto_reset
         if new_episodes:
             # only steps in which an episode ends pay for drawing new episodes

@@ -57,6 +57,15 @@ def test_silent_mujoco_reset_on_bad_control_is_reported():
     state, obs, reward, term, trunc, info = env.step_unchecked(state, a)
     assert info["diverged"].tolist() == [False, True]
     assert np.isfinite(obs).all() and state.divergences.tolist() == [0, 1]
+    # a clean step after it flags nothing; the next bad control (now in env 0)
+    # is flagged again (the warning counters are compared with the last step's)
+    state, *_, info = env.step_unchecked(state, np.zeros_like(a))
+    assert info["diverged"].tolist() == [False, False]
+    a = np.zeros_like(a)
+    a[0, 1, 1] = np.nan  # (an inf would be clipped to the limit by the act)
+    state, *_, info = env.step_unchecked(state, a)
+    assert info["diverged"].tolist() == [True, False]
+    assert state.divergences.tolist() == [1, 1]
 
 
 def test_divergence_bound_is_a_config_field():

@@ -54,10 +54,11 @@ class CpuPhysics:
         mujoco.mj_resetData(model, data)
         self.default_row = np.empty(self.rows.shape[1], np.float64)
         mujoco.mj_getState(model, data, self.default_row, _SPEC)
-        # live view of the bad-state warning counters (B, 4) and their per-env sums
-        # after the last step (only this object steps the batch, so they are also
-        # the sums before the next one)
+        # live view of the bad-state warning counters (B, 4), and their bytes and
+        # per-env sums after the last step (only this object steps the batch, so
+        # they are also the counters before the next one)
         self._bad_count = self.batch.warning[:, _BAD_SLICE, 1]
+        self._bad_bytes = self._bad_count.tobytes()
         self._bad_before = self._bad_count.sum(1)
         assert self.sl_qvel.start == self.sl_qpos.stop  # read_qv's one slice
         self.sl_qv = slice(self.sl_qpos.start, self.sl_qvel.stop)
@@ -70,21 +71,26 @@ class CpuPhysics:
         rows[:, self.sl_mocap] = mocap_pos.reshape(len(rows), -1)
         return rows
 
-    def step(self, rows: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, rows: np.ndarray, ctrl: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Rows after ``substeps`` physics steps with controls ``ctrl`` (B, nu), and
-        a (B,) bool of the envs whose physics diverged in them.
+        a (B,) bool of the envs whose physics diverged in them, or None when none did.
 
         MuJoCo C resets an ``MjData`` by itself when a value turns NaN or exceeds
         1e10 (and zeroes all controls on one bad control), raising a warning
         counter: a rise of the bad-qpos/qvel/qacc/ctrl counters flags the env, so
-        such a silent reset is never passed off as a normal step.
+        such a silent reset is never passed off as a normal step.  The counters are
+        compared as bytes first (one memcmp; their per-env sums cost ~1.6 us at
+        B = 1 and ~43 us at B = 1024) and summed only when some changed.
         """
         self.rows[...] = rows
         self.rows[:, self.sl_ctrl] = ctrl
         self.batch.step(nstep=self.substeps)
-        after = self._bad_count.sum(1)
-        warned = after > self._bad_before
-        self._bad_before = after
+        now = self._bad_count.tobytes()
+        warned = None
+        if now != self._bad_bytes:
+            after = self._bad_count.sum(1)
+            warned = after > self._bad_before
+            self._bad_before, self._bad_bytes = after, now
         return self.rows.copy(), warned
 
     def read_qv(self, rows: np.ndarray) -> np.ndarray:

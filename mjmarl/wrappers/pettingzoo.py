@@ -177,7 +177,7 @@ class MjMarlParallelEnv(ParallelEnv):
                 infos[a]["episode_return"] = float(ret[idx[a]])
             self.agents = []
         else:
-            if term.any():
+            if np.count_nonzero(term):
                 self.agents = [a for a in agents if not terminations[a]]
                 self._alive_idx = np.array([idx[a] for a in self.agents], np.intp)
         return observations, rewards, terminations, truncations, infos
