@@ -119,3 +119,18 @@ def test_no_overlap_after_1000_random_steps(solver):
     # soft contacts: at most a few cm, never through (measured 2.3 cm Newton, 2.9 cm CG)
     assert worst_pair < 0.03, worst_pair
     assert worst_wall < 0.03, worst_wall
+
+
+def test_drive_limits_follow_the_config_fields():
+    import dataclasses
+
+    from mjmarl.registry import make_task
+
+    cfg = make_task("picking-2ag-easy").cfg
+    lim = cfg.limits
+    assert lim is cfg.limits  # made once per config
+    assert (lim.max_speed, lim.max_yaw_rate) == (cfg.max_speed, cfg.max_yaw_rate)
+    faster = dataclasses.replace(cfg, max_speed=2.5, track_width=0.4)
+    assert faster.limits.max_speed == 2.5 and faster.limits.track_width == 0.4
+    assert cfg.limits.max_speed == cfg.max_speed  # the original is unchanged
+    assert faster == dataclasses.replace(faster)  # equality ignores the cached value

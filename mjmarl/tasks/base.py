@@ -21,6 +21,7 @@ backends call them unchanged:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar, NamedTuple
 
@@ -150,8 +151,10 @@ class GroundConfig(CommonConfig):
     wheel_radius: float = field(0.05, "Wheel radius in metres (wheels mode).", gt=0.0)
     track_width: float = field(0.3, "Distance between the wheels in metres.", gt=0.0)
 
-    @property
+    @functools.cached_property
     def limits(self) -> DriveLimits:
+        """The drive limits of these fields (made once: the host act reads them
+        every step, and a new DriveLimits and its hash cost ~2 us there)."""
         return DriveLimits(self.max_speed, self.max_yaw_rate, self.wheel_radius, self.track_width)
 
 
