@@ -134,11 +134,17 @@ def _act_one(task: Task, ts, action):
     return task.act(ts, _continuous(task, action))
 
 
-def _post_packed(task: Task, packer: Packer, blobs, action, qv):
+def _post_packed(task: Task, packer: Packer, blobs, inputs):
     """:func:`_post_one`, packed, of the state in the previous step's packed
-    outputs and one (nq + nv,) array of qpos then qvel."""
+    outputs and one env's row of :meth:`BatchEnv._inputs` (uint32 words: qpos and
+    qvel as float32, then the actions, float32 or int32 if discrete)."""
     prev = packer.unpack_one(blobs)
-    nq = task.model.nq
+    nq, nv = task.model.nq, task.model.nv
+    qv = jax.lax.bitcast_convert_type(inputs[: nq + nv], jnp.float32)
+    dtype = jnp.float32 if task.discrete_table is None else jnp.int32
+    action = jax.lax.bitcast_convert_type(inputs[nq + nv :], dtype)
+    if task.discrete_table is None:
+        action = action.reshape(task.n_agents, task.act_dim)
     out = _post_one(task, prev["task"], prev["t"], prev["ret"], action, qv[:nq], qv[nq:])
     return packer.pack(out)
 
@@ -350,9 +356,15 @@ class BatchEnv:
         self._packer = Packer(self._post_shapes(), own_blob=-(-OWN_BLOB_ELEMENTS // self.num_envs))
         if backend != "mjx":
             # the CPU step's task logic takes the previous step's packed outputs
-            # (see _state_blobs) and qpos, qvel as one array
-            # act runs on the host, under NumPy (see _host_act)
+            # (see _state_blobs) and qpos, qvel and the actions as one array (see
+            # _inputs); act runs on the host, under NumPy (see _host_act)
             self._post = jit(jax.vmap(partial(_post_packed, task, self._packer)))
+            nqv = task.model.nq + task.model.nv
+            self._in_buf = np.zeros(
+                (self.num_envs, nqv + int(np.prod(self.action_shape[1:]))), np.uint32
+            )
+            self._in_qv = self._in_buf[:, :nqv].view(np.float32)
+            self._in_act = self._in_buf[:, nqv:].view(self.action_dtype)
             self._autoreset = jit(jax.vmap(partial(_autoreset_packed, task, self._packer)))
             self._last = None  # (task, t, ret, blobs) of the state the last step returned
             self._zero_out = None  # zero outputs, the fill of a state packed on the host
@@ -401,7 +413,7 @@ class BatchEnv:
             )
         blobs = self._state_blobs(state)
         rows, warned = self.physics.step(state.phys, self._host_act(state, actions))
-        out_blobs = self._post(blobs, actions, self.physics.read_qv(rows))
+        out_blobs = self._post(blobs, self._inputs(rows, actions))
         out = self._packer.unpack(out_blobs) if self._out_buffers is None else self._into(out_blobs)
         # the post-physics jit flags non-finite and too-fast states itself (cheaper
         # than NumPy passes here); a rare diverged env has its step undone and the
@@ -411,7 +423,7 @@ class BatchEnv:
         any_bad = np.count_nonzero(bad) > 0
         if any_bad:
             rows[bad] = state.phys[bad]
-            out = self._packer.unpack(self._post(blobs, actions, self.physics.read_qv(rows)))
+            out = self._packer.unpack(self._post(blobs, self._inputs(rows, actions)))
             out = jax.tree.map(np.asarray, self._mask(bad, state.task, state.ret, out))
             out_blobs = jax.device_put(self._packer.pack_host(out))
         done = out["done"]
@@ -489,6 +501,17 @@ class BatchEnv:
         for dst, src in zip(bufs, blobs, strict=True):
             np.copyto(dst, src)
         return views
+
+    def _inputs(self, rows, actions) -> np.ndarray:
+        """The CPU task logic's host input, (B, nq + nv + actions) uint32 words:
+        each env's qpos and qvel as float32 (rounded from ``rows``' float64), then
+        its actions, bit for bit.  One argument instead of two: each NumPy
+        argument of a jitted call cost ~3.5 us at B = 1.  The buffer is reused:
+        the engine reads each call's outputs, so the call is done with it, before
+        the next fill."""
+        self._in_qv[...] = rows[:, self.physics.sl_qv]
+        self._in_act[...] = actions.reshape(self._in_act.shape)
+        return self._in_buf
 
     def _host_act(self, state: EnvState, actions) -> np.ndarray:
         """Controls (B, nu) of ``actions``: ``task.act`` on the host, under NumPy.
@@ -653,7 +676,7 @@ class BatchEnv:
         if self.backend_name == "mjx":
             jax.block_until_ready(self.step_unchecked(state, jnp.asarray(zeros)))
             return self
-        blobs = self._post(self._state_blobs(state), zeros, self.physics.read_qv(state.phys))
+        blobs = self._post(self._state_blobs(state), self._inputs(state.phys, zeros))
         if self._auto_reset:
             self._autoreset(np.ones((self.num_envs,), bool), state.key, blobs)
         self.step_unchecked(state, zeros)

@@ -79,15 +79,16 @@ def test_unstable_flag_matches_the_numpy_check():
     """The post-physics jit's divergence flag equals the NumPy test it replaced."""
     env = mjmarl.make_batch("picking-2ag-easy", 4)
     state, _ = env.reset(key(0))
-    qv = env.physics.read_qv(state.phys)
-    nq = env.task.model.nq
-    qpos, qvel = qv[:, :nq], qv[:, nq:]  # views: the edits below reach qv
+    zeros = np.zeros(env.action_shape, env.action_dtype)
+    inputs = env._inputs(state.phys, zeros)
+    nq, nv = env.task.model.nq, env.task.model.nv
+    qv = inputs[:, : nq + nv].view(np.float32)
+    qpos, qvel = qv[:, :nq], qv[:, nq:]  # views: the edits below reach inputs
     bound = env.task.cfg.divergence_qvel
     qpos[1, 0] = np.nan
     qvel[2, 1] = np.float32(bound) * 2
     qvel[3, 0] = -np.inf
-    zeros = np.zeros(env.action_shape, env.action_dtype)
-    out = env._packer.unpack(env._post(env._state_blobs(state), zeros, qv))
+    out = env._packer.unpack(env._post(env._state_blobs(state), inputs))
     expect = ~np.isfinite(qpos).all(1) | ~(np.abs(qvel) <= bound).all(1)
     np.testing.assert_array_equal(out["unstable"], expect)
     np.testing.assert_array_equal(expect, [False, True, True, True])

@@ -60,7 +60,7 @@ class CpuPhysics:
         self._bad_count = self.batch.warning[:, _BAD_SLICE, 1]
         self._bad_bytes = self._bad_count.tobytes()
         self._bad_before = self._bad_count.sum(1)
-        assert self.sl_qvel.start == self.sl_qpos.stop  # read_qv's one slice
+        assert self.sl_qvel.start == self.sl_qpos.stop  # qpos then qvel: one slice
         self.sl_qv = slice(self.sl_qpos.start, self.sl_qvel.stop)
 
     def initial(self, qpos: np.ndarray, mocap_pos: np.ndarray) -> np.ndarray:
@@ -92,10 +92,6 @@ class CpuPhysics:
             warned = after > self._bad_before
             self._bad_before, self._bad_bytes = after, now
         return self.rows.copy(), warned
-
-    def read_qv(self, rows: np.ndarray) -> np.ndarray:
-        """float32 (B, nq + nv) qpos then qvel of every env: one array for the jit."""
-        return rows[:, self.sl_qv].astype(np.float32)
 
     def merge(self, rows, done, any_done: bool, qpos_reset, mocap_pos) -> np.ndarray:
         """Next rows: envs that are ``done`` (``any_done``: ``done.any()``, which the
