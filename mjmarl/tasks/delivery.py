@@ -104,6 +104,7 @@ from .base import (
 
 #: lift plate height when carrying (m), and how high a carried shelf rides
 LIFT_UP = 0.30
+_LIFT_UP32 = np.float32(LIFT_UP)  # (one NumPy scalar, not one per host act)
 CARRY_Z = 0.22
 
 
@@ -341,7 +342,7 @@ class Delivery(Task):
     def act(self, state: DeliveryState, action):
         ctrl = self.robots.command(self.cfg, zero_ctrl(self.model, action), action[..., :2])
         # a bool times a float32 is that float32 or 0 (faster than where under NumPy)
-        return set_last(ctrl, self.lift_ctrl, (state.carried >= 0) * np.float32(LIFT_UP))
+        return set_last(ctrl, self.lift_ctrl, (state.carried >= 0) * _LIFT_UP32)
 
     @staticmethod
     def _first_claims(target, valid, size):

@@ -94,7 +94,8 @@ class MjMarlParallelEnv(ParallelEnv):
             raise ValueError("step() called before reset()")
         if not self.agents:
             raise ValueError("the episode is over (all agents are done); call reset()")
-        if not isinstance(actions, Mapping):
+        # (a dict first: isinstance against the Mapping ABC costs ~1 us a step)
+        if type(actions) is not dict and not isinstance(actions, Mapping):
             raise ValueError(
                 f"actions must be a dict {{agent: action}}, got {type(actions).__name__}"
             )
@@ -115,7 +116,7 @@ class MjMarlParallelEnv(ParallelEnv):
         elif (
             stacked.shape != (len(agents),) + self._act_shape
             or stacked.dtype.kind not in "fiu"
-            or not np.isfinite(stacked).all()
+            or np.count_nonzero(np.isfinite(stacked)) != stacked.size  # (.all(): ~1 us more)
         ):
             self._bad_values(actions)
         arr = self._actions
