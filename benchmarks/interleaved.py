@@ -1,0 +1,123 @@
+"""PettingZoo (B = 1) agent-steps/s of presets and of LBF / RWARE, measured in turns.
+
+``mjmarl bench --peers`` measures every preset first and the peers last, minutes
+apart; on a machine whose speed drifts (the 2-core CI machines change by up to 2x
+between minutes) its "x LBF" ratios then compare different machine phases.  This
+script measures each preset and each peer for ``--seconds`` in turn, ``--rounds``
+times, with the same loops as ``mjmarl bench`` (the same pool of random actions
+for ours, ``action_space.sample()`` for the peers, resets at episode ends), and
+reports each round's ratios and their median::
+
+    python benchmarks/interleaved.py delivery-tiny-2ag picking-2ag-easy \\
+        --peer Foraging-15x15-4p-4f-v3 --peer rware-small-2ag-v2 --out results.json
+
+Needs the ``bench`` extra (lbforaging, rware).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import mjmarl
+from mjmarl.bench import _random_actions, finish_doc, run_meta
+
+
+class OursLoop:
+    """The PettingZoo env of ``preset``, stepped as ``mjmarl bench`` steps it."""
+
+    def __init__(self, preset: str):
+        self.env = mjmarl.parallel_env(preset)
+        self.env.core.warmup()
+        self.env.reset(seed=0)
+        space = self.env.action_space(self.env.possible_agents[0])
+        shape = (len(self.env.possible_agents),) + space.shape
+        self.pool = _random_actions(space, shape, np.random.default_rng(0))
+        self.i = 0
+        self.run(0.2)
+
+    def run(self, seconds: float) -> float:
+        env, n, t0 = self.env, 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            a = self.pool[self.i % len(self.pool)]
+            self.i += 1
+            n += len(env.agents)
+            env.step({ag: a[j] for j, ag in enumerate(env.agents)})
+            if not env.agents:
+                env.reset()
+        return n / (time.perf_counter() - t0)
+
+
+class GymPeerLoop:
+    """A gymnasium peer (LBF, RWARE) stepped as ``mjmarl bench --peers`` steps it."""
+
+    def __init__(self, env_id: str):
+        import importlib
+
+        import gymnasium as gym
+
+        # importing the peer's package registers its ids
+        importlib.import_module("lbforaging" if env_id.startswith("Foraging") else "rware")
+        self.env = gym.make(env_id)
+        self.env.reset(seed=0)
+        self.env.action_space.seed(0)
+        self.run(0.2)
+
+    def run(self, seconds: float) -> float:
+        env, n, t0 = self.env, 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            a = env.action_space.sample()
+            _, _, term, trunc, _ = env.step(a)
+            n += len(a)
+            done = all(term) if isinstance(term, (list, tuple)) else bool(term)
+            if done or (all(trunc) if isinstance(trunc, (list, tuple)) else bool(trunc)):
+                env.reset()
+        return n / (time.perf_counter() - t0)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("presets", nargs="+")
+    p.add_argument("--peer", action="append", required=True, help="gymnasium id (repeatable)")
+    p.add_argument("--rounds", type=int, default=10)
+    p.add_argument("--seconds", type=float, default=1.0, help="per loop and round")
+    p.add_argument("--out", required=True, help="JSON file to write")
+    args = p.parse_args(argv)
+    if args.rounds < 1 or args.seconds <= 0:
+        p.error("--rounds must be >= 1 and --seconds > 0")
+    t0 = time.perf_counter()
+    loops = {name: OursLoop(name) for name in args.presets}
+    loops.update({name: GymPeerLoop(name) for name in args.peer})
+    rates: dict[str, list[float]] = {name: [] for name in loops}
+    for r in range(args.rounds):
+        for name, loop in loops.items():
+            rates[name].append(loop.run(args.seconds))
+        print(f"# round {r + 1}: " + ", ".join(f"{k} {v[-1]:.0f}" for k, v in rates.items()))
+    ratios = {
+        f"{ours} / {peer}": [a / b for a, b in zip(rates[ours], rates[peer], strict=True)]
+        for ours in args.presets
+        for peer in args.peer
+    }
+    for k, v in ratios.items():
+        print(f"{k}: median {np.median(v):.3f} (rounds {min(v):.3f} .. {max(v):.3f})")
+    doc = {
+        "meta": run_meta(),
+        "command": "python benchmarks/interleaved.py "
+        + " ".join(
+            args.presets
+            + [f"--peer {x}" for x in args.peer]
+            + [f"--rounds {args.rounds}", f"--seconds {args.seconds}"]
+        ),
+        "agent_steps_per_s": rates,
+        "median_agent_steps_per_s": {k: float(np.median(v)) for k, v in rates.items()},
+        "ratios": ratios,
+        "median_ratios": {k: float(np.median(v)) for k, v in ratios.items()},
+        "skipped": [],
+    }
+    return finish_doc(doc, args.out, t0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
