@@ -22,7 +22,7 @@ __all__ = [
 ]
 
 #: traced reductions along an axis of at most this many entries are written as a
-#: chain of elementwise ops (see :func:`any_along`)
+#: chain of elementwise ops (why and what it measured: :func:`_along`)
 SMALL_AXIS = 4
 
 

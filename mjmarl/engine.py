@@ -320,6 +320,9 @@ class BatchEnv:
         self.task = task
         self.num_envs = int(num_envs)
         self.backend_name = backend
+        # the array module of the engine's host-side arrays (keys, zeros of a reset):
+        # NumPy on the CPU backend, whose reset and step are host calls
+        self._xp = jnp if backend == "mjx" else np
         self.n_agents = task.n_agents
         if backend == "mjx":
             if getattr(task.cfg, "robot", "planar") == "wheeled":
@@ -585,7 +588,7 @@ class BatchEnv:
         """The state of ``b`` envs at the start of their first episode (its zeros
         made by NumPy on the CPU backend: each ``jnp.zeros`` is a dispatched
         computation, ~200 us of an ~840 us PettingZoo reset there)."""
-        xp = jnp if self.backend_name == "mjx" else np
+        xp = self._xp
         zeros = xp.zeros((b, self.n_agents), np.float32)
         t = xp.zeros((b,), np.int32)
         return EnvState(phys, ts, t, key, zeros, global_state, xp.zeros((b,), np.int32))
@@ -710,7 +713,7 @@ class BatchEnv:
         """(B, 2) env keys of ``reset(key)``: NumPy on the CPU backend, whose reset
         is a host call (a JAX conversion of a (1, 2) key cost ~60 us of it), and
         one kind of array either way, so the reset compiles once."""
-        xp = jnp if self.backend_name == "mjx" else np
+        xp = self._xp
         key = xp.asarray(key)
         if key.dtype != np.uint32 or key.shape[-1:] != (2,) or key.ndim not in (1, 2):
             raise ValueError(
