@@ -3,6 +3,7 @@ and its helpers), and traced reductions that XLA:CPU runs faster (``*_along``)."
 
 from __future__ import annotations
 
+import contextvars
 import functools
 import operator
 
@@ -19,11 +20,19 @@ __all__ = [
     "min_along",
     "set_last",
     "sum_along",
+    "take",
+    "traced_for",
 ]
 
 #: traced reductions along an axis of at most this many entries are written as a
 #: chain of elementwise ops (why and what it measured: :func:`_along`)
 SMALL_AXIS = 4
+
+#: traces for at least this many envs per call read regular index blocks by
+#: slicing, smaller ones by gathering (why and what it measured: :func:`take`)
+SLICE_FROM_ENVS = 64
+
+_gather_blocks = contextvars.ContextVar("mjmarl_gather_blocks", default=False)
 
 
 def array_namespace(x):
@@ -45,6 +54,71 @@ def set_last(arr, idx, val):
         arr[..., idx] = val
         return arr
     return arr.at[..., idx].set(jnp.asarray(val, arr.dtype))
+
+
+@functools.lru_cache(maxsize=256)
+def _block_plan(table: bytes, shape: tuple[int, int], size: int):
+    """``(start, stride)`` when the (N, w) int32 index table (its bytes) is one
+    regular block of a length-``size`` axis -- row i holds ``start + stride * i + j``
+    for j < w, with ``stride >= w`` and the N strides within the axis -- else None."""
+    idx = np.frombuffer(table, np.int32).reshape(shape)
+    n, w = shape
+    start = int(idx[0, 0])
+    stride = int(idx[1, 0] - idx[0, 0]) if n > 1 else w
+    want = start + stride * np.arange(n)[:, None] + np.arange(w)[None, :]
+    if stride < w or start < 0 or start + stride * n > size or not np.array_equal(idx, want):
+        return None
+    return start, stride
+
+
+def take(a, idx: np.ndarray):
+    """``a[..., idx]`` for a static (N, w) NumPy index table, e.g. each robot's
+    qpos entries.  Traced for a batch of at least :data:`SLICE_FROM_ENVS` envs
+    (see :func:`traced_for`; the MJX backend always), a table that is one
+    regular block (consecutive entries per row, a fixed stride between rows:
+    the joints of identical robots) is read as a slice and a reshape; otherwise,
+    and under NumPy, as the gather ``a[..., idx]``.  Same values either way.
+
+    Why: a gather of a vmapped (B, nq) array puts the batch axis last in
+    XLA:CPU's layout of its result, so every later (B, N, M) op of the robots'
+    positions read them with a stride of B entries -- a cache line (and often a
+    page) per element.  At B = 1024, in-process A/B of the post-physics task
+    logic, identical outputs: coverage-64ag -50 % (the teammates' distance keys
+    alone 14 -> 1.4 ms), coverage-8ag-k2 -19 %, coverage-16ag-hazards -15 %,
+    picking-4ag-coop -14 %, the others within noise.  For a few envs the gather
+    is kept: it is one kernel that the rest waits on, and without it XLA:CPU's
+    executor found several independent kernels to start at once and handed
+    them to other threads, which costs more than such small kernels (B = 1:
+    picking-4ag +30 us of a ~40 us call; B = 4: delivery-small-4ag +15 %).
+    """
+    idx = np.asarray(idx)
+    plan = None
+    if idx.ndim == 2 and idx.dtype == np.int32 and not isinstance(a, np.ndarray):
+        if not _gather_blocks.get():
+            plan = _block_plan(idx.tobytes(), idx.shape, a.shape[-1])
+    if plan is None:
+        return a[..., idx]
+    start, stride = plan
+    n, w = idx.shape
+    rows = a[..., start : start + stride * n].reshape(a.shape[:-1] + (n, stride))
+    return rows if stride == w else rows[..., :w]
+
+
+def traced_for(num_envs: int, fn):
+    """``fn``, whose traces (under ``jax.jit``/``vmap``) are for batches of
+    ``num_envs`` envs: below :data:`SLICE_FROM_ENVS`, :func:`take` gathers while
+    it is traced.  The CPU engine wraps its jitted task logic in it."""
+    gather = num_envs < SLICE_FROM_ENVS
+
+    @functools.wraps(fn)
+    def traced(*args):
+        token = _gather_blocks.set(gather)
+        try:
+            return fn(*args)
+        finally:
+            _gather_blocks.reset(token)
+
+    return traced
 
 
 def clip(x, lo, hi):

@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .arrays import all_along, array_namespace
+from .arrays import all_along, array_namespace, traced_for
 from .backends import BACKENDS, CpuPhysics
 from .config import suggest
 from .packing import Packer
@@ -354,21 +354,27 @@ class BatchEnv:
             task.state_low, task.state_high, dtype=np.float32
         )
         jit = jax.jit if backend == "mjx" else _cpu_jit
-        self._reset = jit(jax.vmap(partial(_reset_one, task)))
+
+        def batched(fn):
+            """``fn`` jitted over the batch; on the CPU traced for its size (see
+            :func:`mjmarl.arrays.take`)."""
+            return jit(jax.vmap(fn if backend == "mjx" else traced_for(self.num_envs, fn)))
+
+        self._reset = batched(partial(_reset_one, task))
         # a leaf of >= OWN_BLOB_ELEMENTS elements over the batch is a blob of its own
         self._packer = Packer(self._post_shapes(), own_blob=-(-OWN_BLOB_ELEMENTS // self.num_envs))
         if backend != "mjx":
             # the CPU step's task logic takes the previous step's packed outputs
             # (see _state_blobs) and qpos, qvel and the actions as one array (see
             # _inputs); act runs on the host, under NumPy (see _host_act)
-            self._post = jit(jax.vmap(partial(_post_packed, task, self._packer)))
+            self._post = batched(partial(_post_packed, task, self._packer))
             nqv = task.model.nq + task.model.nv
             self._in_buf = np.zeros(
                 (self.num_envs, nqv + int(np.prod(self.action_shape[1:]))), np.uint32
             )
             self._in_qv = self._in_buf[:, :nqv].view(np.float32)
             self._in_act = self._in_buf[:, nqv:].view(self.action_dtype)
-            self._autoreset = jit(jax.vmap(partial(_autoreset_packed, task, self._packer)))
+            self._autoreset = batched(partial(_autoreset_packed, task, self._packer))
             self._last = None  # (task, t, ret, blobs) of the state the last step returned
             self._zero_out = None  # zero outputs, the fill of a state packed on the host
             self._out_buffers = None  # see _reuse_outputs

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from .arrays import clip, set_last
+from .arrays import clip, set_last, take
 from .paths import assets_dir
 
 #: collision bits shared by every scene
@@ -117,12 +117,12 @@ class PlanarRobotIds:
 
     def pose(self, qpos):
         """(N, 2) positions and (N,) headings from a qpos vector."""
-        q = qpos[self.qpos]
+        q = take(qpos, self.qpos)
         return q[:, :2], q[:, 2]
 
     def velocity(self, qvel):
         """(N, 2) world-frame linear velocity and (N,) yaw rate."""
-        v = qvel[self.dof]
+        v = take(qvel, self.dof)
         return v[:, :2], v[:, 2]
 
     def write_pose(self, qpos, xy, yaw):
@@ -174,13 +174,13 @@ class WheeledRobotIds(PlanarRobotIds):
         return cls(*(np.asarray(a, np.int32) for a in (qpos, dof, ctrl, body)), lim)
 
     def pose(self, qpos):
-        q = qpos[self.qpos]
+        q = take(qpos, self.qpos)
         w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
         yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         return q[:, :2], yaw
 
     def velocity(self, qvel):
-        v = qvel[self.dof]
+        v = take(qvel, self.dof)
         return v[:, :2], v[:, 5]  # free joint: world linear, body-frame angular velocity
 
     def write_pose(self, qpos, xy, yaw):
@@ -289,10 +289,10 @@ class DroneIds:
 
     def position(self, qpos):
         """(N, 3) drone positions."""
-        return qpos[self.qpos]
+        return take(qpos, self.qpos)
 
     def velocity(self, qvel):
-        return qvel[self.dof]
+        return take(qvel, self.dof)
 
     def write_position(self, qpos, xyz):
         for k in range(3):

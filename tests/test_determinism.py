@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 import mjmarl
 
@@ -77,6 +78,30 @@ def test_batch_env_i_equals_single_env_with_same_key():
             np.testing.assert_array_equal(r[0], rb[i])
             np.testing.assert_array_equal(inf["final_obs"][0], ib["final_obs"][i])
             np.testing.assert_array_equal(s.phys[0], sb.phys[i])
+
+
+@pytest.mark.parametrize("preset", ["coverage-8ag-k2", "delivery-small-4ag"])
+def test_sliced_and_gathered_robot_reads_agree(preset):
+    """A batch of SLICE_FROM_ENVS envs reads the robots' qpos by slicing, a single
+    env by gathering (see mjmarl.arrays.take): env i steps the same either way."""
+    from mjmarl.arrays import SLICE_FROM_ENVS
+
+    n = SLICE_FROM_ENVS
+    keys = jax.random.split(key(7), n)
+    batch = mjmarl.make_batch(preset, n, max_steps=25)
+    single = mjmarl.make_batch(preset, 1, max_steps=25)
+    sb, _ = batch.reset(keys)
+    picks = (0, n // 2 + 1, n - 1)
+    ss = {i: single.reset(keys[i : i + 1])[0] for i in picks}
+    rng = np.random.default_rng(3)
+    for _ in range(30):  # crosses the episode end
+        acts = random_actions(batch, rng)
+        sb, ob, rb, *_ = batch.step(sb, acts)
+        for i in picks:
+            ss[i], o, r, *_ = single.step(ss[i], acts[i : i + 1])
+            np.testing.assert_array_equal(o[0], ob[i])
+            np.testing.assert_array_equal(r[0], rb[i])
+            np.testing.assert_array_equal(ss[i].phys[0], sb.phys[i])
 
 
 def test_step_is_a_function_of_its_inputs():

@@ -428,6 +428,27 @@ def nearest(dist, visible, feats, k: int):
     return out, ok
 
 
+def clipped_concat(parts, low, high, mask=None):
+    """``clip(concatenate(parts, -1) * mask, low, high)`` as float32 (``mask`` an
+    (N, 1) multiplier or None), with each part clipped to its own slice of
+    ``low``/``high`` before one concatenation that ends the computation.
+
+    Same values; XLA:CPU then writes the concatenation part by part instead of
+    computing every element of a clipped concatenation through a chain of
+    per-part branches.  coverage-64ag's (1024 x 7104) observations at B = 1024:
+    the kernel that builds them 14.8 -> 8.4 ms."""
+    out, at = [], 0
+    for part in parts:
+        w = part.shape[-1]
+        if mask is not None:
+            part = part * mask
+        out.append(jnp.clip(part, low[at : at + w], high[at : at + w]).astype(jnp.float32))
+        at += w
+    if at != len(low):
+        raise ValueError(f"observation parts have {at} columns, the bounds {len(low)}")
+    return jnp.concatenate(out, -1)
+
+
 def _mix32(x):
     """Wellons' ``lowbias32``: a bijective, well-avalanching mix of uint32 words."""
     x = x ^ (x >> 16)

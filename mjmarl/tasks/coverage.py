@@ -80,6 +80,7 @@ from .base import (
     SpawnGrid,
     Task,
     Update,
+    clipped_concat,
     mocap_ids,
     nearest_index,
     scene_spec,
@@ -394,8 +395,7 @@ class Coverage(Task):
         parts.append(picked(mates_xy, ok))
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))
-        obs = jnp.concatenate(parts, -1) * state.alive[:, None]
-        obs = jnp.clip(obs, self.obs_low, self.obs_high).astype(jnp.float32)
+        obs = clipped_concat(parts, self.obs_low, self.obs_high, state.alive[:, None])
 
         drones = jnp.concatenate([pos, v, state.alive[:, None].astype(jnp.float32)], -1)
         targets = jnp.concatenate([state.target_xy, state.covered[:, None].astype(jnp.float32)], -1)

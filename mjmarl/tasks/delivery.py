@@ -91,6 +91,7 @@ from .base import (
     Phys,
     Task,
     Update,
+    clipped_concat,
     ground_action_bounds,
     ground_discrete_table,
     mocap_ids,
@@ -507,7 +508,7 @@ class Delivery(Task):
         parts.append(mates.reshape(n, -1))
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))
-        obs = jnp.clip(jnp.concatenate(parts, -1), self.obs_low, self.obs_high)
+        obs = clipped_concat(parts, self.obs_low, self.obs_high)
 
         robots = jnp.concatenate(
             [pos, cos[:, None], sin[:, None], vel, wz[:, None], carrying[:, None], creq[:, None]],
