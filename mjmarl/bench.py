@@ -3,8 +3,9 @@
 Every figure is **agent-steps per second** with uniformly random actions
 (agent-steps = env control steps x agents).  For the batched paths the same
 scene's *raw physics* is measured too: ``mujoco.rollout`` with the same thread
-count and substeps, random controls, no task logic, state carried from call
-to call like the env's; ``ratio`` = ours / raw.  The ``pettingzoo`` row is the
+count and substeps, the controls random actions give through the task's action
+mapping, no task logic, state carried from call to call like the env's;
+``ratio`` = ours / raw.  The ``pettingzoo`` row is the
 ``parallel_env`` path at B = 1 (its raw figure: one thread, B = 1).
 
 Peers (``--peers``, when importable) are measured in the same run with the
@@ -77,7 +78,15 @@ def _timed(step, n_steps: int, min_seconds: float) -> float:
 
 
 def raw_physics(env, n_steps: int, threads: int, min_seconds: float = 1.0) -> float:
-    """Agent-steps/s of ``mujoco.rollout`` on the env's scene, same B and substeps."""
+    """Agent-steps/s of ``mujoco.rollout`` on the env's scene, same B and substeps.
+
+    The controls are, as in :func:`raw_mjx`, what random actions give through the
+    task's action mapping at the first state, held for the substeps of a control
+    step as the env holds them.  (Uniform controls over every ctrlrange, used up
+    to 3bcfb08, sent the drones of the coverage scenes to random altitudes down to
+    their below-the-floor parking depth, where they stop colliding: coverage-64ag
+    at B = 1024 stepped in 83-85 ms there against 95-109 ms with the drones at
+    cruise altitude, as in every episode.)"""
     model = env.task.model
     B, sub = env.num_envs, env.task.substeps
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -87,9 +96,7 @@ def raw_physics(env, n_steps: int, threads: int, min_seconds: float = 1.0) -> fl
     for b in range(B):
         env.physics.to_mjdata(state0.phys, b, data)
         mujoco.mj_getState(model, data, rows[b], spec)
-    lo, hi = model.actuator_ctrlrange[:, 0], model.actuator_ctrlrange[:, 1]
-    rng = np.random.default_rng(0)
-    controls = [rng.uniform(lo, hi, (B, sub, model.nu)) for _ in range(8)]
+    controls = raw_controls(env, state0)
     nthread = min(threads, B)
     datas = [mujoco.MjData(model) for _ in range(nthread)]
     holder = {"state": rows, "i": 0}
@@ -103,6 +110,18 @@ def raw_physics(env, n_steps: int, threads: int, min_seconds: float = 1.0) -> fl
         step()
         rate = _timed(step, n_steps, min_seconds)
     return rate * B * env.n_agents
+
+
+def raw_controls(env, state, n: int = 8, seed: int = 0) -> list[np.ndarray]:
+    """``n`` (B, substeps, nu) float64 control sequences for :func:`raw_physics`:
+    the env's controls for random actions at ``state`` (``BatchEnv._host_act``),
+    each held for the substeps of one control step."""
+    sub = env.task.substeps
+    rng = np.random.default_rng(seed)
+    return [
+        np.repeat(np.asarray(env._host_act(state, a), np.float64)[:, None, :], sub, axis=1)
+        for a in _random_actions(env.action_space, env.action_shape, rng, n=n)
+    ]
 
 
 def _random_actions(space, shape, rng, n=16):

@@ -2,9 +2,11 @@
 
 import json
 
+import jax
+import numpy as np
 import pytest
 
-from mjmarl import bench, cli, list_tasks
+from mjmarl import bench, cli, list_tasks, make_batch
 
 
 def test_list_shows_every_preset(capsys):
@@ -53,6 +55,27 @@ def test_bench_json_rows(capsys):
         assert set(r) == keys
         assert r["agent_steps_per_s"] > 0 and r["raw_agent_steps_per_s"] > 0
         assert abs(r["ratio"] - r["agent_steps_per_s"] / r["raw_agent_steps_per_s"]) < 1e-9
+
+
+def test_raw_physics_drives_the_scene_with_the_envs_own_controls():
+    """The raw-physics baseline steps the scene as the env does: the controls of
+    random actions through the task's mapping (drones held at cruise altitude,
+    not sent to random depths), each held over a control step's substeps."""
+    env = make_batch("coverage-4ag", 3)
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    controls = bench.raw_controls(env, state, n=4)
+    alt = env.task.drones.ctrl[:, 2]
+    lo, hi = env.task.model.actuator_ctrlrange.T
+    rng = np.random.default_rng(0)
+    acts = bench._random_actions(env.action_space, env.action_shape, rng, n=4)
+    assert len(controls) == 4
+    for c, a in zip(controls, acts, strict=True):
+        assert c.shape == (3, env.task.substeps, env.task.model.nu) and c.dtype == np.float64
+        np.testing.assert_array_equal(c[:, 0], env._host_act(state, a))
+        np.testing.assert_array_equal(c[:, -1], c[:, 0])  # held over the substeps
+        np.testing.assert_allclose(c[..., alt], env.task.cfg.cruise_altitude, rtol=1e-6)
+        assert np.all(c >= lo - 1e-6) and np.all(c <= hi + 1e-6)
+    assert not np.array_equal(controls[0], controls[1])
 
 
 def test_bench_peers_measure_every_installed_peer():
