@@ -4,8 +4,8 @@
 apart; on a machine whose speed drifts (the 2-core CI machines change by up to 2x
 between minutes) its "x LBF" ratios then compare different machine phases.  This
 script measures each preset and each peer for ``--seconds`` in turn, ``--rounds``
-times, with the same loops as ``mjmarl bench`` (the same pool of random actions
-for ours, ``action_space.sample()`` for the peers, resets at episode ends), and
+times, with ``mjmarl bench``'s own loops (``bench.pettingzoo_stepper``,
+``bench.gym_peer_stepper``), and
 reports each round's ratios and their median::
 
     python benchmarks/interleaved.py delivery-tiny-2ag picking-2ag-easy \\
@@ -22,59 +22,45 @@ import time
 import numpy as np
 
 import mjmarl
-from mjmarl.bench import _random_actions, finish_doc, run_meta
+from mjmarl.bench import finish_doc, gym_peer_stepper, pettingzoo_stepper, run_meta
+
+
+def _rate(step, seconds: float) -> float:
+    """Agent-steps/s of ``step()`` (which returns the agent-steps it took) over
+    ``seconds``."""
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        n += step()
+    return n / (time.perf_counter() - t0)
 
 
 class OursLoop:
-    """The PettingZoo env of ``preset``, stepped as ``mjmarl bench`` steps it."""
+    """The PettingZoo env of ``preset``, stepped by ``mjmarl bench``'s loop."""
 
     def __init__(self, preset: str):
         self.env = mjmarl.parallel_env(preset)
         self.env.core.warmup()
         self.env.reset(seed=0)
-        space = self.env.action_space(self.env.possible_agents[0])
-        shape = (len(self.env.possible_agents),) + space.shape
-        self.pool = _random_actions(space, shape, np.random.default_rng(0))
-        self.i = 0
+        self.step = pettingzoo_stepper(self.env)
         self.run(0.2)
 
     def run(self, seconds: float) -> float:
-        env, n, t0 = self.env, 0, time.perf_counter()
-        while time.perf_counter() - t0 < seconds:
-            a = self.pool[self.i % len(self.pool)]
-            self.i += 1
-            n += len(env.agents)
-            env.step({ag: a[j] for j, ag in enumerate(env.agents)})
-            if not env.agents:
-                env.reset()
-        return n / (time.perf_counter() - t0)
+        return _rate(self.step, seconds)
 
 
 class GymPeerLoop:
-    """A gymnasium peer (LBF, RWARE) stepped as ``mjmarl bench --peers`` steps it."""
+    """A gymnasium peer (LBF, RWARE), stepped by ``mjmarl bench --peers``' loop."""
 
     def __init__(self, env_id: str):
         import importlib
 
-        import gymnasium as gym
-
         # importing the peer's package registers its ids
         importlib.import_module("lbforaging" if env_id.startswith("Foraging") else "rware")
-        self.env = gym.make(env_id)
-        self.env.reset(seed=0)
-        self.env.action_space.seed(0)
+        self.step = gym_peer_stepper(env_id)
         self.run(0.2)
 
     def run(self, seconds: float) -> float:
-        env, n, t0 = self.env, 0, time.perf_counter()
-        while time.perf_counter() - t0 < seconds:
-            a = env.action_space.sample()
-            _, _, term, trunc, _ = env.step(a)
-            n += len(a)
-            done = all(term) if isinstance(term, (list, tuple)) else bool(term)
-            if done or (all(trunc) if isinstance(trunc, (list, tuple)) else bool(trunc)):
-                env.reset()
-        return n / (time.perf_counter() - t0)
+        return _rate(self.step, seconds)
 
 
 def main(argv=None) -> int:

@@ -147,34 +147,42 @@ def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides
     return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw, n_agents=env.n_agents)
 
 
+def pettingzoo_stepper(env):
+    """``step()`` of ``mjmarl bench``'s PettingZoo loop on ``env`` (a reset
+    ``parallel_env``): one step with the next of a fixed pool of random actions
+    (a reset at each episode end); returns the agent-steps it took."""
+    space = env.action_space(env.possible_agents[0])
+    pool = _random_actions(
+        space, (len(env.possible_agents),) + space.shape, np.random.default_rng(0)
+    )
+    holder = {"i": 0}
+
+    def step() -> int:
+        a = pool[holder["i"] % len(pool)]
+        holder["i"] += 1
+        n = len(env.agents)
+        env.step({ag: a[j] for j, ag in enumerate(env.agents)})
+        if not env.agents:
+            env.reset()
+        return n
+
+    return step
+
+
 def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
     from . import parallel_env
 
     env = parallel_env(preset, **overrides)
     env.core.warmup()
     env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    space = env.action_space(env.possible_agents[0])
-    pool = _random_actions(space, (len(env.possible_agents),) + space.shape, rng)
-    holder = {"i": 0, "n": 0}
-
-    def step():
-        a = pool[holder["i"] % len(pool)]
-        holder["i"] += 1
-        holder["n"] += len(env.agents)
-        env.step({ag: a[j] for j, ag in enumerate(env.agents)})
-        if not env.agents:
-            env.reset()
-
+    step = pettingzoo_stepper(env)
     for _ in range(10):
         step()
-    holder["n"] = 0
-    t0 = time.perf_counter()
-    k = 0
+    n, k, t0 = 0, 0, time.perf_counter()
     while k < steps or time.perf_counter() - t0 < min_seconds:
-        step()
+        n += step()
         k += 1
-    ours = holder["n"] / (time.perf_counter() - t0)
+    ours = n / (time.perf_counter() - t0)
     raw = raw_physics(env.core, steps, 1, min_seconds)
     return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw, n_agents=env.core.n_agents)
 
@@ -347,28 +355,34 @@ def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
 # ------------------------------------------------------------------ peers
 
 
-def _gym_peer(env_id: str, steps: int, min_seconds: float) -> float:
+def gym_peer_stepper(env_id: str):
+    """``step()`` of ``mjmarl bench --peers``' loop on a gymnasium peer (LBF,
+    RWARE; its package imported): one step with ``action_space.sample()`` (a reset
+    when all agents are done or truncated); returns the agent-steps it took."""
     import gymnasium as gym
 
     env = gym.make(env_id)
     env.reset(seed=0)
     env.action_space.seed(0)
-    counter = {"n": 0}
 
-    def step():
+    def step() -> int:
         a = env.action_space.sample()
         _, _, term, trunc, _ = env.step(a)
-        counter["n"] += len(a)
         done = all(term) if isinstance(term, (list, tuple)) else bool(term)
         if done or (all(trunc) if isinstance(trunc, (list, tuple)) else bool(trunc)):
             env.reset()
+        return len(a)
 
-    t0 = time.perf_counter()
-    k = 0
+    return step
+
+
+def _gym_peer(env_id: str, steps: int, min_seconds: float) -> float:
+    step = gym_peer_stepper(env_id)
+    n, k, t0 = 0, 0, time.perf_counter()
     while k < steps or time.perf_counter() - t0 < min_seconds:
-        step()
+        n += step()
         k += 1
-    return counter["n"] / (time.perf_counter() - t0)
+    return n / (time.perf_counter() - t0)
 
 
 def _mpe_spread():
