@@ -366,7 +366,21 @@ def relative(xy, cos, sin, targets):
 
 def nearest_index(dist, visible, k: int):
     """Indices (..., k) of the k nearest visible entities, nearest first, and the
-    (..., k) slot mask (empty slots hold index 0).
+    (..., k) slot mask (empty slots hold index 0): :func:`nearest_scored` without
+    the scores."""
+    return _nearest(dist, visible, k, False)
+
+
+def nearest_scored(dist, visible, k: int):
+    """Indices (..., k) of the k nearest visible entities, nearest first, the
+    (..., k) slot mask (empty slots hold index 0), and the picked entities'
+    ``dist`` (..., k) (+inf in empty slots): exact when M <= 2k, else with the
+    ``ceil(log2 M)`` lowest mantissa bits cleared (rounded toward zero by a
+    relative error below 2**(ceil(log2 M) - 23)), which is what the selection
+    compared.
+    The scores come with the selection, so a caller that needs a property
+    encoded in ``dist`` (e.g. a flag added as a large offset) reads it there
+    instead of gathering it.
 
     ``dist`` (any increasing, non-negative function of distance) and
     ``visible`` are (..., M).  Ties are broken by index.  Two ways:
@@ -389,10 +403,18 @@ def nearest_index(dist, visible, k: int):
     that ranks win at M = 8, k = 6 (delivery's slots).  The choice depends on M
     and k alone, never on B, so a batch and a single env pick the same way.
     """
+    return _nearest(dist, visible, k, True)
+
+
+def _nearest(dist, visible, k: int, scores: bool):
+    """:func:`nearest_scored`, or without the scores :func:`nearest_index` (whose
+    graph is then the one it had before the scores existed: at B = 1 the scores'
+    variant of it cost picking and delivery 2-3 us per step)."""
     m = dist.shape[-1]
     shape = dist.shape[:-1]
     if k == 0:
-        return jnp.zeros(shape + (0,), jnp.int32), jnp.zeros(shape + (0,), bool)
+        empty = jnp.zeros(shape + (0,), jnp.int32)
+        return (empty, empty.astype(bool)) + ((empty.astype(jnp.float32),) if scores else ())
     if m > 2 * k:
         low = (1 << (m - 1).bit_length()) - 1
         score = jnp.where(visible, jnp.maximum(dist, 0.0), jnp.inf).astype(jnp.float32)
@@ -400,13 +422,18 @@ def nearest_index(dist, visible, k: int):
         ids = jnp.arange(m, dtype=jnp.int32).reshape((m,) + (1,) * len(shape))
         key = (bits & ~low) | ids
         inf_key = 0x7F800000  # keys of +inf (and taken entries) are >= this
-        picks, oks = [], []
+        picks, oks, mins = [], [], []
         for _ in range(k):
             kmin = min_along(key, 0)
             oks.append(kmin < inf_key)
             picks.append(jnp.where(oks[-1], kmin & low, 0))
+            mins.append(kmin)
             key = jnp.where(key == kmin, jnp.int32(0x7FFFFFFF), key)
-        return jnp.stack(picks, -1), jnp.stack(oks, -1)
+        idx, ok = jnp.stack(picks, -1), jnp.stack(oks, -1)
+        if not scores:
+            return idx, ok
+        picked = jax.lax.bitcast_convert_type(jnp.stack(mins, -1) & ~low, jnp.float32)
+        return idx, ok, jnp.where(ok, picked, jnp.inf)
     score = jnp.where(visible, dist, jnp.inf)
     ids = jnp.arange(m)
     before = (score[..., None, :] < score[..., :, None]) | (
@@ -416,7 +443,11 @@ def nearest_index(dist, visible, k: int):
     slot = rank[..., None, :] == jnp.arange(k)[:, None]  # (..., k, M)
     idx = sum_along(jnp.where(slot, ids, 0), -1).astype(jnp.int32)  # entity in each slot
     ok = any_along(slot & visible[..., None, :], -1)
-    return jnp.where(ok, idx, 0), ok
+    idx = jnp.where(ok, idx, 0)
+    if not scores:
+        return idx, ok
+    picked = jnp.take_along_axis(score, idx, -1)
+    return idx, ok, jnp.where(ok, picked, jnp.inf).astype(jnp.float32)
 
 
 def nearest(dist, visible, feats, k: int):

@@ -83,6 +83,7 @@ from .base import (
     clipped_concat,
     mocap_ids,
     nearest_index,
+    nearest_scored,
     scene_spec,
     sq_dist,
     zero_ctrl,
@@ -370,11 +371,17 @@ class Coverage(Task):
             cols = [rel, *(f[..., None] for f in flags), jnp.ones_like(rel[..., :1])]
             return (jnp.concatenate(cols, -1) * ok[..., None]).reshape(n, -1)
 
+        # uncovered targets rank first: a known-covered one's score is offset by
+        # more than the arena's squared diagonal (drones and targets stay inside
+        # the walls), so the picked scores also tell which picked targets are
+        # known to be covered.  Gathering those flags instead cost 11 % of the
+        # task logic of coverage-64ag at B = 1024.
         d2t = sq_dist(xy, state.target_xy)
+        diag2 = 4.0 * (hw * hw + hd * hd)
+        big = diag2 + 1.0
         kc = state.known_covered.astype(jnp.float32)
-        big = 4.0 * (hw * hw + hd * hd) + 1.0  # uncovered targets rank first
-        idx, ok = nearest_index(d2t + big * kc, state.seen_target, self.k_t)
-        parts.append(picked(state.target_xy[idx], ok, jnp.take_along_axis(kc, idx, -1)))
+        idx, ok, score = nearest_scored(d2t + big * kc, state.seen_target, self.k_t)
+        parts.append(picked(state.target_xy[idx], ok, (score > diag2 + 0.5).astype(jnp.float32)))
 
         d2h = sq_dist(xy, state.hazard_xy)
         idx, ok = nearest_index(d2h, state.seen_hazard, self.k_h)
@@ -391,7 +398,7 @@ class Coverage(Task):
             # drones out of sight are known by their coarse (rounded) positions
             r = cfg.comm_resolution
             seen = jnp.take_along_axis(within, idx, -1)[..., None]
-            mates_xy = jnp.where(seen, mates_xy, (jnp.round(xy / r) * r)[idx])
+            mates_xy = jnp.where(seen, mates_xy, jnp.round(mates_xy / r) * r)
         parts.append(picked(mates_xy, ok))
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))
