@@ -5,8 +5,11 @@ Every figure is **agent-steps per second** with uniformly random actions
 scene's *raw physics* is measured too: ``mujoco.rollout`` with the same thread
 count and substeps, the controls random actions give through the task's action
 mapping, no task logic, state carried from call to call like the env's;
-``ratio`` = ours / raw.  The ``pettingzoo`` row is the
-``parallel_env`` path at B = 1 (its raw figure: one thread, B = 1).
+``ratio`` = ours / raw.  The two are measured in alternating turns (about
+0.1 s or one call each, ``--min-seconds`` and ``--steps`` for each in all), so
+that the speed drift of a shared machine between minutes touches both alike.
+The ``pettingzoo`` row is the ``parallel_env`` path at B = 1 (its raw figure:
+one thread, B = 1).
 
 Peers (``--peers``, when importable) are measured in the same run with the
 same agent count: LBF ``Foraging-15x15-{N}p-4f-v3``, RWARE
@@ -25,6 +28,7 @@ random actions) run on the same GPU (torch CUDA) at the same B values.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -77,8 +81,42 @@ def _timed(step, n_steps: int, min_seconds: float) -> float:
             return n / dt
 
 
+def _timed_turns(steps: dict, n_steps: int, min_seconds: float, turn_seconds: float = 0.1):
+    """Units/s of each ``steps[name]()`` (which returns the units, e.g.
+    agent-steps, it took), measured in turns: each turn calls one function for
+    ``turn_seconds`` (at least once), in the order A B B A A B ...; it ends once
+    every function has had ``n_steps`` calls and ``min_seconds`` in all."""
+    names = list(steps)
+    calls = dict.fromkeys(names, 0)
+    units = dict.fromkeys(names, 0)
+    spent = dict.fromkeys(names, 0.0)
+    turn = 0
+    while any(calls[k] < n_steps or spent[k] < min_seconds for k in names):
+        order = names if turn % 2 == 0 else names[::-1]
+        for k in order:
+            t0 = time.perf_counter()
+            while True:
+                units[k] += steps[k]()
+                calls[k] += 1
+                dt = time.perf_counter() - t0
+                if dt >= turn_seconds:
+                    break
+            spent[k] += dt
+        turn += 1
+    return {k: units[k] / spent[k] for k in names}
+
+
 def raw_physics(env, n_steps: int, threads: int, min_seconds: float = 1.0) -> float:
-    """Agent-steps/s of ``mujoco.rollout`` on the env's scene, same B and substeps.
+    """Agent-steps/s of ``mujoco.rollout`` on the env's scene (:func:`raw_physics_loop`)."""
+    with raw_physics_loop(env, threads) as step:
+        step()
+        return _timed_turns({"raw": step}, n_steps, min_seconds)["raw"]
+
+
+@contextlib.contextmanager
+def raw_physics_loop(env, threads: int):
+    """``step()`` of ``mujoco.rollout`` on the env's scene, same B and substeps,
+    returning the agent-steps it took (B x agents).
 
     The controls are, as in :func:`raw_mjx`, what random actions give through the
     task's action mapping at the first state, held for the substeps of a control
@@ -100,16 +138,16 @@ def raw_physics(env, n_steps: int, threads: int, min_seconds: float = 1.0) -> fl
     nthread = min(threads, B)
     datas = [mujoco.MjData(model) for _ in range(nthread)]
     holder = {"state": rows, "i": 0}
+    units = B * env.n_agents
     with mj_rollout.Rollout(nthread=nthread if nthread > 1 else 0) as ro:
 
-        def step():
+        def step() -> int:
             st, _ = ro.rollout(model, datas, holder["state"], controls[holder["i"] % 8], nstep=sub)
             holder["state"] = st[:, -1]
             holder["i"] += 1
+            return units
 
-        step()
-        rate = _timed(step, n_steps, min_seconds)
-    return rate * B * env.n_agents
+        yield step
 
 
 def raw_controls(env, state, n: int = 8, seed: int = 0) -> list[np.ndarray]:
@@ -136,14 +174,19 @@ def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides
     acts = _random_actions(env.action_space, env.action_shape, rng)
     holder = {"s": env.reset(jax.random.PRNGKey(1))[0], "i": 0}
 
-    def step():
+    units = num_envs * env.n_agents
+
+    def step() -> int:
         holder["s"] = env.step(holder["s"], acts[holder["i"] % len(acts)])[0]
         holder["i"] += 1
+        return units
 
-    for _ in range(3):
-        step()
-    ours = _timed(step, steps, min_seconds) * num_envs * env.n_agents
-    raw = raw_physics(env, steps, threads, min_seconds)
+    with raw_physics_loop(env, threads) as raw_step:
+        for _ in range(3):
+            step()
+        raw_step()
+        rate = _timed_turns({"ours": step, "raw": raw_step}, steps, min_seconds)
+    ours, raw = rate["ours"], rate["raw"]
     return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw, n_agents=env.n_agents)
 
 
@@ -176,14 +219,12 @@ def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
     env.core.warmup()
     env.reset(seed=0)
     step = pettingzoo_stepper(env)
-    for _ in range(10):
-        step()
-    n, k, t0 = 0, 0, time.perf_counter()
-    while k < steps or time.perf_counter() - t0 < min_seconds:
-        n += step()
-        k += 1
-    ours = n / (time.perf_counter() - t0)
-    raw = raw_physics(env.core, steps, 1, min_seconds)
+    with raw_physics_loop(env.core, 1) as raw_step:
+        for _ in range(10):
+            step()
+        raw_step()
+        rate = _timed_turns({"ours": step, "raw": raw_step}, steps, min_seconds)
+    ours, raw = rate["ours"], rate["raw"]
     return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw, n_agents=env.core.n_agents)
 
 

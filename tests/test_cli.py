@@ -78,6 +78,33 @@ def test_raw_physics_drives_the_scene_with_the_envs_own_controls():
     assert not np.array_equal(controls[0], controls[1])
 
 
+def test_bench_measures_ours_and_raw_in_alternating_turns():
+    """The two loops of a ratio take turns (A B B A ...), each until both have
+    their steps and seconds, and each rate is its units over its own time."""
+    import time
+
+    log = []
+
+    def loop(name, units, sleep):
+        def step():
+            log.append(name)
+            time.sleep(sleep)
+            return units
+
+        return step
+
+    rates = bench._timed_turns(
+        {"a": loop("a", 5, 0.004), "b": loop("b", 2, 0.002)},
+        n_steps=3,
+        min_seconds=0.05,
+        turn_seconds=0.0,  # one call per turn
+    )
+    assert "".join(log[:8]) == "abbaabba"
+    assert log.count("a") >= 3 and log.count("b") >= 3
+    assert 0.5 * 5 / 0.004 < rates["a"] <= 5 / 0.004
+    assert 0.5 * 2 / 0.002 < rates["b"] <= 2 / 0.002
+
+
 def test_bench_peers_measure_every_installed_peer():
     """Each peer of ``bench --peers`` that is installed gives a row; mpe2 1.2
     renamed simple_spread_v3 to _v4, which once made the MPE row vanish as
