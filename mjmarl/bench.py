@@ -16,6 +16,11 @@ same agent count: LBF ``Foraging-15x15-{N}p-4f-v3``, RWARE
 ``rware-small-{N}ag-v2`` (gymnasium, one env), MPE2 ``simple_spread_v3``
 (PettingZoo parallel, one env) and VMAS ``simple_spread`` (CPU, the same B
 values).  Peer rows have ``backend`` = the peer's name and no raw figure.
+With ``--peers`` each preset's ``pettingzoo`` row also carries
+``peer_ratios``: ours / peer for LBF and RWARE of its agent count and LBF
+``4p`` (the project's reference), those peers measured *in the same turns* as
+ours and the raw physics, so that each ratio compares one phase of the
+machine; the peer rows themselves are separate measurements at the end.
 
 ``--backend mjx`` measures our step as a ``lax.scan`` rollout of ``--steps``
 control steps per jitted call (random actions drawn on the device), against
@@ -58,6 +63,7 @@ class Row:
     compiles: int | None = (
         None  # MJX: compiled versions of the rollout after the run (1 = no recompile)
     )
+    peer_ratios: dict | None = None  # pettingzoo rows with --peers: ours / peer, same turns
     n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
 
     def as_dict(self) -> dict:
@@ -212,20 +218,59 @@ def pettingzoo_stepper(env):
     return step
 
 
-def bench_pettingzoo(preset, steps, min_seconds=1.0, **overrides) -> Row:
+def bench_pettingzoo(preset, steps, min_seconds=1.0, peers=None, **overrides) -> Row:
+    """The ``pettingzoo`` row of ``preset``; ``peers`` ({name: step} of
+    :func:`gym_peer_stepper`) take the same turns and give ``peer_ratios``."""
     from . import parallel_env
 
     env = parallel_env(preset, **overrides)
     env.core.warmup()
     env.reset(seed=0)
     step = pettingzoo_stepper(env)
+    peers = dict(peers or {})
     with raw_physics_loop(env.core, 1) as raw_step:
         for _ in range(10):
             step()
         raw_step()
-        rate = _timed_turns({"ours": step, "raw": raw_step}, steps, min_seconds)
+        rate = _timed_turns({"ours": step, "raw": raw_step, **peers}, steps, min_seconds)
     ours, raw = rate["ours"], rate["raw"]
-    return Row(preset, "cpu", "pettingzoo", 1, ours, raw, ours / raw, n_agents=env.core.n_agents)
+    ratios = {name: ours / rate[name] for name in peers} or None
+    return Row(
+        preset,
+        "cpu",
+        "pettingzoo",
+        1,
+        ours,
+        raw,
+        ours / raw,
+        peer_ratios=ratios,
+        n_agents=env.core.n_agents,
+    )
+
+
+#: the LBF layout whose agent-steps/s the project's PettingZoo targets are set against
+REFERENCE_PEER = "Foraging-15x15-4p-4f-v3"
+
+
+def companion_peers(n_agents: int, cache: dict, log=print) -> dict:
+    """{gymnasium id: step} of the gym peers measured in turns with a preset of
+    ``n_agents`` agents: LBF and RWARE of that agent count and
+    :data:`REFERENCE_PEER`, those that are installed and exist; ``cache`` keeps
+    one env per id across presets (None for one that could not be made)."""
+    ids = [f"Foraging-15x15-{n_agents}p-4f-v3", f"rware-small-{n_agents}ag-v2", REFERENCE_PEER]
+    out = {}
+    for env_id in dict.fromkeys(ids):
+        if env_id not in cache:
+            module = "lbforaging" if env_id.startswith("Foraging") else "rware"
+            try:
+                __import__(module)
+                cache[env_id] = gym_peer_stepper(env_id)
+            except Exception as e:  # not installed, or no layout of that size
+                log(f"# {env_id} not measured in turns: {type(e).__name__}: {str(e)[:120]}")
+                cache[env_id] = None
+        if cache[env_id] is not None:
+            out[env_id] = cache[env_id]
+    return out
 
 
 # ------------------------------------------------------------------ MJX
@@ -601,9 +646,18 @@ def run(
             except ImportError:
                 log("# vmas not installed: skipped")
         return rows
+    peer_cache: dict = {}
     for preset in presets:
-        rows.append(bench_pettingzoo(preset, steps, min_seconds, **overrides))
+        companions = (
+            companion_peers(make_batch(preset, 1, **overrides).n_agents, peer_cache, log)
+            if peers
+            else None
+        )
+        rows.append(bench_pettingzoo(preset, steps, min_seconds, companions, **overrides))
         log(format_row(rows[-1]))
+        if rows[-1].peer_ratios:
+            same = ", ".join(f"{v:.2f}x {k}" for k, v in rows[-1].peer_ratios.items())
+            log(f"# {preset} pettingzoo, in the same turns: {same}")
         for B in num_envs_list:
             rows.append(bench_batched(preset, B, steps, threads, min_seconds, **overrides))
             log(format_row(rows[-1]))
