@@ -112,13 +112,6 @@ def _timed_turns(steps: dict, n_steps: int, min_seconds: float, turn_seconds: fl
     return {k: units[k] / spent[k] for k in names}
 
 
-def raw_physics(env, n_steps: int, threads: int, min_seconds: float = 1.0) -> float:
-    """Agent-steps/s of ``mujoco.rollout`` on the env's scene (:func:`raw_physics_loop`)."""
-    with raw_physics_loop(env, threads) as step:
-        step()
-        return _timed_turns({"raw": step}, n_steps, min_seconds)["raw"]
-
-
 @contextlib.contextmanager
 def raw_physics_loop(env, threads: int):
     """``step()`` of ``mujoco.rollout`` on the env's scene, same B and substeps,
@@ -157,7 +150,7 @@ def raw_physics_loop(env, threads: int):
 
 
 def raw_controls(env, state, n: int = 8, seed: int = 0) -> list[np.ndarray]:
-    """``n`` (B, substeps, nu) float64 control sequences for :func:`raw_physics`:
+    """``n`` (B, substeps, nu) float64 control sequences for :func:`raw_physics_loop`:
     the env's controls for random actions at ``state`` (``BatchEnv._host_act``),
     each held for the substeps of one control step."""
     sub = env.task.substeps
@@ -463,12 +456,7 @@ def gym_peer_stepper(env_id: str):
 
 
 def _gym_peer(env_id: str, steps: int, min_seconds: float) -> float:
-    step = gym_peer_stepper(env_id)
-    n, k, t0 = 0, 0, time.perf_counter()
-    while k < steps or time.perf_counter() - t0 < min_seconds:
-        n += step()
-        k += 1
-    return n / (time.perf_counter() - t0)
+    return _timed_turns({env_id: gym_peer_stepper(env_id)}, steps, min_seconds)[env_id]
 
 
 def _mpe_spread():
