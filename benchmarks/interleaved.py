@@ -22,16 +22,19 @@ import time
 import numpy as np
 
 import mjmarl
-from mjmarl.bench import finish_doc, gym_peer_stepper, pettingzoo_stepper, run_meta
+from mjmarl.bench import (
+    _timed_turns,
+    finish_doc,
+    gym_peer_stepper,
+    pettingzoo_stepper,
+    run_meta,
+)
 
 
 def _rate(step, seconds: float) -> float:
     """Agent-steps/s of ``step()`` (which returns the agent-steps it took) over
-    ``seconds``."""
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        n += step()
-    return n / (time.perf_counter() - t0)
+    one turn of ``seconds`` (``mjmarl bench``'s timing loop)."""
+    return _timed_turns({"loop": step}, 1, seconds, turn_seconds=seconds)["loop"]
 
 
 class OursLoop:
