@@ -635,12 +635,13 @@ def run(
                 log("# vmas not installed: skipped")
         return rows
     peer_cache: dict = {}
+    agent_counts: set[int] = set()  # of the presets as run (--set n_agents=... included)
     for preset in presets:
-        companions = (
-            companion_peers(make_batch(preset, 1, **overrides).n_agents, peer_cache, log)
-            if peers
-            else None
-        )
+        companions = None
+        if peers:
+            n_agents = make_batch(preset, 1, **overrides).n_agents
+            agent_counts.add(n_agents)
+            companions = companion_peers(n_agents, peer_cache, log)
         rows.append(bench_pettingzoo(preset, steps, min_seconds, companions, **overrides))
         log(format_row(rows[-1]))
         if rows[-1].peer_ratios:
@@ -650,8 +651,7 @@ def run(
             rows.append(bench_batched(preset, B, steps, threads, min_seconds, **overrides))
             log(format_row(rows[-1]))
     if peers:
-        agent_counts = sorted({make_batch(p, 1).n_agents for p in presets})
-        for n in agent_counts:
+        for n in sorted(agent_counts):
             if n > 16:
                 log(f"# peers skipped for {n} agents (no LBF/RWARE layout of that size)")
                 continue

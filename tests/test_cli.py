@@ -146,6 +146,22 @@ def test_pettingzoo_rows_compare_with_peers_measured_in_the_same_turns(monkeypat
     assert bench.bench_pettingzoo("picking-2ag-easy", 5, 0.05).peer_ratios is None
 
 
+def test_bench_peers_use_the_agent_count_of_the_presets_as_run(monkeypatch):
+    """``--set n_agents=3`` changes the agent count of the peers: those measured
+    in turns and the peer rows at the end (which once took each preset's default
+    count, so ``bench --peers --set n_agents=3`` compared 3 robots with 2-agent
+    peers)."""
+    turns, ends = [], []
+    monkeypatch.setattr(bench, "companion_peers", lambda n, cache, log=print: turns.append(n) or {})
+    monkeypatch.setattr(
+        bench, "bench_pettingzoo", lambda p, *a, **k: bench.Row(p, "cpu", "pettingzoo", 1, 1.0)
+    )
+    monkeypatch.setattr(bench, "bench_peers", lambda n, *a, **k: ends.append(n) or [])
+    bench.run(["picking-2ag-easy"], [], 1, peers=True, log=lambda s: None)
+    bench.run(["picking-2ag-easy"], [], 1, peers=True, log=lambda s: None, n_agents=3)
+    assert turns == [2, 3] and ends == [2, 3]
+
+
 def test_bench_peers_measure_every_installed_peer():
     """Each peer of ``bench --peers`` that is installed gives a row; mpe2 1.2
     renamed simple_spread_v3 to _v4, which once made the MPE row vanish as
