@@ -475,23 +475,28 @@ def _mpe_spread():
     raise ImportError(f"mpe2 {getattr(mpe2, '__version__', '?')} has no simple_spread_v4/v3")
 
 
-def _mpe_peer(spread, n_agents: int, steps: int, min_seconds: float) -> float:
-    """Agent-steps/s of mpe2's simple_spread module ``spread`` (see _mpe_spread)."""
+def mpe_peer_stepper(spread, n_agents: int):
+    """``step()`` of mpe2's simple_spread module ``spread`` (see _mpe_spread), N
+    agents, discrete actions, ``action_space.sample()`` (a reset at episode end);
+    returns the agent-steps it took."""
     env = spread.parallel_env(N=n_agents, max_cycles=100, continuous_actions=False)
     env.reset(seed=0)
     for a in env.possible_agents:
         env.action_space(a).seed(0)
-    n = 0
-    t0 = time.perf_counter()
-    k = 0
-    while k < steps or time.perf_counter() - t0 < min_seconds:
+
+    def step() -> int:
         acts = {a: env.action_space(a).sample() for a in env.agents}
         env.step(acts)
-        n += len(acts)
-        k += 1
         if not env.agents:
             env.reset()
-    return n / (time.perf_counter() - t0)
+        return len(acts)
+
+    return step
+
+
+def _mpe_peer(spread, n_agents: int, steps: int, min_seconds: float) -> float:
+    """Agent-steps/s of :func:`mpe_peer_stepper`."""
+    return _timed_turns({"mpe": mpe_peer_stepper(spread, n_agents)}, steps, min_seconds)["mpe"]
 
 
 def _vmas_peer(
