@@ -91,14 +91,29 @@ def _cpu_jit(fn):
     return jax.jit(fn, compiler_options=CPU_COMPILER_OPTIONS)
 
 
+def check_seed(seed) -> int:
+    """``seed`` as a Python int, or ValueError unless it is an int in 0..2**64-1
+    (a bool, a float, a negative or a larger int is refused)."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an int, got {seed!r}")
+    if not 0 <= int(seed) < 2**64:
+        raise ValueError(f"seed must lie in 0..2**64-1, got {seed}")
+    return int(seed)
+
+
 def seed_key(seed: int) -> np.ndarray:
-    """``jax.random.PRNGKey(seed)`` as a NumPy (2,) uint32 array, built without
-    JAX for ``0 <= seed < 2**32`` (whose default-PRNG key is ``[0, seed]``): the
-    JAX call and its conversion cost ~450 us of each PettingZoo reset."""
-    seed = int(seed)
-    if 0 <= seed < 2**32:
-        return np.array([0, seed], np.uint32)
-    return np.asarray(jax.random.PRNGKey(seed))
+    """The (2,) uint32 PRNG key of an episode seed in 0..2**64-1 (:func:`check_seed`):
+    ``[seed >> 32, seed & 0xFFFFFFFF]``.
+
+    That is ``jax.random.PRNGKey(seed)`` for seeds below 2**32, and for every seed
+    under ``jax_enable_x64``; without x64, ``PRNGKey`` keeps the low 32 bits, so
+    ``PRNGKey(2**32 + s)`` equals ``PRNGKey(s)`` and ``PRNGKey(-1)`` equals
+    ``PRNGKey(2**32 - 1)``.  Every seed-taking entry point (PettingZoo ``reset``,
+    the SB3 VecEnv, evaluation, recording, training) goes through this function, so
+    different seeds give different episodes.  Built in NumPy: the JAX call and its
+    conversion cost ~450 us of each PettingZoo reset."""
+    seed = check_seed(seed)
+    return np.array([seed >> 32, seed & 0xFFFFFFFF], np.uint32)
 
 
 class EnvState(NamedTuple):

@@ -28,7 +28,8 @@ picking ``1.0`` (LBF normalisation: every item collected; ``n_agents`` with
 has none (it grows with time).
 
 Episode ``i`` of a run with ``seed`` is env ``i``'s episode of
-``reset(jax.random.PRNGKey(seed))`` on ``B`` envs, so results depend on ``B``.
+``reset(seed_key(seed))`` (``jax.random.PRNGKey(seed)`` below 2**32) on ``B`` envs,
+so results depend on ``B``.
 ``mjmarl eval`` (:func:`main`) prints a table or, with ``--json``, one object with
 the keys ``preset, policy, allocator, episodes, mean_return, std_return,
 completion_rate, mean_steps_to_complete, solve_time_s`` (and a few more, see
@@ -45,10 +46,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import jax
 import numpy as np
 
-from .engine import BatchEnv, make_batch
+from .engine import BatchEnv, make_batch, seed_key
 
 __all__ = ["EvalResult", "evaluate", "main", "max_team_return"]
 
@@ -275,7 +275,7 @@ def evaluate(
     tracker = _Tracker(env.task, b)
     steps = np.zeros(b, np.int64)
     start = time.perf_counter()
-    state, obs = env.reset(jax.random.PRNGKey(seed))
+    state, obs = env.reset(seed_key(seed))
     while np.any(played < quota):
         actions = act(state, obs)
         state, obs, _, _, _, info = env.step(state, actions)

@@ -14,10 +14,9 @@ from __future__ import annotations
 import dataclasses
 import os
 
-import jax
 import numpy as np
 
-from .engine import BatchEnv, make_batch
+from .engine import BatchEnv, make_batch, seed_key
 from .policies import make_policy
 
 
@@ -102,7 +101,7 @@ def _run(env, act, episodes, seed, renderer, sinks, progress):
     from .video import VideoWriter
 
     bar = _progress(episodes * env.task.max_steps, progress)
-    state, obs = env.reset(jax.random.PRNGKey(seed))
+    state, obs = env.reset(seed_key(seed))
     for s in sinks:
         if not isinstance(s, VideoWriter):
             s.reset(state)

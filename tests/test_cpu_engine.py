@@ -250,11 +250,31 @@ def test_blob_layout_changes_no_step(monkeypatch):
             np.testing.assert_array_equal(x, y)
 
 
-def test_seed_key_equals_jax_prngkey():
-    for seed in [0, 1, 12345, 2**31 - 1, 2**31, 2**32 - 1, 2**32, -1, -7, 2**40 + 3]:
+def test_seed_key_is_jax_prngkey_and_never_wraps():
+    """Below 2**32 the key is ``jax.random.PRNGKey(seed)``; above, it is x64 JAX's
+    ``[hi, lo]`` (32-bit JAX's ``PRNGKey`` keeps the low bits, so ``2**32 + 3`` and
+    ``3`` gave the same episodes); bad seeds are refused by name."""
+    for seed in [0, 1, 12345, 2**31 - 1, 2**31, 2**32 - 1]:
         got = engine.seed_key(seed)
         assert got.dtype == np.uint32 and got.shape == (2,)
         np.testing.assert_array_equal(got, np.asarray(jax.random.PRNGKey(seed)))
+    for seed, want in [(2**32, [1, 0]), (2**40 + 3, [256, 3]), (2**64 - 1, [2**32 - 1] * 2)]:
+        np.testing.assert_array_equal(engine.seed_key(seed), np.array(want, np.uint32))
+    assert engine.seed_key(np.int64(7)).tolist() == [0, 7]
+    for bad, msg in [(-1, "0..2"), (2**64, "0..2"), (1.5, "an int"), (True, "an int")]:
+        with pytest.raises(ValueError, match=msg):
+            engine.seed_key(bad)
+
+
+def test_pettingzoo_seeds_that_differ_past_32_bits_give_different_episodes():
+    env = mjmarl.parallel_env("picking-2ag-easy")
+    a, _ = env.reset(seed=2**32 + 3)
+    b, _ = env.reset(seed=3)
+    assert any(not np.array_equal(a[k], b[k]) for k in a)
+    c, _ = env.reset(seed=2**32 + 3)
+    assert all(np.array_equal(a[k], c[k]) for k in a)
+    with pytest.raises(ValueError, match="seed must lie in"):
+        env.reset(seed=-1)
 
 
 def test_reset_compiles_once_for_every_kind_of_key():

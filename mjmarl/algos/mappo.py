@@ -89,6 +89,7 @@ from jax.sharding import Mesh
 
 from .. import multidevice as md
 from ..config import parse_overrides
+from ..engine import check_seed, seed_key
 from . import normalize as norm
 from .gae import gae
 from .losses import LossConfig, Minibatch, ppo_loss
@@ -198,6 +199,10 @@ class Args:
             raise ValueError(f"--hidden needs positive layer sizes, got {self.hidden}")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {self.threads}")
+        try:  # every trained seed, seed .. seed + num_seeds - 1
+            check_seed(self.seed), check_seed(self.seed + self.num_seeds - 1)
+        except ValueError as e:
+            raise ValueError(f"--seed: {e} (num_seeds={self.num_seeds})") from None
         if self.devices < 0:
             raise ValueError(f"--devices must be >= 0 (0: all devices), got {self.devices}")
         if self.devices != 1 and self.backend != "mjx":
@@ -457,7 +462,7 @@ def init_train_states(setup: Setup, keys) -> TrainState:
 
 def seed_keys(args: Args):
     """``(K, 2)`` train keys and ``(K, 2)`` env keys: seed ``seed + k`` for seed slot k."""
-    keys = jnp.stack([jax.random.PRNGKey(args.seed + k) for k in range(args.num_seeds)])
+    keys = jnp.stack([seed_key(args.seed + k) for k in range(args.num_seeds)])
     split = jax.vmap(jax.random.split)(keys)  # (K, 2, 2)
     return split[:, 0], split[:, 1]
 
@@ -825,7 +830,7 @@ def evaluate(env, policy, seed: int, episodes: int | None = None) -> np.ndarray:
     n = env.num_envs if episodes is None else episodes
     if not 1 <= n <= env.num_envs:
         raise ValueError(f"episodes must lie in 1..{env.num_envs} (the env's batch), got {n}")
-    state, obs = env.reset(jax.random.PRNGKey(seed))
+    state, obs = env.reset(seed_key(seed))
     returns = np.full((env.num_envs,), np.nan, np.float32)
     for _ in range(env.task.max_steps):
         state, obs, _, _, _, info = env.step(state, policy(state, obs))

@@ -455,12 +455,12 @@ def load_sb3_policy(
 def team_returns(env, policy: Callable, seed: int) -> np.ndarray:
     """(B,) team return of the first episode of each env of BatchEnv ``env`` under ``policy``.
 
-    The episodes start from ``reset(PRNGKey(seed))``, so a seed gives the same
+    The episodes start from ``reset(seed_key(seed))``, so a seed gives the same
     episodes to every policy.
     """
-    import jax
+    from ..engine import seed_key
 
-    state, obs = env.reset(jax.random.PRNGKey(seed))
+    state, obs = env.reset(seed_key(seed))
     out = np.full(env.num_envs, np.nan)
     for _ in range(env.task.max_steps):
         state, obs, _, _, _, info = env.step(state, policy(state, obs))

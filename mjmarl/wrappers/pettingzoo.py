@@ -20,7 +20,7 @@ from collections.abc import Mapping
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from ..engine import make_batch, seed_key
+from ..engine import check_seed, make_batch, seed_key
 
 
 class MjMarlParallelEnv(ParallelEnv):
@@ -78,6 +78,7 @@ class MjMarlParallelEnv(ParallelEnv):
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
+            seed = check_seed(seed)  # a clear error before NumPy's for a bad seed
             self._rng = np.random.default_rng(seed)
         else:
             seed = int(self._rng.integers(0, 2**31 - 1))

@@ -53,7 +53,8 @@ alive again.  Consequences for SB3's bookkeeping, exactly:
 ``info["alive"]`` (per slot) tells whether the agent is alive after the step.
 
 **Seeding.**  ``MjMarlVecEnv(..., seed=s)`` makes the first :meth:`reset` use
-``jax.random.PRNGKey(s)`` (split into the ``B`` env keys, as
+the key :func:`mjmarl.engine.seed_key` gives ``s`` (``jax.random.PRNGKey(s)``
+below 2**32; split into the ``B`` env keys, as
 :meth:`BatchEnv.reset` does); :meth:`seed` sets the key of the next reset the
 same way (SB3 calls it when a model is built with ``seed=``).  A reset without
 a new seed draws the next seed from a NumPy generator owned by the env (seeded
@@ -93,11 +94,10 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-import jax
 import numpy as np
 from gymnasium import spaces
 
-from ..engine import BatchEnv, EnvState, make_batch
+from ..engine import BatchEnv, EnvState, check_seed, make_batch, seed_key
 
 # MjMarlVecEnv is defined on first access (module __getattr__, below)
 __all__ = ["MjMarlVecEnv", "sb3_vec_env"]  # noqa: F822
@@ -207,7 +207,7 @@ class _SlotVecEnv:
         self.discrete = core.discrete
         self._render_mode = render_mode
         self.render_size = tuple(int(v) for v in render_size)
-        self._seed = _check_seed(seed)
+        self._seed = check_seed(seed)
         self._rng = np.random.default_rng(self._seed)
         self._pending_seed: int | None = self._seed
         self.state: EnvState | None = None
@@ -251,7 +251,7 @@ class _SlotVecEnv:
         self._pending_seed = None
         self._reset_seeds()
         self._reset_options()
-        self.state, obs = self.core.reset(jax.random.PRNGKey(seed))
+        self.state, obs = self.core.reset(seed_key(seed))
         self._dead[:] = False
         self._actions = None
         self._frames.clear()
@@ -351,7 +351,7 @@ class _SlotVecEnv:
         """Seed of the next :meth:`reset` (``None``: drawn from the env's own generator)."""
         if seed is None:
             seed = int(self._rng.integers(0, 2**31 - 1))
-        seed = _check_seed(seed)
+        seed = check_seed(seed)
         self._pending_seed = seed
         self._seeds = [seed] * self.num_envs
         return list(self._seeds)
@@ -427,14 +427,6 @@ class _SlotVecEnv:
         """(B, S) global state of the current step (for centralized critics)."""
         self._need_reset()
         return np.asarray(self.state.global_state)
-
-
-def _check_seed(seed) -> int:
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"seed must be an int, got {seed!r}")
-    if not 0 <= int(seed) < 2**32:
-        raise ValueError(f"seed must lie in 0..2**32-1, got {seed}")
-    return int(seed)
 
 
 _CLASS: type | None = None
