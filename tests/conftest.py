@@ -6,6 +6,26 @@ if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     _flags = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
     os.environ["XLA_FLAGS"] = _flags.strip()
 
+# One persistent XLA compilation cache per test run, shared by the xdist workers
+# and the subprocesses tests start (CLI, README snippets; they inherit the
+# environment): the suite builds the same presets' envs in many tests and clears
+# JAX's in-memory caches after each module (below), and an env's first step
+# compiled for 4-6 s of a 2-core CI run against ~1 s from the cache.  The cache
+# starts empty in every run, so every graph is still compiled once per run; a
+# size limit turns on JAX's file lock, so two workers never read an entry half
+# written.  MJMARL_TEST_JAX_CACHE=off compiles everything in every test.
+_CACHE_VAR = "MJMARL_TEST_JAX_CACHE"
+_OWN_CACHE = None  # the directory this process made (removed at the session's end)
+if os.environ.get(_CACHE_VAR) != "off":
+    if not os.environ.get(_CACHE_VAR):  # the first process of the run (xdist's controller)
+        import tempfile
+
+        _OWN_CACHE = os.environ[_CACHE_VAR] = tempfile.mkdtemp(prefix="mjmarl-test-jax-cache-")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ[_CACHE_VAR])
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+    os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 * 2**30))
+
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -59,3 +79,10 @@ def _release_compiled_code():
     yield
     _ENVS.clear()
     jax.clear_caches()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _OWN_CACHE is not None:
+        import shutil
+
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
