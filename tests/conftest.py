@@ -22,7 +22,9 @@ if os.environ.get(_CACHE_VAR) != "off":
 
         _OWN_CACHE = os.environ[_CACHE_VAR] = tempfile.mkdtemp(prefix="mjmarl-test-jax-cache-")
     os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ[_CACHE_VAR])
-    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+    # (not the many tiny functions of the property tests: writing each of those
+    # cost more than compiling it, 39 s instead of 30 s for two test files)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
     os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(8 * 2**30))
 
