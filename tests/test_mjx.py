@@ -92,6 +92,9 @@ def test_picking_agrees_and_collects():
     assert events["collected"] >= 2, events  # items were picked on both backends alike
 
 
+COVERAGE_AGREEMENT = dict(n_hazards=1, agents_per_target=1, max_speed=1.0)
+
+
 def test_coverage_agrees_covers_and_kills():
     def controller(env, state, t):
         ts = state.task
@@ -100,9 +103,7 @@ def test_coverage_agrees_covers_and_kills():
         goals[:, -1] = np.asarray(ts.hazard_xy)[:, 0]  # the last drone flies into a hazard
         return np.clip(2.0 * (goals - xy), -1.0, 1.0).astype(np.float32)
 
-    events, worst = run_both(
-        "coverage-4ag", 70, controller, n_hazards=1, agents_per_target=1, max_speed=1.0
-    )
+    events, worst = run_both("coverage-4ag", 70, controller, **COVERAGE_AGREEMENT)
     assert events["covered"] >= 2 and events["died"] == 2, events
 
 
@@ -213,8 +214,10 @@ def test_render_mjx_state_matches_cpu_frame():
     """render(state, env_index) copies one MJX env into an MjData: same picture as CPU."""
     from mjmarl.render import FrameRenderer
 
-    cpu = mjmarl.make_batch("coverage-4ag", 2)
-    mjx = mjmarl.make_batch("coverage-4ag", 2, backend="mjx")
+    # the scene of test_coverage_agrees_covers_and_kills: its compiled MJX step
+    # comes from the test run's compilation cache (tests/conftest.py)
+    cpu = mjmarl.make_batch("coverage-4ag", 2, **COVERAGE_AGREEMENT)
+    mjx = mjmarl.make_batch("coverage-4ag", 2, backend="mjx", **COVERAGE_AGREEMENT)
     sc, _ = cpu.reset(jax.random.PRNGKey(4))
     sm, _ = mjx.reset(jax.random.PRNGKey(4))
     a = np.full(cpu.action_shape, 0.5, np.float32)
