@@ -200,7 +200,8 @@ class Args:
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {self.threads}")
         try:  # every trained seed, seed .. seed + num_seeds - 1
-            check_seed(self.seed), check_seed(self.seed + self.num_seeds - 1)
+            check_seed(self.seed)
+            check_seed(self.seed + self.num_seeds - 1)
         except ValueError as e:
             raise ValueError(f"--seed: {e} (num_seeds={self.num_seeds})") from None
         if self.devices < 0:
@@ -824,7 +825,7 @@ class Runner:
 def evaluate(env, policy, seed: int, episodes: int | None = None) -> np.ndarray:
     """Team returns of ``policy(state, obs)`` in the first episode of each of ``env``'s envs.
 
-    ``env`` is a BatchEnv (its envs reset from ``PRNGKey(seed)``); returns the
+    ``env`` is a BatchEnv (its envs reset from ``seed_key(seed)``); returns the
     first ``episodes`` (default: all ``env.num_envs``) team returns.
     """
     n = env.num_envs if episodes is None else episodes
