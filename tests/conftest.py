@@ -6,6 +6,21 @@ if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     _flags = os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false"
     os.environ["XLA_FLAGS"] = _flags.strip()
 
+# XLA's LLVM backend unoptimised (-O0, no expensive passes) in the test processes
+# and the children they start: the suite compiles far more than it runs, and
+# this cut a 2-core run from 1183 to 999 s (the same results; XLA's graph
+# optimisations still run).  Tests that measure learning run their training in
+# a child with the flags a user has, OPTIMISED_XLA_FLAGS (tests/helpers.py).
+# MJMARL_TEST_FAST_COMPILE=off, or an optimisation level in XLA_FLAGS, keeps them.
+os.environ.setdefault("MJMARL_TEST_OPTIMISED_XLA_FLAGS", os.environ["XLA_FLAGS"])
+if (
+    os.environ.get("MJMARL_TEST_FAST_COMPILE") != "off"
+    and "xla_backend_optimization_level" not in os.environ["XLA_FLAGS"]
+):
+    os.environ["XLA_FLAGS"] += (
+        " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+    )
+
 # One persistent XLA compilation cache per test run, shared by the xdist workers
 # and the subprocesses tests start (CLI, README snippets; they inherit the
 # environment): the suite builds the same presets' envs in many tests and clears
