@@ -7,11 +7,13 @@ if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = _flags.strip()
 
 # XLA's LLVM backend unoptimised (-O0, no expensive passes) in the test processes
-# and the children they start: the suite compiles far more than it runs, and
-# this cut a 2-core run from 1183 to 999 s (the same results; XLA's graph
-# optimisations still run).  Tests that measure learning run their training in
-# a child with the flags a user has, OPTIMISED_XLA_FLAGS (tests/helpers.py).
-# MJMARL_TEST_FAST_COMPILE=off, or an optimisation level in XLA_FLAGS, keeps them.
+# and the children they start: the suite compiles far more than it runs
+# (test_mjx + test_conformance on 2 cores, back to back: 301 s optimised, 211 s
+# unoptimised; MJX's picking-4ag step compiles in 18 s instead of 25 s).  The
+# results are the same: XLA's graph optimisations still run.  The MAPPO learning
+# test trains in a child with a user's flags, MJMARL_TEST_OPTIMISED_XLA_FLAGS
+# (tests/helpers.py: run_optimised).  MJMARL_TEST_FAST_COMPILE=off, or an
+# optimisation level of your own in XLA_FLAGS, keeps the optimised backend.
 os.environ.setdefault("MJMARL_TEST_OPTIMISED_XLA_FLAGS", os.environ["XLA_FLAGS"])
 if (
     os.environ.get("MJMARL_TEST_FAST_COMPILE") != "off"
