@@ -124,7 +124,9 @@ class Args:
     learning_rate: float = 1e-3
     """Adam learning rate (start value when annealed)."""
     anneal_lr: bool = True
-    """Anneal the learning rate linearly to 0 over the run."""
+    """Anneal the learning rate linearly to 0 over --total-timesteps (a run stopped early
+    by --stop-after or --time-limit ends above 0, so that --resume continues it as if
+    it had never stopped)."""
     gamma: float = 0.99
     """Discount factor."""
     gae_lambda: float = 0.95
