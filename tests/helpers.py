@@ -52,22 +52,16 @@ def robot_yaw(env, state):
     return env.qpos(state)[:, env.task.robots.qpos[:, 2]]
 
 
-def run_optimised(argv, timeout=900):
-    """``mjmarl ARGV...`` in a child Python whose XLA flags are a user's (optimised
-    code): the test processes compile unoptimised code (tests/conftest.py), which is
-    right for tests that compile more than they run but not for a learning run."""
+def run_optimised(code: str, timeout=900) -> None:
+    """Run Python ``code`` in a child whose XLA flags are a user's (optimised code):
+    the test processes compile unoptimised code (tests/conftest.py), which is right
+    for tests that compile more than they run but not for a learning run."""
     import os
     import subprocess
     import sys
 
     env = {**os.environ, "XLA_FLAGS": os.environ["MJMARL_TEST_OPTIMISED_XLA_FLAGS"]}
-    code = "import sys\nfrom mjmarl import cli\nsys.exit(cli.main(sys.argv[1:]))"
     proc = subprocess.run(
-        [sys.executable, "-c", code, *map(str, argv)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=timeout
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
-    return proc.stdout

@@ -35,22 +35,30 @@ def test_mappo_learns_picking_2ag_easy(tmp_path):
     the maximum is 1.0, a full clear), trained seeds 0-7 reach 0.95-1.0 over
     64 deterministic evaluation episodes (default entropy bonus 0.01).  The
     test asserts, for each seed, at least 0.5 (half the maximum) and 3x the
-    random policy on the same episodes.  The training runs ``mjmarl train`` in a
-    child process with the XLA flags a user has (optimised code, ~40% faster here).
+    random policy on the same episodes.  The training runs in a child process
+    with the XLA flags a user has (optimised code, ~40% faster here).
     """
-    args = Args(num_seeds=2, total_timesteps=300_000, gamma=0.97, eval_episodes=64)
-    argv = ["train", PRESET, "--algo", "mappo", "--num-seeds", 2, "--gamma", 0.97]
-    argv += ["--total-timesteps", args.total_timesteps, "--eval-episodes", args.eval_episodes]
-    run_optimised([*argv, "--out-dir", tmp_path, "--no-video", "--no-progress"])
-    summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["finished"] and summary["seeds"] == [0, 1]
+    kw = dict(num_seeds=2, total_timesteps=300_000, gamma=0.97, eval_episodes=64)
+    run_optimised(
+        "import numpy as np\n"
+        "from mjmarl.algos.mappo import Args, train\n"
+        f"args = Args(out_dir={str(tmp_path)!r}, video=False, progress=False, **{kw!r})\n"
+        f"r = train({PRESET!r}, args)\n"
+        f"np.savez({str(tmp_path / 'result.npz')!r}, finished=r.finished, "
+        "eval_returns=r.eval_returns, env_steps_per_s=r.env_steps_per_s)\n"
+    )
+    result = np.load(tmp_path / "result.npz")
+    assert result["finished"] and result["eval_returns"].shape == (2, 64)
+    args = Args(**kw)
     env = make_batch(PRESET, 64)
     random = evaluate(env, RandomPolicy(env, seed=0), eval_seed(args)).mean()
-    trained = summary["eval_team_return_per_seed"]
-    print(f"random {random:.3f}, trained {trained}, {summary['env_steps_per_s']:.0f} env-steps/s")
+    trained = result["eval_returns"].mean(-1)
+    print(f"random {random:.3f}, trained {trained}, {result['env_steps_per_s']:.0f} env-steps/s")
     assert random < 0.3
     for ret in trained:
         assert ret >= 0.5 and ret >= 3 * random, (trained, random)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["eval_team_return_per_seed"] == pytest.approx(trained.tolist())
 
 
 def test_cli_train_writes_checkpoint_metrics_video_and_recording(tmp_path, capsys):
