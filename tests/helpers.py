@@ -52,16 +52,26 @@ def robot_yaw(env, state):
     return env.qpos(state)[:, env.task.robots.qpos[:, 2]]
 
 
+def run_python(code: str, xla_flags: str, timeout: float, **env: str) -> str:
+    """Run Python ``code`` in a child whose ``XLA_FLAGS`` are ``xla_flags`` (they
+    must be set before JAX starts), with further environment variables ``env``;
+    assert that it succeeded and return its stdout."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "XLA_FLAGS": xla_flags, **env}
+    proc = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=timeout
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    return proc.stdout
+
+
 def run_optimised(code: str, timeout=900) -> None:
     """Run Python ``code`` in a child whose XLA flags are a user's (optimised code):
     the test processes compile unoptimised code (tests/conftest.py), which is right
     for tests that compile more than they run but not for a learning run."""
     import os
-    import subprocess
-    import sys
 
-    env = {**os.environ, "XLA_FLAGS": os.environ["MJMARL_TEST_OPTIMISED_XLA_FLAGS"]}
-    proc = subprocess.run(
-        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=timeout
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
+    run_python(code, os.environ["MJMARL_TEST_OPTIMISED_XLA_FLAGS"], timeout)

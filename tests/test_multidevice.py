@@ -22,6 +22,8 @@ import pytest
 from mjmarl import multidevice as md
 from mjmarl.algos.mappo import Args, Runner, parse_args
 
+from .helpers import run_python
+
 PRESET = "picking-2ag-easy"
 N_DEVICES = 4
 CHILD_TIMEOUT = 600
@@ -38,17 +40,10 @@ def run_child(code: str, tmp_path) -> dict:
         "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
         "--xla_cpu_multi_thread_eigen=false"  # see mjmarl/__init__.py
     )
-    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu", md.DISABLE_VAR: "0"}
     prelude = f"OUT = {str(tmp_path)!r}\n"
-    proc = subprocess.run(
-        [sys.executable, "-c", prelude + textwrap.dedent(code)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=CHILD_TIMEOUT,
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    return last_json(proc.stdout)
+    code = prelude + textwrap.dedent(code)
+    stdout = run_python(code, flags, CHILD_TIMEOUT, JAX_PLATFORMS="cpu", **{md.DISABLE_VAR: "0"})
+    return last_json(stdout)
 
 
 def last_json(stdout: str) -> dict:
