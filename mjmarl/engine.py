@@ -491,8 +491,7 @@ class BatchEnv:
         is done with a step's results (observations, rewards, infos, the state)
         before the step after next overwrites them.  Steps give the same values
         either way.  CPU backend."""
-        if self.backend_name == "mjx":
-            raise ValueError("_reuse_outputs is for the CPU backend")
+        self._need("cpu", "_reuse_outputs")
         if self._out_buffers is None:
             pairs = []
             for _ in range(2):
@@ -511,8 +510,7 @@ class BatchEnv:
         auto-reset's work and its compile (~1-2 s at the first episode end unless
         :meth:`warmup` ran), and its state, ``state()`` and ``render()`` stay at the
         episode's last step.  CPU backend."""
-        if self.backend_name == "mjx":
-            raise ValueError("_without_autoreset is for the CPU backend")
+        self._need("cpu", "_without_autoreset")
         self._auto_reset = False
         return self
 
@@ -581,7 +579,7 @@ class BatchEnv:
         """MJX only: the ``(mjx_model, data0)`` pytree that :meth:`pure_step` takes.
 
         Pass it as an argument of your own jitted function (never close over it)."""
-        self._need_mjx("sim")
+        self._need("mjx", "sim")
         return (self.physics.mjx_model, self.physics.data0)
 
     def pure_step(self, sim, state: EnvState, actions):
@@ -590,7 +588,7 @@ class BatchEnv:
         Use it inside your own ``jit``/``lax.scan`` (e.g. a trainer that keeps
         the whole update on the device), with ``sim = env.sim`` passed in as an
         argument."""
-        self._need_mjx("pure_step")
+        self._need("mjx", "pure_step")
         m, d0 = sim
         return self._fused(m, d0, *self._carry(state), actions)
 
@@ -600,7 +598,7 @@ class BatchEnv:
         ``keys`` is a (B', 2) array of env keys (env ``i`` equals the env that
         :meth:`reset` draws from ``keys[i]``); ``sim = env.sim``.  For use
         inside your own ``jit`` / ``shard_map`` (see :mod:`mjmarl.multidevice`)."""
-        self._need_mjx("pure_reset")
+        self._need("mjx", "pure_reset")
         key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
         phys = self.physics.reset_batch(sim[1], qpos, mocap)
         return self._initial_state(phys, ts, key_next, gs, keys.shape[0]), obs
@@ -614,9 +612,11 @@ class BatchEnv:
         t = xp.zeros((b,), np.int32)
         return EnvState(phys, ts, t, key, zeros, global_state, xp.zeros((b,), np.int32))
 
-    def _need_mjx(self, what: str) -> None:
-        if self.backend_name != "mjx":
-            raise ValueError(f"{what} needs backend='mjx' (this env runs on {self.backend_name!r})")
+    def _need(self, backend: str, what: str) -> None:
+        if self.backend_name != backend:
+            raise ValueError(
+                f"{what} needs backend={backend!r} (this env runs on {self.backend_name!r})"
+            )
 
     @staticmethod
     def _carry(state: EnvState):

@@ -269,7 +269,7 @@ class ShardedBatchEnv:
     """
 
     def __init__(self, env, mesh: Mesh):
-        env._need_mjx("ShardedBatchEnv")
+        env._need("mjx", "ShardedBatchEnv")
         check_divisible(env.num_envs, mesh.size)
         self.env, self.mesh = env, mesh
         self.num_envs = env.num_envs

@@ -200,6 +200,16 @@ def test_mjx_rejects_wheeled_and_bad_impl():
         mjmarl.make_batch("picking-2ag-easy", 2, backend="mjx", impl="cuda")
 
 
+def test_backend_only_methods_name_the_backend_they_need():
+    mjx_env = mjmarl.make_batch("picking-2ag-easy", 2, backend="mjx")
+    for method in ("_reuse_outputs", "_without_autoreset"):
+        with pytest.raises(ValueError, match=f"{method} needs backend='cpu'.*runs on 'mjx'"):
+            getattr(mjx_env, method)()
+    cpu_env = mjmarl.make_batch("picking-2ag-easy", 2)
+    with pytest.raises(ValueError, match="sim needs backend='mjx'.*runs on 'cpu'"):
+        _ = cpu_env.sim
+
+
 def test_mjx_validated_step_names_bad_actions():
     env = mjmarl.make_batch("picking-2ag-easy", 2, backend="mjx")
     state, _ = env.reset(jax.random.PRNGKey(0))
