@@ -23,9 +23,25 @@ if (
 # own CI saw was another one, in the batched QR of a vmapped orthogonal init: see
 # Runner.init in mjmarl/algos/mappo.py.)  It only applies when JAX has not started
 # yet; GPUs ignore it.
+
+
+def _jax_started() -> bool:
+    """Whether JAX has created its backends, which is when it reads ``XLA_FLAGS``
+    and the CPU client's settings.  Importing JAX alone does not start it, so
+    ``import jax`` before ``import mjmarl`` (the order isort gives) still gets the
+    settings below."""
+    if "jax" not in _sys.modules:
+        return False
+    try:
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # a JAX without it: assume it started, leave its settings alone
+        return True
+    return backends_are_initialized()
+
+
 _flags = _os.environ.get("XLA_FLAGS", "")
-_jax_started = "jax" in _sys.modules
-if not _jax_started and "xla_cpu_multi_thread_eigen" not in _flags:
+_started = _jax_started()
+if not _started and "xla_cpu_multi_thread_eigen" not in _flags:
     _os.environ["XLA_FLAGS"] = (_flags + " --xla_cpu_multi_thread_eigen=false").strip()
 
 # JAX's CPU client runs each jitted call on a worker thread by default (async
@@ -34,11 +50,11 @@ if not _jax_started and "xla_cpu_multi_thread_eigen" not in _flags:
 # thread and back is pure cost: inline execution gave 1.04-2.0x the PettingZoo
 # agent-steps/s (B = 1) on 7 presets, with B = 1024 0.94-1.17x (noise)
 # (benchmarks/results/cpu-async-dispatch-2026-12-17.json).  Like the flag above
-# it is only set when JAX has not started yet; it takes effect when JAX creates
-# its CPU client (first use), so ``jax.config.update(
-# "jax_cpu_enable_async_dispatch", True)`` after importing mjmarl restores it.
-# GPUs ignore it.
-if not _jax_started:
+# it is only set when JAX has not started yet, and not when the user chose a value
+# through JAX's environment variable; it takes effect when JAX creates its CPU
+# client (first use), so ``jax.config.update("jax_cpu_enable_async_dispatch",
+# True)`` after importing mjmarl restores it.  GPUs ignore it.
+if not _started and "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in _os.environ:
     import jax as _jax
 
     _jax.config.update("jax_cpu_enable_async_dispatch", False)

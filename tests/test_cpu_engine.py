@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from functools import partial
@@ -44,20 +45,35 @@ def test_a_scheduler_in_xla_flags_wins(monkeypatch):
     assert engine.CPU_COMPILER_OPTIONS not in seen
 
 
-def _async_dispatch_after(code: str) -> bool:
-    """jax_cpu_enable_async_dispatch in a fresh interpreter after ``code``."""
-    code += "; print(jax.config.values['jax_cpu_enable_async_dispatch'])"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    return {"True": True, "False": False}[out.stdout.strip()]
+def _settings_after(code: str, **env) -> tuple[bool, str]:
+    """(jax_cpu_enable_async_dispatch, XLA_FLAGS) in a fresh interpreter after
+    ``code``, with no XLA_FLAGS of the test run's (conftest sets its own)."""
+    code += "; import os; print(jax.config.values['jax_cpu_enable_async_dispatch'])"
+    code += "; print(os.environ.get('XLA_FLAGS', ''))"
+    environ = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"} | env
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=environ
+    )
+    dispatch, flags = (out.stdout.splitlines() + [""])[:2]
+    return {"True": True, "False": False}[dispatch], flags
 
 
-def test_importing_mjmarl_first_turns_off_cpu_async_dispatch():
-    assert _async_dispatch_after("import mjmarl, jax") is False
-    # JAX started by the user first: its settings are left alone
-    assert _async_dispatch_after("import jax, mjmarl") is True
-    # and the user can turn it back on after importing mjmarl, before JAX's first use
+EIGEN_OFF = "--xla_cpu_multi_thread_eigen=false"
+
+
+def test_importing_mjmarl_before_jax_starts_sets_its_cpu_defaults():
+    # before or after importing jax: importing it does not start it
+    for code in ("import mjmarl, jax", "import jax, mjmarl"):
+        assert _settings_after(code) == (False, EIGEN_OFF), code
+    # JAX started by the user first (it has read its settings): they are left alone
+    assert _settings_after("import jax; jax.devices(); import mjmarl") == (True, "")
+    # a user's own choices win
+    assert _settings_after("import jax, mjmarl", JAX_CPU_ENABLE_ASYNC_DISPATCH="1")[0] is True
+    flags = "--xla_cpu_multi_thread_eigen=true"
+    assert _settings_after("import mjmarl, jax", XLA_FLAGS=flags)[1] == flags
+    # and async dispatch can be turned back on after importing mjmarl, before JAX's first use
     code = "import mjmarl, jax; jax.config.update('jax_cpu_enable_async_dispatch', True)"
-    assert _async_dispatch_after(code) is True
+    assert _settings_after(code)[0] is True
 
 
 def test_pettingzoo_actions_after_a_death_reach_the_right_agents():
