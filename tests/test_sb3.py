@@ -410,7 +410,7 @@ def test_main_writes_metrics_checkpoints_and_recordings(tmp_path):
     out = tmp_path / "run"
     argv = [
         "--total-timesteps", "1024", "--num-envs", "4", "--n-steps", "32",
-        "--eval-episodes", "2", "--eval-every", "512", "--out", str(out),
+        "--eval-episodes", "2", "--eval-every", "512", "--out-dir", str(out),
         "--no-progress", "--record-episodes", "1", "--set", "max_steps=16",
         "--net-arch", "32,32",
     ]  # fmt: skip
@@ -454,6 +454,18 @@ def test_shaped_training_is_evaluated_and_loaded_without_shaping(tmp_path):
     assert res.mean_return == pytest.approx(evals[-1])
 
 
+def test_missing_sb3_names_the_extra_to_install(monkeypatch, capsys, tmp_path):
+    from mjmarl.wrappers.sb3 import require_sb3
+
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails
+    with pytest.raises(ImportError, match=r"MjMarlVecEnv needs stable-baselines3.*mjmarl\[sb3\]"):
+        require_sb3("MjMarlVecEnv")
+    assert sb3_ppo.main(EASY, ["--out-dir", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err
+    assert "sb3-ppo needs stable-baselines3 and torch" in err and "pip install -e '.[sb3]'" in err
+    assert not (tmp_path / "run").exists()
+
+
 def test_main_help_and_errors(capsys, tmp_path):
     with pytest.raises(SystemExit) as e:
         sb3_ppo.main(EASY, ["-h"])
@@ -461,6 +473,9 @@ def test_main_help_and_errors(capsys, tmp_path):
     text = capsys.readouterr().out
     assert "mjmarl train picking-2ag-easy --algo sb3-ppo" in text
     assert "--total-timesteps" in text and "--ent-coef" in text and "--no-normalize-obs" in text
+    # the output flag and default directory are named as mappo/ippo name theirs
+    assert "--out-dir DIR" in text
+    assert "runs/sb3-ppo-picking-2ag-easy-seed<seed>" in "".join(text.split())
     assert sb3_ppo.main("no-such-preset", []) == 2
     assert "unknown preset" in capsys.readouterr().err
     assert sb3_ppo.main(EASY, ["--set", "n_itemz=1", "--out", str(tmp_path / "x")]) == 2

@@ -1,7 +1,7 @@
 """Train shared-parameter PPO (Stable-Baselines3) on an mjmarl preset.
 
     python training/train_sb3_ppo.py picking-2ag-easy
-    python training/train_sb3_ppo.py picking-2ag-easy --total-timesteps 300000 --out runs/easy
+    python training/train_sb3_ppo.py picking-2ag-easy --total-timesteps 300000 --out-dir runs/easy
     python training/train_sb3_ppo.py coverage-4ag --set action_mode=discrete
     python training/train_sb3_ppo.py picking-2ag-easy -h        # every option
 

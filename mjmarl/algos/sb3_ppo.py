@@ -71,6 +71,8 @@ from typing import Any
 
 import numpy as np
 
+from ..wrappers.sb3 import require_sb3
+
 FORMAT = "mjmarl-sb3-checkpoint/1"
 META_NAME = "mjmarl.json"
 EVAL_SEED_OFFSET = 10_000
@@ -433,6 +435,7 @@ def load_sb3_policy(
                 f"checkpoint {os.fspath(path)!r} was written with {k} {old}, this is {now[k]}",
                 stacklevel=2,
             )
+    require_sb3("loading an SB3 checkpoint")
     import stable_baselines3
 
     algo = meta.get("algo")
@@ -541,6 +544,7 @@ def train(
     ``record_episodes=0`` skips the final recording; ``log`` gets progress
     lines (None: silent).
     """
+    require_sb3("sb3-ppo training")
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
@@ -785,7 +789,12 @@ def build_parser(preset: str) -> argparse.ArgumentParser:
         description="Shared-parameter PPO (Stable-Baselines3): one policy for all agents.",
     )
     p.add_argument(
-        "--out", default=None, help=f"output directory (default: runs/{preset}-sb3-ppo-sSEED)"
+        "--out-dir",
+        "--out",
+        dest="out",
+        metavar="DIR",
+        default=None,
+        help=f"output directory (default: runs/sb3-ppo-{preset}-seed<seed>)",
     )
     p.add_argument(
         "--seed", type=int, default=0, help="seed of training, evaluation, recording (default: 0)"
@@ -841,6 +850,11 @@ def main(preset: str, argv: list[str]) -> int:
         return 2
     args = build_parser(preset).parse_args(list(argv))
     try:
+        require_sb3("mjmarl train --algo sb3-ppo")
+    except ImportError as e:
+        print(f"mjmarl train: error: {e}", file=sys.stderr)
+        return 2
+    try:
         cfg = SB3PPOConfig(
             **{f.name: getattr(args, f.name) for f in dataclasses.fields(SB3PPOConfig)}
         )
@@ -848,7 +862,7 @@ def main(preset: str, argv: list[str]) -> int:
             preset,
             config=cfg,
             overrides=_parse_overrides(args.set),
-            out=args.out or f"runs/{preset}-sb3-ppo-s{args.seed}",
+            out=args.out or f"runs/sb3-ppo-{preset}-seed{args.seed}",
             seed=args.seed,
             threads=args.threads,
             torch_threads=args.torch_threads,

@@ -432,6 +432,18 @@ class _SlotVecEnv:
 _CLASS: type | None = None
 
 
+def require_sb3(what: str) -> None:
+    """ImportError naming the ``sb3`` extra to install unless Stable-Baselines3
+    (and so torch) imports; ``what`` names the feature that needs it."""
+    try:
+        import stable_baselines3  # noqa: F401  (imports torch)
+    except ImportError as e:
+        raise ImportError(
+            f"{what} needs stable-baselines3 and torch ({e}): pip install 'mjmarl[sb3]' "
+            "(in a checkout: pip install -e '.[sb3]')"
+        ) from e
+
+
 def _vec_env_class() -> type:
     """Define :class:`MjMarlVecEnv` (a ``VecEnv`` subclass) on first use.
 
@@ -440,6 +452,7 @@ def _vec_env_class() -> type:
     """
     global _CLASS
     if _CLASS is None:
+        require_sb3("MjMarlVecEnv")
         from stable_baselines3.common.vec_env import VecEnv
 
         class MjMarlVecEnv(_SlotVecEnv, VecEnv):
