@@ -1,6 +1,7 @@
 """The README's Python snippets run as written."""
 
 import re
+import shlex
 from pathlib import Path
 
 import pytest
@@ -22,3 +23,67 @@ def test_readme_snippet_runs(i, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # snippets may write files (videos, recordings)
     exec(compile(SNIPPETS[i], f"README snippet {i}", "exec"), {})
     assert capsys.readouterr().out  # each snippet prints its result
+
+
+TRAINERS = ("training/train_mappo.py", "training/train_sb3_ppo.py")
+
+
+def _shell_commands(path: Path) -> list[list[str]]:
+    """The ``mjmarl ...`` and ``python training/train_*.py ...`` commands of
+    ``path``'s shell blocks as ``[tool, *argv]`` (continuation lines joined,
+    ``&&`` chains split, comments dropped, launchers such as ``srun`` skipped)."""
+    blocks = re.findall(r"```(?:bash|sh)\n(.*?)```", path.read_text(), flags=re.S)
+    commands = []
+    for block in blocks:
+        for line in block.replace("\\\n", " ").splitlines():
+            for part in line.split("&&"):
+                words = shlex.split(part, comments=True)
+                for i, word in enumerate(words):
+                    if word == "mjmarl" and i == 0 or word in TRAINERS:
+                        commands.append(words[i:])
+                        break
+    return commands
+
+
+def _parse(command: list[str]) -> None:
+    """Parse ``command`` as the CLI or the training script would, down to the
+    trainers' own options and their checks of the values (argparse exits on an
+    unknown option; the MAPPO parser raises ValueError)."""
+    from mjmarl import cli
+    from mjmarl.algos import _algo_from_argv, mappo, sb3_ppo
+
+    tool, argv = command[0], command[1:]
+    if tool == "training/train_mappo.py":
+        mappo.parse_args(argv[1:])
+    elif tool == "training/train_sb3_ppo.py":
+        sb3_ppo.build_parser(argv[0]).parse_args(argv[1:])
+    else:
+        args = cli.build_parser().parse_args(argv)
+        if args.func is cli._cmd_train:  # as mjmarl.algos.train_main dispatches it
+            algo, rest = _algo_from_argv(args.algo, list(args.rest))
+            if algo == "sb3-ppo":
+                sb3_ppo.build_parser(args.preset).parse_args(rest)
+            else:
+                mappo.parse_args(rest)
+
+
+@pytest.mark.parametrize("path", [README, README.parent / "training" / "README.md"])
+def test_readme_commands_use_real_options(path):
+    commands = _shell_commands(path)
+    assert len(commands) >= (10 if path == README else 3)
+    for command in commands:
+        _parse(command)
+
+
+def test_readme_training_block_evaluates_the_run_it_trains():
+    """The README's eval/record commands load a directory that one of its own
+    train commands writes."""
+    trained, loaded = set(), set()
+    for tool, *argv in _shell_commands(README):
+        if tool == "mjmarl" and argv[0] == "train" and "--out-dir" in argv:
+            trained.add(argv[argv.index("--out-dir") + 1])
+        if tool == "mjmarl" and argv[0] in ("eval", "record") and "--policy" in argv:
+            policy = argv[argv.index("--policy") + 1]
+            if policy not in ("random", "scripted"):
+                loaded.add(policy)
+    assert loaded and loaded <= trained, (loaded, trained)
