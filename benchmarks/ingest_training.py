@@ -1,0 +1,89 @@
+"""Copy the runs of a ``benchmarks/gpu_train.sh`` call into ``benchmarks/results/training``.
+
+    python benchmarks/ingest_training.py SRC --card "NVIDIA H100 80GB HBM3" --date 2026-12-19 \\
+        "coverage-16ag-hazards ippo 0.99 80 160 15000000 --ent-coef 0.01" ...
+
+SRC is the fetched ``$OUT`` folder of the call; each ITEM is one of the strings given to
+gpu_train.sh, so the run's folder name (ALGO-PRESET, ``-shaped`` with ``--set shaping=W``)
+and its command line are rebuilt the way the script built them. For each run it copies
+``summary.json`` and ``metrics.jsonl`` and writes ``log.txt``: the command line, the card
+and date, and the tail of the run's console log. A run without a ``summary.json`` (killed
+by its timeout, or skipped) is reported and left out, never half copied.
+Then ``training/results.py`` rebuilds docs/results.md from the folders.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+DEST = Path(__file__).resolve().parent / "results" / "training"
+
+
+def run_name(item: str) -> tuple[str, list[str]]:
+    """(folder name, fields) of a gpu_train.sh item, named as the script names it."""
+    fields = item.split()
+    if len(fields) < 6:
+        raise SystemExit(
+            f"item {item!r}: expected PRESET ALGO GAMMA TIME_LIMIT_S TIMEOUT_S TOTAL [ARGS]"
+        )
+    preset, algo = fields[0], fields[1]
+    name = f"{algo}-{preset}"
+    if any("shaping=" in f for f in fields[6:]):
+        name += "-shaped"
+    return name, fields
+
+
+def command_line(name: str, fields: list[str]) -> str:
+    preset, algo, gamma, limit, _tmo, total, *extra = fields
+    cmd = (
+        f"python3 training/train_mappo.py {preset} --algo {algo} --backend mjx --num-seeds 3 "
+        f"--num-envs 1024 --num-steps 64 --total-timesteps {total} --time-limit {limit} "
+        f"--gamma {gamma} --eval-episodes 16 --no-video --no-rerun --no-progress "
+        f"--out-dir $OUT/{name}"
+    )
+    return " ".join([cmd, *extra])
+
+
+def ingest(src: Path, card: str, date: str, items: list[str], dest: Path = DEST) -> list[str]:
+    done = []
+    for item in items:
+        name, fields = run_name(item)
+        run = src / name
+        if not (run / "summary.json").is_file():
+            print(f"{name}: no summary.json in {run}, left out", file=sys.stderr)
+            continue
+        out = dest / name
+        tmp = dest / f".{name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        for f in ("summary.json", "metrics.jsonl"):
+            if (run / f).is_file():
+                shutil.copy2(run / f, tmp / f)
+        log = src / f"{name}.log"
+        tail = log.read_text().splitlines()[-8:] if log.is_file() else []
+        where = f"# {card} (device tool), {date}, benchmarks/gpu_train.sh"
+        head = f"$ {command_line(name, fields)}   {where}"
+        (tmp / "log.txt").write_text("\n".join([head, *tail]) + "\n")
+        shutil.rmtree(out, ignore_errors=True)
+        tmp.rename(out)
+        done.append(name)
+        print(f"{name}: -> {out}")
+    return done
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("src", type=Path, help="the fetched $OUT folder of a gpu_train.sh call")
+    p.add_argument("items", nargs="+", help="the item strings given to gpu_train.sh")
+    p.add_argument("--card", required=True, help="the card, as $OUT/card.txt names it")
+    p.add_argument("--date", required=True, help="YYYY-MM-DD of the call")
+    p.add_argument("--dest", type=Path, default=DEST)
+    a = p.parse_args(argv)
+    return 0 if ingest(a.src, a.card, a.date, a.items, a.dest) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
