@@ -41,6 +41,9 @@ def table(paths) -> str:
     lines = []
     for path in paths:
         doc = json.loads(open(path).read())
+        if any("backend" not in r for r in doc["rows"]):  # gpu_profile.py's variants
+            print(f"{path}: not a gpu.py result (no backend per row), left out", file=sys.stderr)
+            continue
         high = 0.0  # the process's peak so far: a row that did not raise it is bounded by it
         for r in doc["rows"]:
             name = r["preset"] if r["backend"] != "vmas" else f"VMAS {r['preset']}"

@@ -182,3 +182,8 @@ def test_gpu_table_lists_ours_raw_and_vmas_rows(tmp_path):
     f.write_text(json.dumps({"meta": {}, "rows": [rows[0], *more]}))
     peaks = [ln.split(" | ")[6] for ln in gpu.table([f]).splitlines()[2:]]
     assert peaks == ["2,048", "4,096", "<= 4,096"]
+    # `--table benchmarks/results/gpu-*.json` also globs gpu_profile.py's results
+    # (variants, no backend): they are left out, not a KeyError
+    prof = tmp_path / "gpu-profile.json"
+    prof.write_text(json.dumps({"meta": {}, "rows": [{"preset": "picking-4ag", "variant": "x"}]}))
+    assert gpu.table([prof, f]) == gpu.table([f])
