@@ -289,6 +289,12 @@ def test_a_time_limited_run_stops_early_and_is_still_evaluated(tmp_path):
     assert part.eval_returns.shape == (1, TINY["eval_episodes"])
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["finished"] is False and len(summary["eval_team_return_per_seed"]) == 1
+    # the summary alone says how the run was made
+    args = Args(out_dir=str(tmp_path), time_limit=1e-6, **TINY)
+    assert summary["args"] == json.loads(json.dumps(dataclasses.asdict(args)))
+    assert Args(**summary["args"]).time_limit == 1e-6
+    assert summary["overrides"] == {"max_steps": 12} and summary["device"] == "cpu"
+    assert set(summary["versions"]) == {"mjmarl", "mujoco", "jax", "flax", "optax"}
 
 
 def test_training_with_reward_shaping_is_evaluated_without_it(tmp_path):
@@ -305,6 +311,7 @@ def test_training_with_reward_shaping_is_evaluated_without_it(tmp_path):
     assert np.all(got == np.round(got))  # whole deliveries: no shaping in the return
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["shaping_terms"] == ["progress"]
+    assert summary["overrides"] == {"shaping": 5.0, "max_steps": 30}
     lines = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert any("charts/task_return" in x for x in lines)
 

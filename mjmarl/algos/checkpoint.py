@@ -128,7 +128,8 @@ def read_meta(path) -> dict:
     return read(path)[0]
 
 
-def _versions() -> dict:
+def versions() -> dict:
+    """Versions of the packages a JAX run depends on (checkpoints, ``summary.json``)."""
     import flax
     import mujoco
     import optax
@@ -191,7 +192,7 @@ def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
         "env_steps": update * runner.args.num_envs * runner.args.num_steps,
         "wall_time": wall_time,
         "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "versions": _versions(),
+        "versions": versions(),
     }
 
 

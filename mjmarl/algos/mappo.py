@@ -50,9 +50,11 @@ K-seed run starts exactly as a one-seed run with ``--seed s``.
 ``checkpoint.msgpack`` (:mod:`mjmarl.algos.checkpoint`), ``metrics.jsonl`` and
 ``metrics.rrd`` (:class:`mjmarl.metrics.MetricsLogger`; ``--no-rerun`` skips the
 latter), at the end ``summary.json`` (evaluation returns, wall time,
-env-steps/s), ``policy.mp4`` and ``eval.rrd`` (one recorded evaluation episode
-of seed 0, :func:`mjmarl.record.record`; ``--no-video`` skips both).  The final
-evaluation is deterministic (Gaussian mean / arg-max): ``eval_episodes``
+env-steps/s, and what reproduces the run without its checkpoint: every Args
+field, the config overrides, the device and the package versions),
+``policy.mp4`` and ``eval.rrd`` (one recorded evaluation episode of seed 0,
+:func:`mjmarl.record.record`; ``--no-video`` skips both).  The final evaluation
+is deterministic (Gaussian mean / arg-max): ``eval_episodes``
 episodes, the same ones for every seed (:func:`evaluate`).  A run stopped by
 ``--time-limit`` is evaluated too (``summary.json`` says ``finished: false``);
 one stopped by ``--stop-after`` is not.  With reward shaping (the task's
@@ -1006,7 +1008,7 @@ def train(preset: str, args: Args, given: set[str] | None = None) -> TrainResult
         raise
     result = TrainResult(out, ckpt_path, u, finished, wall, sps, eval_returns, ts)
     if primary:
-        _write_summary(out, preset, args, result, runner.setup.shaping_terms)
+        _write_summary(out, runner, result)
     return result
 
 
@@ -1078,13 +1080,15 @@ def _final_eval(runner: Runner, ts: TrainState, out: Path, logger, step: int):
     return returns
 
 
-def _write_summary(
-    out: Path, preset: str, args: Args, r: TrainResult, shaping_terms: tuple[str, ...] = ()
-) -> None:
+def _write_summary(out: Path, runner: Runner, r: TrainResult) -> None:
+    """``summary.json``: the result, and what reproduces it without the checkpoint
+    (every Args field, the config overrides, the device and the versions)."""
     from ..atomic import write_json
+    from .checkpoint import versions
 
+    args = runner.args
     summary = {
-        "preset": preset,
+        "preset": runner.preset,
         "algo": args.algo,
         "backend": args.backend,
         "seeds": list(range(args.seed, args.seed + args.num_seeds)),
@@ -1094,7 +1098,11 @@ def _write_summary(
         "wall_time_s": r.wall_time,
         "env_steps_per_s": r.env_steps_per_s,
         # reward-shaping terms trained on; the evaluation ran without them
-        "shaping_terms": list(shaping_terms),
+        "shaping_terms": list(runner.setup.shaping_terms),
+        "overrides": runner.overrides,
+        "args": dataclasses.asdict(args),
+        "device": getattr(jax.devices()[0], "device_kind", jax.devices()[0].platform),
+        "versions": versions(),
     }
     if r.eval_returns is not None:
         summary["eval_team_return_mean"] = float(r.eval_returns.mean())
