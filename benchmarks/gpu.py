@@ -45,8 +45,12 @@ def table(paths) -> str:
             print(f"{path}: not a gpu.py result (no backend per row), left out", file=sys.stderr)
             continue
         high = 0.0  # the process's peak so far: a row that did not raise it is bounded by it
+        # a run with --set KEY=VALUE is not the scene as shipped: say so in its rows
+        sets = " ".join(f"`{k}={v}`" for k, v in (doc.get("overrides") or {}).items())
         for r in doc["rows"]:
             name = r["preset"] if r["backend"] != "vmas" else f"VMAS {r['preset']}"
+            if sets and r["backend"] != "vmas":
+                name += f" ({sets})"
             peak = r.get("peak_gpu_mem_mb")
             mem = num(r, "peak_gpu_mem_mb", ",.0f")
             if peak is not None:

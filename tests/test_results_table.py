@@ -187,3 +187,7 @@ def test_gpu_table_lists_ours_raw_and_vmas_rows(tmp_path):
     prof = tmp_path / "gpu-profile.json"
     prof.write_text(json.dumps({"meta": {}, "rows": [{"preset": "picking-4ag", "variant": "x"}]}))
     assert gpu.table([prof, f]) == gpu.table([f])
+    # rows measured with --set overrides name them: they are not the shipped scene
+    f.write_text(json.dumps({"meta": {}, "overrides": {"solver": "cg"}, "rows": rows}))
+    names = [ln.split(" | ")[0] for ln in gpu.table([f]).splitlines()[2:]]
+    assert names == ["| picking-4ag (`solver=cg`)", "| VMAS simple_spread-4ag"]
