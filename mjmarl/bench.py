@@ -46,6 +46,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from .engine import _act_one, make_batch
+from .multidevice import device_kind
 
 
 @dataclass
@@ -276,7 +277,7 @@ def run_meta(**extra) -> dict:
 
     from . import __version__
 
-    kinds = [getattr(d, "device_kind", d.platform) for d in jax.devices()]
+    kinds = [device_kind(d) for d in jax.devices()]
     return {
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "device": kinds[0],
@@ -305,7 +306,7 @@ def finish_doc(doc: dict, path: str, t0: float) -> int:
 
 def _device_name() -> str:
     d = jax.devices()[0]
-    return f"{d.platform}:{getattr(d, 'device_kind', d.platform)}"
+    return f"{d.platform}:{device_kind(d)}"
 
 
 def _peak_mb() -> float | None:

@@ -123,6 +123,12 @@ def is_primary() -> bool:
 # ------------------------------------------------------------------ the mesh
 
 
+def device_kind(d) -> str:
+    """The name of JAX device ``d``: the card (``"NVIDIA H100 80GB HBM3"``), else its
+    platform (``"cpu"``)."""
+    return getattr(d, "device_kind", d.platform)
+
+
 def resolve_devices(devices: int) -> int:
     """The number of devices that ``--devices devices`` asks for (0: every device).
 
@@ -134,7 +140,7 @@ def resolve_devices(devices: int) -> int:
     available = jax.device_count()
     n = available if devices == 0 else int(devices)
     if n > available:
-        kinds = sorted({d.device_kind for d in jax.devices()})
+        kinds = sorted({device_kind(d) for d in jax.devices()})
         raise ValueError(
             f"--devices {devices}: only {available} JAX device(s) available "
             f"({', '.join(kinds)}, platform {jax.default_backend()}); on a CPU, "

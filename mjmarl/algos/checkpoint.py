@@ -145,6 +145,16 @@ def versions() -> dict:
     }
 
 
+def provenance(runner) -> dict:
+    """What reproduces a run without its arrays: the config overrides, every Args
+    field and the versions (in checkpoints and ``summary.json``)."""
+    return {
+        "overrides": runner.overrides,
+        "args": dataclasses.asdict(runner.args),
+        "versions": versions(),
+    }
+
+
 def _unflatten(template, leaves: list[np.ndarray], what: str, path):
     """``leaves`` in the structure of ``template``, checking count, shapes and dtypes."""
     t_leaves, treedef = jax.tree.flatten(template)
@@ -175,8 +185,7 @@ def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
         "version": VERSION,
         "algo": runner.args.algo,
         "preset": runner.preset,
-        "overrides": runner.overrides,
-        "args": dataclasses.asdict(runner.args),
+        **provenance(runner),
         "n_agents": setup.n_agents,
         "obs_dim": setup.obs_dim,
         "state_dim": int(env.global_state_space.shape[0]),
@@ -192,7 +201,6 @@ def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
         "env_steps": update * runner.args.num_envs * runner.args.num_steps,
         "wall_time": wall_time,
         "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "versions": versions(),
     }
 
 

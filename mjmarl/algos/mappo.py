@@ -1084,7 +1084,7 @@ def _write_summary(out: Path, runner: Runner, r: TrainResult) -> None:
     """``summary.json``: the result, and what reproduces it without the checkpoint
     (every Args field, the config overrides, the device and the versions)."""
     from ..atomic import write_json
-    from .checkpoint import versions
+    from .checkpoint import provenance
 
     args = runner.args
     summary = {
@@ -1099,10 +1099,8 @@ def _write_summary(out: Path, runner: Runner, r: TrainResult) -> None:
         "env_steps_per_s": r.env_steps_per_s,
         # reward-shaping terms trained on; the evaluation ran without them
         "shaping_terms": list(runner.setup.shaping_terms),
-        "overrides": runner.overrides,
-        "args": dataclasses.asdict(args),
-        "device": getattr(jax.devices()[0], "device_kind", jax.devices()[0].platform),
-        "versions": versions(),
+        "device": md.device_kind(jax.devices()[0]),
+        **provenance(runner),
     }
     if r.eval_returns is not None:
         summary["eval_team_return_mean"] = float(r.eval_returns.mean())
