@@ -7,7 +7,8 @@ SRC is the fetched ``$OUT`` folder of the call; each ITEM is one of the strings 
 gpu_train.sh, so the run's folder name (ALGO-PRESET, ``-shaped`` with ``--set shaping=W``)
 and its command line are rebuilt the way the script built them. For each run it copies
 ``summary.json`` and ``metrics.jsonl`` and writes ``log.txt``: the command line, the card
-and date, and the tail of the run's console log. A run without a ``summary.json`` (killed
+and date (and, for a ``PARALLEL=1`` call, that its runs shared the card), and the tail
+of the run's console log. A run without a ``summary.json`` (killed
 by its timeout, or skipped) is reported and left out, never half copied.
 Then ``training/results.py`` rebuilds docs/results.md from the folders.
 """
@@ -47,8 +48,15 @@ def command_line(name: str, fields: list[str]) -> str:
     return " ".join([cmd, *extra])
 
 
-def ingest(src: Path, card: str, date: str, items: list[str], dest: Path = DEST) -> list[str]:
+def ingest(
+    src: Path, card: str, date: str, items: list[str], dest: Path = DEST, parallel: bool = False
+) -> list[str]:
+    """Copy each item's run; ``parallel``: the call ran them at once (``PARALLEL=1``),
+    so each run's env-steps/s is its share of the card, which log.txt says."""
     done = []
+    script = "benchmarks/gpu_train.sh"
+    if parallel:
+        script = f"PARALLEL=1 {script}, {len(items)} runs at once on the card"
     for item in items:
         name, fields = run_name(item)
         run = src / name
@@ -64,7 +72,7 @@ def ingest(src: Path, card: str, date: str, items: list[str], dest: Path = DEST)
                 shutil.copy2(run / f, tmp / f)
         log = src / f"{name}.log"
         tail = log.read_text().splitlines()[-8:] if log.is_file() else []
-        where = f"# {card} (device tool), {date}, benchmarks/gpu_train.sh"
+        where = f"# {card} (device tool), {date}, {script}"
         head = f"$ {command_line(name, fields)}   {where}"
         (tmp / "log.txt").write_text("\n".join([head, *tail]) + "\n")
         shutil.rmtree(out, ignore_errors=True)
@@ -81,8 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--card", required=True, help="the card, as $OUT/card.txt names it")
     p.add_argument("--date", required=True, help="YYYY-MM-DD of the call")
     p.add_argument("--dest", type=Path, default=DEST)
+    p.add_argument(
+        "--parallel", action="store_true", help="the call ran the items at once (PARALLEL=1)"
+    )
     a = p.parse_args(argv)
-    return 0 if ingest(a.src, a.card, a.date, a.items, a.dest) else 1
+    return 0 if ingest(a.src, a.card, a.date, a.items, a.dest, a.parallel) else 1
 
 
 if __name__ == "__main__":

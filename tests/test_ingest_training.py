@@ -47,6 +47,16 @@ def test_runs_are_copied_with_their_command_card_and_log_tail(tmp_path):
     assert sorted(p.name for p in dest.iterdir()) == ["mappo-delivery-tiny-2ag"]
 
 
+def test_runs_of_a_parallel_call_say_they_shared_the_card(tmp_path):
+    dest = tmp_path / "training"
+    ingest.ingest(_fake_out(tmp_path), "NVIDIA H200", "2026-12-20", [ITEM, SHAPED], dest, True)
+    head = (dest / "mappo-delivery-tiny-2ag" / "log.txt").read_text().splitlines()[0]
+    assert head.endswith(
+        "# NVIDIA H200 (device tool), 2026-12-20, "
+        "PARALLEL=1 benchmarks/gpu_train.sh, 2 runs at once on the card"
+    )
+
+
 def test_shaped_runs_are_named_as_gpu_train_names_them():
     assert ingest.run_name(SHAPED)[0] == "ippo-picking-4ag-shaped"
     assert ingest.run_name(ITEM)[0] == "mappo-delivery-tiny-2ag"
