@@ -154,13 +154,17 @@ def test_delivery_agrees_loads_delivers_unloads():
 
 
 def test_rollout_matches_steps_and_compiles_once():
+    import chex
+
     env = mjmarl.make_batch("picking-2ag-easy", 3, backend="mjx", max_steps=7)
     state, obs = env.reset(jax.random.PRNGKey(0))
 
     def policy(o, k):
         return jax.random.uniform(k, env.action_shape, jnp.float32, -1.0, 1.0)
 
-    s1, o1, traj = env.rollout(state, obs, policy, 10, jax.random.PRNGKey(1))
+    # chex counts the policy's traces over every rollout below: the scan compiles once
+    counted = chex.assert_max_traces(policy, n=1)
+    s1, o1, traj = env.rollout(state, obs, counted, 10, jax.random.PRNGKey(1))
     assert traj["reward"].shape == (10, 3, 2) and traj["obs"].shape[:2] == (10, 3)
     assert bool(traj["done"][6].all()) and not bool(traj["done"][:6].any())  # max_steps = 7
     # the same actions through step() give the same trajectory
@@ -170,12 +174,8 @@ def test_rollout_matches_steps_and_compiles_once():
         np.testing.assert_allclose(np.asarray(r), np.asarray(traj["reward"][t]), atol=1e-6)
     np.testing.assert_allclose(np.asarray(o), np.asarray(o1), atol=1e-5)
     assert env._fused._cache_size() == 1  # one compile for reset-born and stepped states
-    # no retrace after warm-up: a second rollout from the stepped (auto-reset) state
-    # reuses the compiled scan, so the policy is traced only once (chex counts it)
-    import chex
-
-    counted = chex.assert_max_traces(policy, n=1)
-    env.rollout(state, obs, counted, 10, jax.random.PRNGKey(1))
+    # no retrace after the first rollout: one from the stepped (auto-reset) state and
+    # one with other keys reuse the compiled scan
     env.rollout(s1, o1, counted, 10, jax.random.PRNGKey(2))
     env.rollout(state, obs, counted, 10, jax.random.PRNGKey(3))
     chex.clear_trace_counter()
