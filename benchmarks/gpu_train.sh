@@ -19,11 +19,15 @@ if [ "${PARALLEL:-0}" = 1 ]; then
     XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $#, 3))")
     export XLA_PYTHON_CLIENT_MEM_FRACTION
 fi
+run_name() {  # the folder of an item: ALGO-PRESET, -shaped with --set shaping=W
+    local preset algo gamma limit tmo total extra
+    read -r preset algo gamma limit tmo total extra <<< "$1"
+    case "${extra:-}" in *shaping=*) echo "$algo-$preset-shaped" ;; *) echo "$algo-$preset" ;; esac
+}
 run_item() {
     local preset algo gamma limit tmo total extra name rc
     read -r preset algo gamma limit tmo total extra <<< "$1"
-    name="$algo-$preset"
-    case "${extra:-}" in *shaping=*) name="$name-shaped" ;; esac
+    name=$(run_name "$1")
     timeout "$tmo" python3 training/train_mappo.py "$preset" --algo "$algo" --backend mjx \
         --num-seeds 3 --num-envs 1024 --num-steps 64 --total-timesteps "$total" \
         --time-limit "$limit" --gamma "$gamma" --eval-episodes 16 --no-video --no-rerun \
@@ -32,9 +36,13 @@ run_item() {
     echo "== $name rc=$rc t=$((SECONDS - T0)) s"
     tail -3 "$OUT/$name.log"
 }
+names=" "
 for item in "$@"; do
     read -r _ _ _ _ tmo _ <<< "$item"
     if [ $((SECONDS - T0 + tmo)) -gt "${BUDGET_S:-590}" ]; then echo "skip: $item"; continue; fi
+    name=$(run_name "$item")
+    case "$names" in *" $name "*) echo "skip (same folder as an earlier item): $item"; continue ;; esac
+    names="$names$name "
     if [ "${PARALLEL:-0}" = 1 ]; then run_item "$item" & else run_item "$item"; fi
 done
 wait
