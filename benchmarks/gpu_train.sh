@@ -24,10 +24,9 @@ run_name() {  # the folder of an item: ALGO-PRESET, -shaped with --set shaping=W
     read -r preset algo gamma limit tmo total extra <<< "$1"
     case "${extra:-}" in *shaping=*) echo "$algo-$preset-shaped" ;; *) echo "$algo-$preset" ;; esac
 }
-run_item() {
-    local preset algo gamma limit tmo total extra name rc
+run_item() {  # ITEM NAME (its run_name)
+    local preset algo gamma limit tmo total extra name=$2 rc
     read -r preset algo gamma limit tmo total extra <<< "$1"
-    name=$(run_name "$1")
     timeout "$tmo" python3 training/train_mappo.py "$preset" --algo "$algo" --backend mjx \
         --num-seeds 3 --num-envs 1024 --num-steps 64 --total-timesteps "$total" \
         --time-limit "$limit" --gamma "$gamma" --eval-episodes 16 --no-video --no-rerun \
@@ -43,6 +42,6 @@ for item in "$@"; do
     name=$(run_name "$item")
     case "$names" in *" $name "*) echo "skip (same folder as an earlier item): $item"; continue ;; esac
     names="$names$name "
-    if [ "${PARALLEL:-0}" = 1 ]; then run_item "$item" & else run_item "$item"; fi
+    if [ "${PARALLEL:-0}" = 1 ]; then run_item "$item" "$name" & else run_item "$item" "$name"; fi
 done
 wait
