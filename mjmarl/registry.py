@@ -6,6 +6,11 @@ A preset file looks like::
     description = "4 robots, 4 items, levels 1-2"
     [config]
     n_agents = 4
+    [train.sb3]           # optional: trainer defaults for this preset, per algorithm
+    net_arch = [128, 128]
+
+A preset is named by its file's stem, or given as the path of any ``.toml``
+file (``mjmarl eval my_preset.toml``).
 
 The registry is built from the files on disk: there is no list of names to
 keep in sync with them.
@@ -36,6 +41,8 @@ class Preset:
     description: str
     config: dict
     path: Path
+    #: trainer defaults by algorithm (the ``[train.ALGO]`` tables), e.g. ``{"sb3": {...}}``
+    train: dict = dataclasses.field(default_factory=dict)
 
 
 def load_preset_file(path: Path) -> Preset:
@@ -45,9 +52,9 @@ def load_preset_file(path: Path) -> Preset:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ValueError(f"preset file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"preset file {path} is not valid TOML: {e}") from None
-    allowed = {"task", "description", "config"}
+    allowed = {"task", "description", "config", "train"}
     extra = set(data) - allowed
     if extra:
         k = sorted(extra)[0]
@@ -64,7 +71,12 @@ def load_preset_file(path: Path) -> Preset:
     config = data.get("config", {})
     if not isinstance(config, dict):
         raise ValueError(f"preset file {path}: [config] must be a table")
-    return Preset(path.stem, task, str(data.get("description", "")), config, path)
+    train = data.get("train", {})
+    if not isinstance(train, dict) or not all(isinstance(v, dict) for v in train.values()):
+        raise ValueError(
+            f"preset file {path}: [train] must hold one table per algorithm, e.g. [train.sb3]"
+        )
+    return Preset(path.stem, task, str(data.get("description", "")), config, path, train)
 
 
 def presets() -> dict[str, Preset]:

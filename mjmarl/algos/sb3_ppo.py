@@ -38,7 +38,7 @@ refuses a checkpoint of another task, observation shape, action space or task
 config (``strict``) with a ``ValueError``.
 
 **Hyperparameters** (:class:`SB3PPOConfig`) default per task
-(:data:`TASK_DEFAULTS`); every field is a command-line option.  The picking
+(the ``[train.sb3]`` table of the preset's TOML); every field is a command-line option.  The picking
 defaults are measured (``picking-2ag-easy``, seeds 0-5, 32 fixed eval episodes:
 a team return of 0.72-0.98 out of 1.0 after 300k agent-steps, about a minute on
 2 CPU cores; random 0.09-0.19); the delivery and
@@ -144,29 +144,26 @@ class SB3PPOConfig:
         )
 
 
-#: per-task defaults over :class:`SB3PPOConfig` (keys are task names)
-TASK_DEFAULTS: dict[str, dict[str, Any]] = {
-    "picking": {},
-    "delivery": dict(
-        total_timesteps=3_000_000,
-        n_steps=256,
-        ent_coef=0.01,
-        net_arch=(128, 128),
-    ),
-    "coverage": dict(
-        num_envs=8,
-        total_timesteps=2_000_000,
-        ent_coef=0.005,
-        net_arch=(128, 128),
-    ),
-}
-
-
 def default_config(preset: str) -> SB3PPOConfig:
-    """:class:`SB3PPOConfig` with the defaults of ``preset``'s task."""
+    """:class:`SB3PPOConfig` with the preset's ``[train.sb3]`` table applied.
+
+    An unknown key in that table raises ValueError naming the preset file."""
     from ..registry import get_preset
 
-    return SB3PPOConfig(**TASK_DEFAULTS.get(get_preset(preset).task, {}))
+    p = get_preset(preset)
+    table = dict(p.train.get("sb3", {}))
+    fields = {f.name for f in dataclasses.fields(SB3PPOConfig)}
+    for k in table:
+        if k not in fields:
+            from ..config import suggest
+
+            raise ValueError(
+                f"preset file {p.path}: unknown key {k!r} in [train.sb3].{suggest(k, fields)} "
+                f"Valid keys: {', '.join(sorted(fields))}."
+            )
+    if "net_arch" in table:
+        table["net_arch"] = tuple(table["net_arch"])
+    return SB3PPOConfig(**table)
 
 
 # ----------------------------------------------------------------- policies
