@@ -1,4 +1,4 @@
-"""The README's Python snippets run as written."""
+"""The README's and the docs pages' Python snippets and shell commands work as written."""
 
 import re
 import shlex
@@ -6,22 +6,34 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
-SNIPPETS = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS = sorted((ROOT / "docs").glob("*.md"))
+PAGES = [README, *DOCS]
+#: (page, snippet) of every ```python block of the README and the docs pages
+SNIPPETS = [
+    (page.relative_to(ROOT).as_posix(), code)
+    for page in PAGES
+    for code in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+]
 
 
 def test_readme_has_snippets_and_commands():
     text = README.read_text()
-    assert len(SNIPPETS) >= 2
+    assert sum(page == "README.md" for page, _ in SNIPPETS) >= 2
+    assert len(text.splitlines()) <= 200, "the README is a short entry page (issue 33)"
     first = text.splitlines()[:8]
     assert any("pytest" in line for line in first)
     assert any("pip install" in line and "mjmarl" in line for line in first)
 
 
-@pytest.mark.parametrize("i", range(len(SNIPPETS)))
+@pytest.mark.parametrize(
+    "i", range(len(SNIPPETS)), ids=[f"{p}-{i}" for i, (p, _) in enumerate(SNIPPETS)]
+)
 def test_readme_snippet_runs(i, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # snippets may write files (videos, recordings)
-    exec(compile(SNIPPETS[i], f"README snippet {i}", "exec"), {})
+    page, code = SNIPPETS[i]
+    exec(compile(code, f"{page} snippet {i}", "exec"), {})
     assert capsys.readouterr().out  # each snippet prints its result
 
 
@@ -67,10 +79,14 @@ def _parse(command: list[str]) -> None:
                 mappo.parse_args(rest)
 
 
-@pytest.mark.parametrize("path", [README, README.parent / "training" / "README.md"])
+@pytest.mark.parametrize(
+    "path",
+    [README, ROOT / "training" / "README.md", *DOCS],
+    ids=lambda p: p.relative_to(ROOT).as_posix(),
+)
 def test_readme_commands_use_real_options(path):
     commands = _shell_commands(path)
-    assert len(commands) >= (10 if path == README else 3)
+    assert len(commands) >= {README: 10, ROOT / "training" / "README.md": 3}.get(path, 0)
     for command in commands:
         _parse(command)
 
