@@ -83,9 +83,9 @@ def main(argv=None) -> int:
 
     from mjmarl import bench
     from mjmarl.atomic import write_json
-    from mjmarl.cli import _parse_overrides
+    from mjmarl.config import parse_overrides
 
-    overrides = _parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     t0 = time.perf_counter()
     doc = {
         "meta": bench.run_meta(),
@@ -120,7 +120,9 @@ def main(argv=None) -> int:
             write_json(args.out, doc)
     if args.vmas and not over_budget("vmas"):
         vb = [int(b) for b in args.vmas.split(",") if b]
-        for row in bench.bench_vmas_gpu(vb, args.steps, args.min_seconds, log=print):
+        from peers import bench_vmas_gpu  # benchmarks/peers.py, beside this script
+
+        for row in bench_vmas_gpu(vb, args.steps, args.min_seconds, log=print):
             doc["rows"].append(row.as_dict())
         write_json(args.out, doc)
     return bench.finish_doc(doc, args.out, t0)

@@ -49,19 +49,19 @@ def ceilings(min_seconds: float) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from mjmarl.bench import _timed_calls
+    from mjmarl.bench import timed_calls
 
     n = 1 << 28  # 1 GiB of float32
     big = {"x": jax.random.normal(jax.random.PRNGKey(0), (n,), jnp.float32)}
     scale = jax.jit(lambda v: v * 1.0001)
-    bw = _timed_calls(lambda: scale(big["x"]), min_seconds) * 2 * 4 * n / 1e9
+    bw = timed_calls(lambda: scale(big["x"]), min_seconds) * 2 * 4 * n / 1e9
     del big["x"]
     k = 8192
     a = jax.random.normal(jax.random.PRNGKey(1), (k, k), jnp.float32)
     out = {"copy_GBps": bw}
     for prec in ("default", "highest"):
         mm = jax.jit(lambda a, p=prec: jnp.matmul(a, a, precision=p))
-        rate = _timed_calls(lambda f=mm: f(a), min_seconds)
+        rate = timed_calls(lambda f=mm: f(a), min_seconds)
         out[f"matmul_{prec}_TFLOPs"] = rate * 2 * k**3 / 1e12
     return out
 
@@ -295,7 +295,7 @@ def trace_breakdown(call, hlo: str, trace_dir: str, calls: int = 5) -> dict:
 def profile(preset, B, steps, min_seconds, trace_dir, log, only=()) -> list[dict]:
     import jax
 
-    from mjmarl.bench import _peak_mb, _timed_calls, raw_mjx_call
+    from mjmarl.bench import peak_mb, raw_mjx_call, timed_calls
     from mjmarl.engine import make_batch
 
     base = make_batch(preset, B, backend="mjx")
@@ -312,7 +312,7 @@ def profile(preset, B, steps, min_seconds, trace_dir, log, only=()) -> list[dict
             compiled = run.lower(*call.args()).compile()
             row["compile_s"] = time.perf_counter() - t0
             call.holder["run"] = compiled
-            rate = _timed_calls(call, min_seconds)
+            rate = timed_calls(call, min_seconds)
             per_sub = rate * steps * k * B  # env-substeps/s
             row["agent_substeps_per_s"] = per_sub * env.n_agents
             row["control_agent_steps_per_s"] = rate * steps * B * env.n_agents
@@ -326,7 +326,7 @@ def profile(preset, B, steps, min_seconds, trace_dir, log, only=()) -> list[dict
             d = getattr(d, "_impl", d)  # mjx >= 4.1 keeps contacts and efc there
             row["ncon"] = int(d.contact.dist.shape[-1])
             row["nefc"] = int(d.efc_J.shape[-2]) if hasattr(d, "efc_J") else None
-            row["peak_gpu_mem_mb"] = _peak_mb()  # the process's high-water mark so far
+            row["peak_gpu_mem_mb"] = peak_mb()  # the process's high-water mark so far
             ref = ref or row["agent_substeps_per_s"]
             row["vs_default"] = row["agent_substeps_per_s"] / ref
             if trace_dir and name == "default":

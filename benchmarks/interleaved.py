@@ -1,11 +1,11 @@
 """PettingZoo (B = 1) agent-steps/s of presets and of LBF / RWARE, measured in turns.
 
-``mjmarl bench --peers`` measures every preset first and the peers last, minutes
+``python benchmarks/peers.py`` measures every preset first and the peer rows last, minutes
 apart; on a machine whose speed drifts (the 2-core CI machines change by up to 2x
 between minutes) its "x LBF" ratios then compare different machine phases.  This
 script measures each preset and each peer for ``--seconds`` in turn, ``--rounds``
 times, with ``mjmarl bench``'s own loops (``bench.pettingzoo_stepper``,
-``bench.gym_peer_stepper``), and
+``peers.gym_peer_stepper``), and
 reports each round's ratios and their median::
 
     python benchmarks/interleaved.py delivery-tiny-2ag picking-2ag-easy \\
@@ -20,21 +20,16 @@ import argparse
 import time
 
 import numpy as np
+from peers import gym_peer_stepper  # benchmarks/peers.py, beside this script
 
 import mjmarl
-from mjmarl.bench import (
-    _timed_turns,
-    finish_doc,
-    gym_peer_stepper,
-    pettingzoo_stepper,
-    run_meta,
-)
+from mjmarl.bench import finish_doc, pettingzoo_stepper, run_meta, timed_turns
 
 
 def _rate(step, seconds: float) -> float:
     """Agent-steps/s of ``step()`` (which returns the agent-steps it took) over
     one turn of ``seconds`` (``mjmarl bench``'s timing loop)."""
-    return _timed_turns({"loop": step}, 1, seconds, turn_seconds=seconds)["loop"]
+    return timed_turns({"loop": step}, 1, seconds, turn_seconds=seconds)["loop"]
 
 
 class OursLoop:
@@ -52,7 +47,7 @@ class OursLoop:
 
 
 class GymPeerLoop:
-    """A gymnasium peer (LBF, RWARE), stepped by ``mjmarl bench --peers``' loop."""
+    """A gymnasium peer (LBF, RWARE), stepped by ``benchmarks/peers.py``'s loop."""
 
     def __init__(self, env_id: str):
         import importlib

@@ -103,12 +103,12 @@ def bench_sim(preset: str, n: int, per_device: int, steps: int, min_s: float, ov
     """Env-steps/s of the sharded MJX rollout of ``n * per_device`` envs on ``n`` devices."""
 
     from mjmarl import multidevice as md
-    from mjmarl.bench import _jax_random_policy, timed_rollouts
+    from mjmarl.bench import jax_random_policy, timed_rollouts
     from mjmarl.engine import make_batch
 
     env = make_batch(preset, n * per_device, backend="mjx", **overrides)
     sim = env if n == 1 else md.ShardedBatchEnv(env, md.make_mesh(n))
-    rate, compile_s = timed_rollouts(sim, _jax_random_policy(env), steps, min_s)
+    rate, compile_s = timed_rollouts(sim, jax_random_policy(env), steps, min_s)
     return {
         "env_steps_per_s": rate * steps * env.num_envs,
         "agent_steps_per_s": rate * steps * env.num_envs * env.n_agents,

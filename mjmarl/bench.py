@@ -11,24 +11,15 @@ that the speed drift of a shared machine between minutes touches both alike.
 The ``pettingzoo`` row is the ``parallel_env`` path at B = 1 (its raw figure:
 one thread, B = 1).
 
-Peers (``--peers``, when importable) are measured in the same run with the
-same agent count: LBF ``Foraging-15x15-{N}p-4f-v3``, RWARE
-``rware-small-{N}ag-v2`` (gymnasium, one env), MPE2 ``simple_spread_v3``
-(PettingZoo parallel, one env) and VMAS ``simple_spread`` (CPU, the same B
-values).  Peer rows have ``backend`` = the peer's name and no raw figure.
-With ``--peers`` each preset's ``pettingzoo`` row also carries
-``peer_ratios``: ours / peer for LBF and RWARE of its agent count and LBF
-``4p`` (the project's reference), those peers measured *in the same turns* as
-ours and the raw physics, so that each ratio compares one phase of the
-machine; the peer rows themselves are separate measurements at the end.
+Peer simulators (LBF, RWARE, MPE2, VMAS) are not part of the package:
+``python benchmarks/peers.py`` runs this module's benchmark with them (see
+:func:`run`'s ``peers``).
 
 ``--backend mjx`` measures our step as a ``lax.scan`` rollout of ``--steps``
 control steps per jitted call (random actions drawn on the device), against
 the same scene's raw ``vmap(mjx.step)`` x substeps rollout at the same B; rows
 also carry the first call's compile time, the device's peak memory so far in
-the run (B values are measured in increasing order) and the device name.  With
-``--peers`` VMAS ``simple_spread``, ``transport`` and ``discovery`` (4 agents,
-random actions) run on the same GPU (torch CUDA) at the same B values.
+the run (B values are measured in increasing order) and the device name.
 """
 
 from __future__ import annotations
@@ -76,7 +67,7 @@ class Row:
 _ALWAYS = ("raw_agent_steps_per_s", "ratio")
 
 
-def _timed(step, n_steps: int, min_seconds: float) -> float:
+def timed(step, n_steps: int, min_seconds: float) -> float:
     """Steps per second of ``step()`` over at least n_steps calls and min_seconds."""
     n = 0
     t0 = time.perf_counter()
@@ -88,7 +79,7 @@ def _timed(step, n_steps: int, min_seconds: float) -> float:
             return n / dt
 
 
-def _timed_turns(steps: dict, n_steps: int, min_seconds: float, turn_seconds: float = 0.1):
+def timed_turns(steps: dict, n_steps: int, min_seconds: float, turn_seconds: float = 0.1):
     """Units/s of each ``steps[name]()`` (which returns the units, e.g.
     agent-steps, it took), measured in turns: each turn calls one function for
     ``turn_seconds`` (at least once), in the order A B B A A B ...; it ends once
@@ -185,7 +176,7 @@ def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides
         for _ in range(3):
             step()
         raw_step()
-        rate = _timed_turns({"ours": step, "raw": raw_step}, steps, min_seconds)
+        rate = timed_turns({"ours": step, "raw": raw_step}, steps, min_seconds)
     ours, raw = rate["ours"], rate["raw"]
     return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw, n_agents=env.n_agents)
 
@@ -226,7 +217,7 @@ def bench_pettingzoo(preset, steps, min_seconds=1.0, peers=None, **overrides) ->
         for _ in range(10):
             step()
         raw_step()
-        rate = _timed_turns({"ours": step, "raw": raw_step, **peers}, steps, min_seconds)
+        rate = timed_turns({"ours": step, "raw": raw_step, **peers}, steps, min_seconds)
     ours, raw = rate["ours"], rate["raw"]
     ratios = {name: ours / rate[name] for name in peers} or None
     return Row(
@@ -240,31 +231,6 @@ def bench_pettingzoo(preset, steps, min_seconds=1.0, peers=None, **overrides) ->
         peer_ratios=ratios,
         n_agents=env.core.n_agents,
     )
-
-
-#: the LBF layout whose agent-steps/s the project's PettingZoo targets are set against
-REFERENCE_PEER = "Foraging-15x15-4p-4f-v3"
-
-
-def companion_peers(n_agents: int, cache: dict, log=print) -> dict:
-    """{gymnasium id: step} of the gym peers measured in turns with a preset of
-    ``n_agents`` agents: LBF and RWARE of that agent count and
-    :data:`REFERENCE_PEER`, those that are installed and exist; ``cache`` keeps
-    one env per id across presets (None for one that could not be made)."""
-    ids = [f"Foraging-15x15-{n_agents}p-4f-v3", f"rware-small-{n_agents}ag-v2", REFERENCE_PEER]
-    out = {}
-    for env_id in dict.fromkeys(ids):
-        if env_id not in cache:
-            module = "lbforaging" if env_id.startswith("Foraging") else "rware"
-            try:
-                __import__(module)
-                cache[env_id] = gym_peer_stepper(env_id)
-            except Exception as e:  # not installed, or no layout of that size
-                log(f"# {env_id} not measured in turns: {type(e).__name__}: {str(e)[:120]}")
-                cache[env_id] = None
-        if cache[env_id] is not None:
-            out[env_id] = cache[env_id]
-    return out
 
 
 # ------------------------------------------------------------------ MJX
@@ -309,13 +275,13 @@ def _device_name() -> str:
     return f"{d.platform}:{device_kind(d)}"
 
 
-def _peak_mb() -> float | None:
+def peak_mb() -> float | None:
     stats = jax.devices()[0].memory_stats() or {}
     peak = stats.get("peak_bytes_in_use")
     return None if peak is None else peak / 2**20
 
 
-def _timed_calls(call, min_seconds: float) -> float:
+def timed_calls(call, min_seconds: float) -> float:
     """Calls per second of a jitted ``call()`` (blocked until ready), >= min_seconds."""
     jax.block_until_ready(call())
     n, t0 = 0, time.perf_counter()
@@ -327,7 +293,7 @@ def _timed_calls(call, min_seconds: float) -> float:
             return n / dt
 
 
-def _jax_random_policy(env):
+def jax_random_policy(env):
     if env.discrete:
         k = env.action_space.n
         return lambda obs, key: jax.random.randint(key, env.action_shape, 0, k, jnp.int32)
@@ -347,7 +313,7 @@ def raw_mjx(env, chunk: int, min_seconds: float) -> float:
     in any episode).
     """
     call, _ = raw_mjx_call(env, chunk)
-    return _timed_calls(call, min_seconds) * chunk * env.num_envs * env.n_agents
+    return timed_calls(call, min_seconds) * chunk * env.num_envs * env.n_agents
 
 
 def raw_mjx_call(env, chunk: int, model=None, substeps: int | None = None):
@@ -366,7 +332,7 @@ def raw_mjx_call(env, chunk: int, model=None, substeps: int | None = None):
         m = phys.mjx.put_model(model, device=phys.device, impl=phys.impl)
         data0 = phys.mjx.make_data(m, device=phys.device, impl=phys.impl)
         d0 = phys.reset_batch(data0, d0.qpos, d0.mocap_pos)
-    policy = _jax_random_policy(env)
+    policy = jax_random_policy(env)
     act = jax.vmap(partial(_act_one, env.task))
 
     @jax.jit
@@ -406,14 +372,14 @@ def timed_rollouts(sim, policy, steps: int, min_seconds: float) -> tuple[float, 
         holder["s"], holder["o"], _ = sim.rollout(holder["s"], holder["o"], policy, steps, sub)
         return holder["o"]
 
-    rate = _timed_calls(call, min_seconds)
+    rate = timed_calls(call, min_seconds)
     return rate, max(first - 1.0 / rate, 0.0)
 
 
 def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
     """Our MJX step (rollout of ``steps`` steps per call, random actions) vs raw MJX."""
     env = make_batch(preset, num_envs, backend="mjx", **overrides)
-    rate, compile_s = timed_rollouts(env, _jax_random_policy(env), steps, min_seconds)
+    rate, compile_s = timed_rollouts(env, jax_random_policy(env), steps, min_seconds)
     ours = rate * steps * num_envs * env.n_agents
     raw = raw_mjx(env, steps, min_seconds)
     return Row(
@@ -425,190 +391,11 @@ def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
         raw,
         ours / raw,
         compile_s=compile_s,
-        peak_gpu_mem_mb=_peak_mb(),
+        peak_gpu_mem_mb=peak_mb(),
         device=_device_name(),
         compiles=env._rollout._cache_size(),
         n_agents=env.n_agents,
     )
-
-
-# ------------------------------------------------------------------ peers
-
-
-def gym_peer_stepper(env_id: str):
-    """``step()`` of ``mjmarl bench --peers``' loop on a gymnasium peer (LBF,
-    RWARE; its package imported): one step with ``action_space.sample()`` (a reset
-    when all agents are done or truncated); returns the agent-steps it took."""
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    env.reset(seed=0)
-    env.action_space.seed(0)
-
-    def step() -> int:
-        a = env.action_space.sample()
-        _, _, term, trunc, _ = env.step(a)
-        done = all(term) if isinstance(term, (list, tuple)) else bool(term)
-        if done or (all(trunc) if isinstance(trunc, (list, tuple)) else bool(trunc)):
-            env.reset()
-        return len(a)
-
-    return step
-
-
-def _gym_peer(env_id: str, steps: int, min_seconds: float) -> float:
-    return _timed_turns({env_id: gym_peer_stepper(env_id)}, steps, min_seconds)[env_id]
-
-
-def _mpe_spread():
-    """``(name, module)`` of mpe2's simple_spread: ``simple_spread_v4`` since mpe2
-    1.2, ``simple_spread_v3`` before (ImportError without mpe2)."""
-    import importlib
-
-    import mpe2
-
-    for version in ("v4", "v3"):
-        name = f"simple_spread_{version}"
-        try:
-            return name, importlib.import_module(f"mpe2.{name}")
-        except ImportError:
-            continue
-    raise ImportError(f"mpe2 {getattr(mpe2, '__version__', '?')} has no simple_spread_v4/v3")
-
-
-def mpe_peer_stepper(spread, n_agents: int):
-    """``step()`` of mpe2's simple_spread module ``spread`` (see _mpe_spread), N
-    agents, discrete actions, ``action_space.sample()`` (a reset at episode end);
-    returns the agent-steps it took."""
-    env = spread.parallel_env(N=n_agents, max_cycles=100, continuous_actions=False)
-    env.reset(seed=0)
-    for a in env.possible_agents:
-        env.action_space(a).seed(0)
-
-    def step() -> int:
-        acts = {a: env.action_space(a).sample() for a in env.agents}
-        env.step(acts)
-        if not env.agents:
-            env.reset()
-        return len(acts)
-
-    return step
-
-
-def _mpe_peer(spread, n_agents: int, steps: int, min_seconds: float) -> float:
-    """Agent-steps/s of :func:`mpe_peer_stepper`."""
-    return _timed_turns({"mpe": mpe_peer_stepper(spread, n_agents)}, steps, min_seconds)["mpe"]
-
-
-def _vmas_peer(
-    n_agents: int,
-    num_envs: int,
-    steps: int,
-    min_seconds: float,
-    scenario: str = "simple_spread",
-    device: str = "cpu",
-) -> float:
-    import torch
-    import vmas
-
-    env = vmas.make_env(
-        scenario,
-        num_envs=num_envs,
-        device=device,
-        n_agents=n_agents,
-        continuous_actions=True,
-        seed=0,
-    )
-    env.reset()
-    gen = torch.Generator(device=device).manual_seed(0)
-    shapes = [space.shape[-1] for space in env.action_space]
-
-    def step():
-        acts = [torch.rand((num_envs, k), generator=gen, device=device) * 2 - 1 for k in shapes]
-        env.step(acts)
-        if device != "cpu":
-            torch.cuda.synchronize()
-
-    step()
-    return _timed(step, steps, min_seconds) * num_envs * n_agents
-
-
-#: VMAS scenarios measured on the GPU next to ``--backend mjx`` (4 agents each)
-VMAS_GPU_SCENARIOS = ("simple_spread", "transport", "discovery")
-
-
-def bench_vmas_gpu(num_envs_list, steps, min_seconds=1.0, log=print) -> list[Row]:
-    """VMAS on CUDA (when torch sees a GPU, else CPU), 4 agents, random actions."""
-    import torch
-
-    device = "cuda" if torch.cuda.is_available() else "cpu"
-    name = torch.cuda.get_device_name(0) if device == "cuda" else "cpu"
-    rows = []
-    for scenario in VMAS_GPU_SCENARIOS:
-        for B in num_envs_list:
-            try:
-                rate = _vmas_peer(4, B, steps, min_seconds, scenario, device)
-            except Exception as e:  # e.g. out of memory at the largest B
-                log(f"# vmas {scenario} B={B}: {type(e).__name__}: {e}")
-                if device == "cuda":
-                    torch.cuda.empty_cache()
-                continue
-            rows.append(Row(f"{scenario}-4ag", "vmas", "batched", B, rate, device=name, n_agents=4))
-            log(format_row(rows[-1]))
-    return rows
-
-
-def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=print) -> list[Row]:
-    """Peer simulators that are importable, same agent count, random actions."""
-    rows: list[Row] = []
-    peers = [
-        ("lbforaging", f"Foraging-15x15-{n_agents}p-4f-v3", "lbforaging"),
-        ("rware", f"rware-small-{n_agents}ag-v2", "rware"),
-    ]
-    for module, env_id, name in peers:
-        try:
-            __import__(module)
-        except ImportError:
-            log(f"# {name} not installed: skipped (pip install 'mjmarl[bench]')")
-            continue
-        try:
-            rate = _gym_peer(env_id, steps, min_seconds)
-        except Exception as e:  # an id missing for this agent count
-            log(f"# {name} {env_id}: {e}")
-            continue
-        rows.append(Row(env_id, name, "gym", 1, rate, n_agents=n_agents))
-    try:
-        name, spread = _mpe_spread()
-    except ImportError as e:
-        log(f"# mpe2 skipped: {e}")
-    else:
-        rows.append(
-            Row(
-                f"{name}-{n_agents}ag",
-                "mpe2",
-                "pettingzoo",
-                1,
-                _mpe_peer(spread, n_agents, steps, min_seconds),
-                n_agents=n_agents,
-            )
-        )
-    try:
-        import vmas  # noqa: F401
-
-        for B in num_envs_list:
-            rows.append(
-                Row(
-                    f"simple_spread-{n_agents}ag",
-                    "vmas",
-                    "batched",
-                    B,
-                    _vmas_peer(n_agents, B, steps, min_seconds),
-                    n_agents=n_agents,
-                )
-            )
-    except ImportError:
-        log("# vmas not installed: skipped")
-    return rows
 
 
 def run(
@@ -616,13 +403,20 @@ def run(
     num_envs_list,
     steps,
     threads=None,
-    peers=False,
+    peers=None,
     min_seconds=1.0,
     log=print,
     backend="cpu",
     **overrides,
 ) -> list[Row]:
-    """All rows of one ``mjmarl bench`` invocation."""
+    """All rows of one ``mjmarl bench`` invocation.
+
+    ``peers`` (optional) adds peer simulators, as ``benchmarks/peers.py`` does:
+    ``peers.companions(n_agents, log)`` gives ``{name: step}`` loops measured in
+    the same turns as each preset's PettingZoo row (its ``peer_ratios``), and
+    ``peers.rows(n_agents, num_envs_list, steps, min_seconds, log)`` (CPU) or
+    ``peers.gpu_rows(num_envs_list, steps, min_seconds, log)`` (MJX) the peer rows
+    at the end."""
     threads = int(threads or os.cpu_count() or 1)
     rows: list[Row] = []
     if backend == "mjx":
@@ -634,20 +428,17 @@ def run(
                     log(f"# {preset} mjx B={B}: {type(e).__name__}: {str(e)[:300]}")
                     continue
                 log(format_row(rows[-1]))
-        if peers:
-            try:
-                rows += bench_vmas_gpu(num_envs_list, 50, min_seconds, log)
-            except ImportError:
-                log("# vmas not installed: skipped")
+        if peers is not None:
+            rows += peers.gpu_rows(num_envs_list, 50, min_seconds, log)
         return rows
-    peer_cache: dict = {}
     agent_counts: set[int] = set()  # of the presets as run (--set n_agents=... included)
     for preset in presets:
+        log(f"# {preset}: building and compiling ...")
         companions = None
-        if peers:
+        if peers is not None:
             n_agents = make_batch(preset, 1, **overrides).n_agents
             agent_counts.add(n_agents)
-            companions = companion_peers(n_agents, peer_cache, log)
+            companions = peers.companions(n_agents, log)
         rows.append(bench_pettingzoo(preset, steps, min_seconds, companions, **overrides))
         log(format_row(rows[-1]))
         if rows[-1].peer_ratios:
@@ -656,12 +447,9 @@ def run(
         for B in num_envs_list:
             rows.append(bench_batched(preset, B, steps, threads, min_seconds, **overrides))
             log(format_row(rows[-1]))
-    if peers:
+    if peers is not None:
         for n in sorted(agent_counts):
-            if n > 16:
-                log(f"# peers skipped for {n} agents (no LBF/RWARE layout of that size)")
-                continue
-            for row in bench_peers(n, num_envs_list, steps, min_seconds, log):
+            for row in peers.rows(n, num_envs_list, steps, min_seconds, log):
                 rows.append(row)
                 log(format_row(row))
     return rows

@@ -45,7 +45,9 @@ def _cmd_demo(args) -> int:
     return 0
 
 
-def _cmd_bench(args) -> int:
+def run_bench(args, peers=None) -> int:
+    """``mjmarl bench`` of parsed ``args``; ``peers`` as :func:`mjmarl.bench.run`
+    takes them (``benchmarks/peers.py`` passes LBF / RWARE / MPE2 / VMAS)."""
     from . import bench
     from .registry import get_preset, make_task
 
@@ -63,7 +65,7 @@ def _cmd_bench(args) -> int:
         args.num_envs,
         args.steps,
         threads=args.threads,
-        peers=args.peers,
+        peers=peers,
         min_seconds=args.min_seconds,
         log=log,
         backend=args.backend,
@@ -161,7 +163,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="episode seed")
     s.set_defaults(func=_cmd_demo)
 
-    s = sub.add_parser("bench", help="agent-steps/s of presets, raw physics and peers")
+    s = sub.add_parser(
+        "bench",
+        help="agent-steps/s of presets and of raw physics "
+        "(peer simulators: python benchmarks/peers.py)",
+    )
     s.add_argument("presets", nargs="*", help="preset names (default: picking-4ag)")
     s.add_argument(
         "--backend", choices=["cpu", "mjx"], default="cpu", help="physics backend (mjx: GPU)"
@@ -179,9 +185,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--threads", type=int, default=None, help="CPU threads (default: all)")
     s.add_argument(
-        "--peers", action="store_true", help="also measure RWARE, LBF, MPE2, VMAS when installed"
-    )
-    s.add_argument(
         "--set",
         metavar="KEY=VALUE",
         action="append",
@@ -190,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(values parsed as JSON when possible)",
     )
     s.add_argument("--json", action="store_true", help="print one JSON list of rows")
-    s.set_defaults(func=_cmd_bench)
+    s.set_defaults(func=run_bench)
 
     s = sub.add_parser("record", help="record episodes as an MP4 video and/or a Rerun file")
     _add_preset_and_policy(s)

@@ -75,3 +75,21 @@ def run_optimised(code: str, timeout=900) -> None:
     import os
 
     run_python(code, os.environ["MJMARL_TEST_OPTIMISED_XLA_FLAGS"], timeout)
+
+
+def load_benchmark(name: str):
+    """The script ``benchmarks/NAME.py`` as a module, registered under ``NAME`` in
+    ``sys.modules`` (the scripts import each other by name, as ``python
+    benchmarks/NAME.py`` lets them: its folder is first on the path)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    if name in sys.modules:
+        return sys.modules[name]
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod

@@ -1,21 +1,18 @@
 """benchmarks/interleaved.py: every loop measured in every round, ratios of the same rounds."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
+
+from .helpers import load_benchmark
 
 pytest.importorskip("lbforaging")
 pytest.importorskip("rware")
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 def test_rounds_and_ratios(tmp_path):
-    spec = importlib.util.spec_from_file_location("interleaved", ROOT / "benchmarks/interleaved.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    load_benchmark("peers")
+    mod = load_benchmark("interleaved")
     out = tmp_path / "r.json"
     peers = ["Foraging-15x15-4p-4f-v3", "rware-tiny-2ag-v2"]
     argv = ["picking-2ag-easy", "--rounds", "3", "--seconds", "0.05", "--out", str(out)]
