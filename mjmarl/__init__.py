@@ -16,13 +16,11 @@ if (
     _os.environ["MUJOCO_GL"] = "egl"
     _os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
-# XLA's CPU intra-op (Eigen) thread pool has been reported to deadlock while a
-# vmapped result is materialised (PyAutoLabs/PyAutoFit#1528).  Our CPU graphs are
-# many small ops, which that pool does not speed up (measured: same agent-steps/s
-# with and without it), so it is off unless the user set the flag.  (The hang our
-# own CI saw was another one, in the batched QR of a vmapped orthogonal init: see
-# Runner.init in mjmarl/algos/mappo.py.)  It only applies when JAX has not started
-# yet; GPUs ignore it.
+# CPU defaults, applied only while JAX has not started (docs/performance.md has
+# the measurements): XLA's Eigen intra-op pool off (it once deadlocked a run on
+# 2 cores and does not speed up our small ops) and JAX's async CPU dispatch off
+# (our CPU step is a few tiny jitted calls, each read at once).  A value the user
+# set wins.
 
 
 def _jax_started() -> bool:
@@ -44,16 +42,6 @@ _started = _jax_started()
 if not _started and "xla_cpu_multi_thread_eigen" not in _flags:
     _os.environ["XLA_FLAGS"] = (_flags + " --xla_cpu_multi_thread_eigen=false").strip()
 
-# JAX's CPU client runs each jitted call on a worker thread by default (async
-# dispatch).  A CPU step of ours is a few jitted calls of tens of microseconds,
-# each followed at once by a NumPy read of its result, so the hand-off to that
-# thread and back is pure cost: inline execution gave 1.04-2.0x the PettingZoo
-# agent-steps/s (B = 1) on 7 presets, with B = 1024 0.94-1.17x (noise)
-# (benchmarks/results/cpu-async-dispatch-2026-12-17.json).  Like the flag above
-# it is only set when JAX has not started yet, and not when the user chose a value
-# through JAX's environment variable; it takes effect when JAX creates its CPU
-# client (first use), so ``jax.config.update("jax_cpu_enable_async_dispatch",
-# True)`` after importing mjmarl restores it.  GPUs ignore it.
 if not _started and "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in _os.environ:
     import jax as _jax
 
