@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
 import sys
 
 
@@ -75,6 +77,8 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_record(args) -> int:
+    from .engine import make_batch
+    from .policies import make_policy
     from .record import record
     from .registry import make_task
 
@@ -82,9 +86,10 @@ def _cmd_record(args) -> int:
         raise ValueError("record needs --video FILE.mp4 and/or --rerun FILE.rrd")
     overrides = _parse_overrides(args.set)
     make_task(args.preset, **overrides)  # clear errors before anything is written
+    env = make_batch(args.preset, 1, threads=1, **overrides)
     res = record(
-        args.preset,
-        args.policy,
+        env,
+        make_policy(args.policy, env, seed=args.seed),
         args.episodes,
         video=args.video,
         rerun=args.rerun,
@@ -95,7 +100,6 @@ def _cmd_record(args) -> int:
         track_agent=args.track_agent,
         rerun_video=args.rerun_video,
         progress=not args.quiet,
-        **overrides,
     )
     team = res.episode_returns.sum(-1)
     print(
@@ -109,15 +113,57 @@ def _cmd_record(args) -> int:
 
 
 def _cmd_eval(args) -> int:
-    from .evaluate import main as eval_main
+    """Evaluate and print a table (or one JSON object with ``--json``)."""
+    from .engine import make_batch
+    from .evaluate import evaluate
+    from .policies import make_policy
 
-    return eval_main(args)
+    overrides = _parse_overrides(args.set)
+    episodes = _positive(args.episodes, "episodes")
+    b = episodes if args.num_envs is None else min(_positive(args.num_envs, "num_envs"), episodes)
+    env = make_batch(args.preset, b, **overrides)
+    policy = make_policy(args.policy, env, seed=args.seed, allocator=args.allocator)
+    res = evaluate(env, policy, episodes, seed=args.seed, name=args.policy)
+    res = dataclasses.replace(res, preset=args.preset)
+    summary = res.summary()
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(
+        f"{res.preset}: policy {res.policy}"
+        + (f" (allocator {res.allocator})" if res.allocator else "")
+        + f", {res.episodes} episodes on {res.num_envs} envs, seed {res.seed}, "
+        f"{res.wall_s:.1f} s"
+    )
+    width = max(len(k) for k in summary)
+    for k, v in summary.items():
+        if k in ("preset", "policy", "allocator", "seed", "num_envs", "wall_s"):
+            continue
+        print(f"  {k:<{width}}  {_fmt(v)}")
+    return 0
+
+
+def _positive(x: int, name: str) -> int:
+    if x < 1:
+        raise ValueError(f"{name} must be a positive int, got {x!r}")
+    return x
+
+
+def _fmt(x) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    return str(x)
 
 
 def _cmd_train(args) -> int:
-    from .algos import train_main
+    from . import runs
 
-    return train_main(args.algo, args.preset, args.rest)
+    if args.help or args.preset is None:
+        args.train_parser.print_help()
+        return 0 if args.help else 2
+    return runs.main(args.algo, args.preset, args.rest)
 
 
 def _cmd_view(args) -> int:
@@ -144,7 +190,7 @@ def _add_preset_and_policy(s: argparse.ArgumentParser) -> None:
     s.add_argument(
         "--policy",
         default="random",
-        help="'random', 'scripted' or the path of a checkpoint from `mjmarl train`",
+        help="'random', 'scripted', or a run folder (or its checkpoint file) of `mjmarl train`",
     )
 
 
@@ -228,15 +274,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.set_defaults(func=_cmd_eval)
 
+    from .runs import ALGORITHMS, algorithms_help
+
     s = sub.add_parser(
         "train",
-        help="train a policy: --algo sb3-ppo | mappo | ippo (see `mjmarl train P --algo A -h`)",
-        add_help=False,
+        help=f"train a policy: --algo {' | '.join(ALGORITHMS)} (see `mjmarl train --help`)",
+        description="Train a policy on a preset and write its run folder (checkpoint, "
+        "summary.json, metrics.jsonl/.rrd, policy.mp4, eval.rrd).",
+        epilog=algorithms_help(),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        add_help=False,  # -h after the preset is the algorithm's
     )
-    s.add_argument("preset", help="preset name (see `mjmarl list`)")
-    s.add_argument("--algo", choices=["sb3-ppo", "mappo", "ippo"], default="mappo")
-    s.add_argument("rest", nargs=argparse.REMAINDER, help="arguments of the algorithm")
-    s.set_defaults(func=_cmd_train)
+    s.add_argument("-h", "--help", action="store_true", help="show this help and exit")
+    s.add_argument("preset", nargs="?", help="preset name (see `mjmarl list`)")
+    s.add_argument("--algo", choices=list(ALGORITHMS), default="mappo")
+    s.add_argument("rest", nargs=argparse.REMAINDER, help="options of the algorithm")
+    s.set_defaults(func=_cmd_train, train_parser=s)
 
     s = sub.add_parser("view", help="open a .rrd recording in the Rerun viewer (needs a display)")
     s.add_argument("file", help="the .rrd file")

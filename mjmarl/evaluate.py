@@ -39,9 +39,6 @@ completion_rate, mean_steps_to_complete, solve_time_s`` (and a few more, see
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
-import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -50,7 +47,7 @@ import numpy as np
 
 from .engine import BatchEnv, make_batch, seed_key
 
-__all__ = ["EvalResult", "evaluate", "main", "max_team_return"]
+__all__ = ["EvalResult", "RandomPolicy", "evaluate", "max_team_return"]
 
 SUMMARY_KEYS = (
     "preset",
@@ -211,14 +208,32 @@ def _positive_int(x, name):
     return int(x)
 
 
+class RandomPolicy:
+    """Uniform random actions for every agent of every env, from a NumPy generator
+    seeded by ``seed`` (never global state)."""
+
+    __name__ = "random"
+
+    def __init__(self, env, seed: int = 0):
+        self.env = env
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, state, obs) -> np.ndarray:
+        env = self.env
+        if env.discrete:
+            return self.rng.integers(0, env.action_space.n, env.action_shape, dtype=np.int32)
+        lo, hi = env.action_space.low, env.action_space.high
+        return self.rng.uniform(lo, hi, env.action_shape).astype(np.float32)
+
+
 def evaluate(
     preset_or_env: str | BatchEnv,
-    policy: str | Callable = "random",
+    policy: Callable | str = "random",
     episodes: int = 10,
     *,
-    allocator: str = "greedy",
     seed: int = 0,
     num_envs: int | None = None,
+    name: str | None = None,
     **overrides,
 ) -> EvalResult:
     """Run ``episodes`` episodes under ``policy`` and collect the results (module docs).
@@ -226,22 +241,17 @@ def evaluate(
     Args:
         preset_or_env: a preset name (``overrides`` replace its config fields) or a
             BatchEnv (its ``num_envs`` is the batch size; no overrides then).
-        policy: ``"random"``, ``"scripted"``, the path of a checkpoint, or a callable
-            ``policy(state, obs) -> actions`` for the env's batch.
+        policy: a callable ``policy(state, obs) -> actions`` for the env's batch, or
+            ``"random"`` (:class:`RandomPolicy` seeded by ``seed``); other names and
+            checkpoints are resolved by :func:`mjmarl.policies.make_policy`.
         episodes: number of episodes.
-        allocator: allocation method of the scripted policy (``greedy``,
-            ``hungarian``, ``lp``, ``milp``).
         seed: seed of the episodes and of the random policy.
         num_envs: envs stepped at once (default: all episodes at once).
+        name: the policy's name in the result (default: the callable's name).
     """
-    from .allocation import METHODS
-    from .policies import make_policy
-
     episodes = _positive_int(episodes, "episodes")
     if num_envs is not None:
         num_envs = _positive_int(num_envs, "num_envs")
-    if not (isinstance(allocator, str) and allocator in METHODS):
-        raise ValueError(f"unknown allocator {allocator!r}; choose one of {', '.join(METHODS)}")
     if isinstance(preset_or_env, BatchEnv):
         if overrides:
             raise ValueError("config overrides need a preset name, not a BatchEnv")
@@ -252,20 +262,17 @@ def evaluate(
         b = episodes if num_envs is None else min(num_envs, episodes)
         env = make_batch(preset, b, **overrides)
     b = env.num_envs
-    if policy == "scripted":
-        from .baselines import scripted_policy
-
-        name, act, alloc_name = policy, scripted_policy(env, allocator, seed), allocator
-    elif isinstance(policy, str):
-        name, act, alloc_name = policy, make_policy(policy, env, seed=seed), None
+    if isinstance(policy, str) and policy == "random":
+        act = RandomPolicy(env, seed)
     elif callable(policy):
         act = policy
-        name = getattr(policy, "__name__", type(policy).__name__)
-        alloc_name = getattr(policy, "allocator", None)
     else:
         raise ValueError(
-            f"policy must be 'random', 'scripted', a checkpoint path or a callable, got {policy!r}"
+            f"policy must be a callable policy(state, obs) -> actions or 'random', got "
+            f"{policy!r} (mjmarl.policies.make_policy resolves names and checkpoints)"
         )
+    name = name or getattr(act, "__name__", type(act).__name__)
+    alloc_name = getattr(act, "allocator", None)
     solve0 = float(getattr(act, "solve_time_s", 0.0))
     nsolve0 = int(getattr(act, "n_solves", 0))
 
@@ -318,49 +325,3 @@ def evaluate(
         n_solves=int(getattr(act, "n_solves", 0)) - nsolve0,
         wall_s=wall,
     )
-
-
-def _fmt(x) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "-"
-    if isinstance(x, float):
-        return f"{x:.4g}"
-    return str(x)
-
-
-def main(args) -> int:
-    """``mjmarl eval``: evaluate and print a table (or one JSON object with ``--json``)."""
-    from .config import parse_overrides as _parse_overrides
-
-    overrides = _parse_overrides(getattr(args, "set", None) or [])
-    policy = args.policy
-    if policy not in ("random", "scripted") and not os.path.exists(policy):
-        raise ValueError(
-            f"unknown policy {policy!r}: use 'random', 'scripted' or the path of a checkpoint "
-            "file written by mjmarl train (no such file)"
-        )
-    res = evaluate(
-        args.preset,
-        policy,
-        episodes=args.episodes,
-        allocator=args.allocator,
-        seed=args.seed,
-        num_envs=args.num_envs,
-        **overrides,
-    )
-    summary = res.summary()
-    if args.json:
-        print(json.dumps(summary))
-        return 0
-    print(
-        f"{res.preset}: policy {res.policy}"
-        + (f" (allocator {res.allocator})" if res.allocator else "")
-        + f", {res.episodes} episodes on {res.num_envs} envs, seed {res.seed}, "
-        f"{res.wall_s:.1f} s"
-    )
-    width = max(len(k) for k in summary)
-    for k, v in summary.items():
-        if k in ("preset", "policy", "allocator", "seed", "num_envs", "wall_s"):
-            continue
-        print(f"  {k:<{width}}  {_fmt(v)}")
-    return 0

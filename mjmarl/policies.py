@@ -1,54 +1,104 @@
-"""Policies that drive a :class:`~mjmarl.engine.BatchEnv` (for record / eval).
+"""Policies by name for ``mjmarl eval|record --policy``: random, scripted, or a trained run.
 
-A policy is a callable ``policy(state, obs) -> actions`` over the whole batch:
-``obs`` (B, N, D) and the env state in, an action array of ``env.action_shape``
-out.  :func:`make_policy` builds one from the CLI's ``--policy`` value:
-
-- ``"random"``: uniform in the action box (or uniform discrete actions), from a
-  NumPy generator seeded by ``seed`` (never global state);
-- ``"scripted"``: the task's scripted baseline (:mod:`mjmarl.baselines`);
-- a path to a checkpoint written by ``mjmarl train``.
+A policy is a callable ``policy(state, obs) -> actions`` over the whole batch
+of a :class:`~mjmarl.engine.BatchEnv`.  :func:`make_policy` resolves the CLI's
+``--policy`` value; :func:`load_checkpoint` loads a run folder or checkpoint
+file of any trainer through :data:`CHECKPOINT_FORMATS`, which recognises the
+file by its own header (a new trainer adds an entry, not a branch).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .evaluate import RandomPolicy
+
 Policy = Callable[[Any, Any], np.ndarray]
 
-
-class RandomPolicy:
-    """Uniform random actions for every agent of every env."""
-
-    def __init__(self, env, seed: int = 0):
-        self.env = env
-        self.rng = np.random.default_rng(seed)
-
-    def __call__(self, state, obs) -> np.ndarray:
-        env = self.env
-        if env.discrete:
-            return self.rng.integers(0, env.action_space.n, env.action_shape, dtype=np.int32)
-        lo, hi = env.action_space.low, env.action_space.high
-        return self.rng.uniform(lo, hi, env.action_shape).astype(np.float32)
+__all__ = ["CHECKPOINT_FORMATS", "Policy", "RandomPolicy", "load_checkpoint", "make_policy"]
 
 
-def make_policy(spec: str, env, seed: int = 0, **kwargs) -> Policy:
-    """The policy named by ``spec`` for ``env`` (see the module docs)."""
+@dataclasses.dataclass(frozen=True)
+class CheckpointFormat:
+    """A trainer's checkpoint: its file name in a run folder, a test of a file's
+    header, and the loader of a deterministic policy for an env."""
+
+    trainer: str
+    filename: str
+    matches: Callable[[Path], bool]
+    load: Callable[[Path, Any], Policy]
+
+
+def _ppo():
+    from .algos.ppo import checkpoint
+
+    return checkpoint
+
+
+def _sb3():
+    from .algos import sb3_ppo
+
+    return sb3_ppo
+
+
+CHECKPOINT_FORMATS: tuple[CheckpointFormat, ...] = (
+    CheckpointFormat(
+        "mappo / ippo",
+        "checkpoint.msgpack",
+        lambda p: _ppo().is_checkpoint(p),
+        lambda p, env: _ppo().load_policy(p, env),
+    ),
+    CheckpointFormat(
+        "sb3-ppo",
+        "checkpoint.zip",
+        lambda p: _sb3().is_checkpoint(p),
+        lambda p, env: _sb3().load_sb3_policy(os.fspath(p), env),
+    ),
+)
+
+
+def load_checkpoint(path, env) -> Policy:
+    """The deterministic policy of a run folder or checkpoint file of ``mjmarl train``.
+
+    A folder is read through the checkpoint file it holds (``checkpoint.msgpack``,
+    ``checkpoint.zip``); a file through the first format whose header it has."""
+    p = Path(path)
+    if p.is_dir():
+        found = [f for f in CHECKPOINT_FORMATS if (p / f.filename).is_file()]
+        if not found:
+            names = ", ".join(f.filename for f in CHECKPOINT_FORMATS)
+            raise ValueError(
+                f"no checkpoint in run folder {os.fspath(path)!r} (looked for {names})"
+            )
+        return found[0].load(p / found[0].filename, env)
+    if not p.is_file():
+        raise ValueError(f"no such checkpoint file or run folder: {os.fspath(path)!r}")
+    for f in CHECKPOINT_FORMATS:
+        if f.matches(p):
+            return f.load(p, env)
+    kinds = ", ".join(f"{f.trainer} ({f.filename})" for f in CHECKPOINT_FORMATS)
+    raise ValueError(f"{os.fspath(path)!r} is not a checkpoint of any mjmarl trainer ({kinds})")
+
+
+def make_policy(spec: str, env, seed: int = 0, allocator: str = "greedy") -> Policy:
+    """The policy named by ``spec`` for ``env``: ``"random"`` (uniform, seeded),
+    ``"scripted"`` (the task's baseline, with ``allocator``), or a path of a run
+    folder or checkpoint file."""
     if spec == "random":
         return RandomPolicy(env, seed)
     if spec == "scripted":
         from .baselines import scripted_policy
 
-        return scripted_policy(env, **kwargs)
+        return scripted_policy(env, allocator, seed)
     if os.path.exists(spec):
-        from .algos.checkpoint import load_policy
-
-        return load_policy(spec, env)
+        return load_checkpoint(spec, env)
     raise ValueError(
-        f"unknown policy {spec!r}: use 'random', 'scripted' or the path of a checkpoint "
-        "file written by mjmarl train (no such file)"
+        f"unknown policy {spec!r}: use 'random', 'scripted' or the path of a run folder or "
+        "checkpoint file written by mjmarl train (no such file)"
     )

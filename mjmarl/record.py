@@ -1,8 +1,9 @@
 """Record episodes of a preset as an MP4 video and/or a Rerun recording.
 
 :func:`record` runs ``episodes`` episodes of one env (B = 1) under a policy
-(:func:`mjmarl.policies.make_policy`) and writes, for every control step, one
-video frame of the state the step reached (the terminal state on an episode's
+(a callable ``policy(state, obs) -> actions``, or ``"random"``;
+:func:`mjmarl.policies.make_policy` resolves other names) and writes, for every
+control step, one video frame of the state the step reached (the terminal state on an episode's
 last step, before the auto-reset) and one row of the Rerun recording.  A video
 of ``episodes`` episodes of ``max_steps`` steps has exactly
 ``episodes * max_steps`` frames (fewer steps when episodes terminate early).
@@ -17,7 +18,7 @@ import os
 import numpy as np
 
 from .engine import BatchEnv, make_batch, seed_key
-from .policies import make_policy
+from .evaluate import RandomPolicy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,7 +33,7 @@ class RecordResult:
 
 def record(
     preset: str | BatchEnv,
-    policy: str = "random",
+    policy="random",
     episodes: int = 1,
     *,
     video: str | os.PathLike | None = None,
@@ -62,7 +63,15 @@ def record(
         raise ValueError("config overrides need a preset name, not a BatchEnv")
     if env.num_envs != 1:
         raise ValueError(f"record needs an env with num_envs=1, got {env.num_envs}")
-    act = make_policy(policy, env, seed=seed) if isinstance(policy, str) else policy
+    if isinstance(policy, str) and policy == "random":
+        act = RandomPolicy(env, seed)
+    elif callable(policy):
+        act = policy
+    else:
+        raise ValueError(
+            f"policy must be a callable policy(state, obs) -> actions or 'random', got "
+            f"{policy!r} (mjmarl.policies.make_policy resolves names and checkpoints)"
+        )
 
     from .render import FrameRenderer
 

@@ -5,17 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjmarl.algos import normalize as norm
-from mjmarl.algos import train_main
-from mjmarl.algos.checkpoint import CHECKPOINT_NAME, CheckpointError, load_policy
-from mjmarl.algos.gae import gae
-from mjmarl.algos.losses import LossConfig, Minibatch, ppo_loss
+from mjmarl import runs
 from mjmarl.algos.mappo import (
     Args,
     GreedyPolicy,
@@ -23,12 +20,22 @@ from mjmarl.algos.mappo import (
     Setup,
     field_docs,
     parse_args,
-    train,
 )
-from mjmarl.algos.networks import Critic, Policy
+from mjmarl.algos.ppo import normalize as norm
+from mjmarl.algos.ppo.checkpoint import CHECKPOINT_NAME, CheckpointError, load_policy
+from mjmarl.algos.ppo.gae import gae
+from mjmarl.algos.ppo.losses import LossConfig, Minibatch, ppo_loss
+from mjmarl.algos.ppo.networks import Critic, Policy
 from mjmarl.engine import make_batch
 
 PRESET = "picking-2ag-easy"
+
+
+def train(preset, args, given=None):
+    """A MAPPO / IPPO run and its run folder (:func:`mjmarl.runs.train`)."""
+    return runs.train(args.algo, preset, args, given)
+
+
 TINY = dict(
     total_timesteps=2 * 8 * 16,
     num_envs=8,
@@ -209,7 +216,7 @@ def tiny_run(tmp_path_factory):
 def test_checkpoint_load_gives_identical_actions(tiny_run):
     env = make_batch(PRESET, 4, max_steps=12)
     state, obs = env.reset(jax.random.PRNGKey(3))
-    one = jax.tree.map(lambda x: x[0], tiny_run.train_state)
+    one = jax.tree.map(lambda x: x[0], tiny_run.result.train_state)
     setup = Setup.make(Args(**TINY), env)
     direct = GreedyPolicy(setup, one.params["actor"], one.obs_stats, env.action_dtype)
     loaded = load_policy(tiny_run.out_dir, env)
@@ -218,10 +225,12 @@ def test_checkpoint_load_gives_identical_actions(tiny_run):
         assert a.dtype == np.float32 and a.shape == env.action_shape
         np.testing.assert_array_equal(a, b)
         state, obs, *_ = env.step(state, a)
-    # the file itself works too, and through mjmarl.policies (--policy CKPT)
+    # the file itself works too, and through mjmarl.policies (--policy CKPT or RUN_DIR)
     from mjmarl.policies import make_policy
 
     pol = make_policy(str(tiny_run.checkpoint), env)
+    np.testing.assert_array_equal(pol(state, obs), direct(state, obs))
+    pol = make_policy(str(tiny_run.out_dir), env)
     np.testing.assert_array_equal(pol(state, obs), direct(state, obs))
 
 
@@ -248,7 +257,7 @@ def test_checkpoint_bad_files_are_clear_errors(tiny_run, tmp_path):
 
 
 def test_interrupted_checkpoint_write_keeps_the_previous_file(tiny_run, tmp_path, monkeypatch):
-    from mjmarl.algos import checkpoint as ckpt
+    from mjmarl.algos.ppo import checkpoint as ckpt
 
     target = tmp_path / CHECKPOINT_NAME
     target.write_bytes(tiny_run.checkpoint.read_bytes())
@@ -273,19 +282,24 @@ def test_sb3_zip_checkpoints_are_delegated(tmp_path, monkeypatch):
     import zipfile
 
     from mjmarl.algos import sb3_ppo
+    from mjmarl.policies import load_checkpoint
 
     seen = []
     monkeypatch.setattr(sb3_ppo, "load_sb3_policy", lambda path, env: seen.append(path) or "sb3")
-    z = tmp_path / "final.zip"
+    z = tmp_path / "checkpoint.zip"
     with zipfile.ZipFile(z, "w") as f:
         f.writestr("data", "{}")
-    assert load_policy(z, env=None) == "sb3" and seen == [str(z)]
+    assert load_checkpoint(z, env=None) == "sb3" and seen == [str(z)]
+    assert load_checkpoint(tmp_path, env=None) == "sb3"  # the run folder
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no checkpoint in run folder"):
+        load_checkpoint(tmp_path / "empty", env=None)
 
 
 def test_a_time_limited_run_stops_early_and_is_still_evaluated(tmp_path):
     # a limit shorter than one update: the run stops after its first update
     part = train(PRESET, Args(out_dir=str(tmp_path), time_limit=1e-6, **TINY))
-    assert not part.finished and part.updates == 1
+    assert not part.finished and part.result.updates == 1
     assert part.eval_returns.shape == (1, TINY["eval_episodes"])
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["finished"] is False and len(summary["eval_team_return_per_seed"]) == 1
@@ -299,14 +313,15 @@ def test_a_time_limited_run_stops_early_and_is_still_evaluated(tmp_path):
 
 def test_training_with_reward_shaping_is_evaluated_without_it(tmp_path):
     """A run trained with delivery's ``shaping`` reports the task's own return."""
-    from mjmarl.algos.mappo import eval_seed, evaluate
+    from mjmarl.algos.common import eval_seed
+    from mjmarl.evaluate import evaluate
 
     preset, over = "delivery-tiny-2ag", ("shaping=5.0", "max_steps=30")
     args = Args(**{**TINY, "out_dir": str(tmp_path), "set": over})
     run = train(preset, args)
     got = run.eval_returns[0]
     plain = make_batch(preset, TINY["eval_episodes"], max_steps=30)
-    want = evaluate(plain, load_policy(tmp_path, plain), eval_seed(args))
+    want = evaluate(plain, load_policy(tmp_path, plain), 4, seed=eval_seed(args.seed)).returns
     np.testing.assert_array_equal(got, want)
     assert np.all(got == np.round(got))  # whole deliveries: no shaping in the return
     summary = json.loads((tmp_path / "summary.json").read_text())
@@ -340,11 +355,13 @@ def test_task_return_of_a_shaped_rollout_is_the_unshaped_return():
 
 def test_resume_reproduces_an_uninterrupted_run(tiny_run, tmp_path):
     part = train(PRESET, Args(out_dir=str(tmp_path), stop_after=1, **TINY))
-    assert not part.finished and part.updates == 1 and part.eval_returns is None
+    assert not part.finished and part.result.updates == 1 and part.eval_returns is None
     resumed = train(PRESET, Args(resume=str(tmp_path), **TINY), given={"resume"})
-    assert resumed.finished and resumed.updates == 2
+    assert resumed.finished and resumed.result.updates == 2
     for x, y in zip(
-        jax.tree.leaves(resumed.train_state), jax.tree.leaves(tiny_run.train_state), strict=True
+        jax.tree.leaves(resumed.result.train_state),
+        jax.tree.leaves(tiny_run.result.train_state),
+        strict=True,
     ):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     np.testing.assert_array_equal(resumed.eval_returns, tiny_run.eval_returns)
@@ -401,8 +418,8 @@ def test_unknown_and_bad_args_are_clear_errors(capsys):
         parse_args(["--num-envs", "many"])
     with pytest.raises(ValueError, match="--gamma must lie in"):
         parse_args(["--gamma", "1.5"])
-    with pytest.raises(ValueError, match="unknown algorithm 'mapo'.*'mappo'"):
-        train_main("mapo", PRESET, [])
-    assert train_main("mappo", PRESET, ["-h"]) == 0
+    assert runs.main("mapo", PRESET, []) == 2
+    assert re.search("unknown algorithm 'mapo'.*'mappo'", capsys.readouterr().err)
+    assert runs.main("mappo", PRESET, ["-h"]) == 0
     out = capsys.readouterr().out
     assert "--num-seeds" in out and "Train this many seeds" in out

@@ -148,7 +148,7 @@ def test_drones_reach_goals_in_both_action_modes(mode):
 
 def test_scripted_picking_collects_90_percent_of_the_max_return():
     env = cached_batch("picking-4ag", 20)
-    res = evaluate(env, "scripted", episodes=20, seed=0)
+    res = evaluate(env, scripted_policy(env, seed=0), episodes=20, seed=0)
     assert res.max_return == 1.0
     assert res.mean_return >= 0.9 * res.max_return, res.returns
     assert res.solve_time_s > 0 and res.n_solves >= 20
@@ -156,14 +156,14 @@ def test_scripted_picking_collects_90_percent_of_the_max_return():
 
 def test_scripted_delivery_delivers_a_shelf_per_agent():
     env = cached_batch("delivery-tiny-2ag", 20)
-    res = evaluate(env, "scripted", episodes=20, seed=0)
+    res = evaluate(env, scripted_policy(env, seed=0), episodes=20, seed=0)
     assert res.metrics["deliveries_per_agent"].mean() >= 1.0, res.metrics
     assert res.metrics["returns_per_agent"].mean() > 0.3  # delivered shelves are put back
 
 
 def test_scripted_coverage_covers_90_percent_of_targets():
     env = cached_batch("coverage-4ag", 20)
-    res = evaluate(env, "scripted", episodes=20, seed=0)
+    res = evaluate(env, scripted_policy(env, seed=0), episodes=20, seed=0)
     assert res.metrics["covered_fraction"].mean() >= 0.9, res.metrics
 
 

@@ -8,6 +8,7 @@ import pytest
 from mjmarl import cli
 from mjmarl.allocation import METHODS
 from mjmarl.evaluate import SUMMARY_KEYS, evaluate
+from mjmarl.policies import make_policy
 
 from .conftest import cached_batch
 
@@ -46,7 +47,8 @@ def test_cli_table_output(capsys):
 @pytest.mark.parametrize("allocator", METHODS)
 def test_every_allocator_runs_the_scripted_policy(allocator):
     env = cached_batch(PRESET, 2)
-    res = evaluate(env, "scripted", episodes=3, allocator=allocator, seed=1)
+    policy = make_policy("scripted", env, seed=1, allocator=allocator)
+    res = evaluate(env, policy, episodes=3, seed=1, name="scripted")
     assert res.episodes == 3 and res.num_envs == 2  # env 0 plays two episodes
     assert res.allocator == allocator and res.n_solves >= 3
     assert res.mean_return >= 0.9, res.returns
@@ -76,7 +78,10 @@ def test_bad_allocator_and_policy_are_clear_errors(capsys):
     assert cli.main(["eval", PRESET, "--episodes", "0"]) == 2
     assert "episodes must be a positive int" in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown allocator 'simplex'"):
-        evaluate(PRESET, "scripted", episodes=1, allocator="simplex")
+        make_policy("scripted", cached_batch(PRESET, 1), allocator="simplex")
+    # evaluate() takes callables; names other than 'random' are resolved above it
+    with pytest.raises(ValueError, match="mjmarl.policies.make_policy resolves"):
+        evaluate(PRESET, "scripted", episodes=1)
     # hungarian is one agent per task: refused where targets need two drones
     argv = ["eval", "coverage-8ag-k2", "--policy", "scripted", "--allocator", "hungarian"]
     assert cli.main(argv) == 2

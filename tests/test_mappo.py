@@ -9,18 +9,17 @@ import numpy as np
 import pytest
 
 from mjmarl import cli
+from mjmarl.algos.common import eval_seed
 from mjmarl.algos.mappo import (
     Args,
     Runner,
     Setup,
-    eval_seed,
-    evaluate,
     init_train_state,
     init_train_states,
     seed_keys,
 )
 from mjmarl.engine import make_batch
-from mjmarl.policies import RandomPolicy
+from mjmarl.evaluate import RandomPolicy, evaluate
 
 from .helpers import run_optimised
 
@@ -41,17 +40,18 @@ def test_mappo_learns_picking_2ag_easy(tmp_path):
     kw = dict(num_seeds=2, total_timesteps=300_000, gamma=0.97, eval_episodes=64)
     run_optimised(
         "import numpy as np\n"
-        "from mjmarl.algos.mappo import Args, train\n"
+        "from mjmarl.algos.mappo import Args\n"
+        "from mjmarl.runs import train\n"
         f"args = Args(out_dir={str(tmp_path)!r}, video=False, progress=False, **{kw!r})\n"
-        f"r = train({PRESET!r}, args)\n"
+        f"r = train('mappo', {PRESET!r}, args)\n"
         f"np.savez({str(tmp_path / 'result.npz')!r}, finished=r.finished, "
-        "eval_returns=r.eval_returns, env_steps_per_s=r.env_steps_per_s)\n"
+        "eval_returns=r.eval_returns, env_steps_per_s=r.result.env_steps_per_s)\n"
     )
     result = np.load(tmp_path / "result.npz")
     assert result["finished"] and result["eval_returns"].shape == (2, 64)
     args = Args(**kw)
     env = make_batch(PRESET, 64)
-    random = evaluate(env, RandomPolicy(env, seed=0), eval_seed(args)).mean()
+    random = evaluate(env, RandomPolicy(env, seed=0), 64, seed=eval_seed(args.seed)).returns.mean()
     trained = result["eval_returns"].mean(-1)
     print(f"random {random:.3f}, trained {trained}, {result['env_steps_per_s']:.0f} env-steps/s")
     assert random < 0.3

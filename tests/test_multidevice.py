@@ -75,7 +75,7 @@ def split_npz(path) -> dict[str, dict]:
 TRAIN_CHILD = """
 import json
 import jax, numpy as np
-from mjmarl.algos import checkpoint as ckpt
+from mjmarl.algos.ppo import checkpoint as ckpt
 from mjmarl.algos.mappo import Args, Runner
 
 base = dict(backend="mjx", num_seeds=2, num_envs=8, num_steps=8, total_timesteps=256,

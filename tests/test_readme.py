@@ -49,22 +49,18 @@ def _parse(command: list[str]) -> None:
     """Parse ``command`` as the CLI or the training script would, down to the
     trainers' own options and their checks of the values (argparse exits on an
     unknown option; the MAPPO parser raises ValueError)."""
-    from mjmarl import cli
-    from mjmarl.algos import _algo_from_argv, mappo, sb3_ppo
+    from mjmarl import cli, runs
 
     tool, argv = command[0], command[1:]
-    if tool == "training/train_mappo.py":
-        mappo.parse_args(argv[1:])
-    elif tool == "training/train_sb3_ppo.py":
-        sb3_ppo.build_parser(argv[0]).parse_args(argv[1:])
+    if tool in TRAINERS:  # as mjmarl.runs.script_main dispatches it
+        default = "mappo" if tool == "training/train_mappo.py" else "sb3-ppo"
+        algo, rest = runs.algo_from_argv(default, argv[1:])
+        runs.parse_args(algo, argv[0], rest)
     else:
         args = cli.build_parser().parse_args(argv)
-        if args.func is cli._cmd_train:  # as mjmarl.algos.train_main dispatches it
-            algo, rest = _algo_from_argv(args.algo, list(args.rest))
-            if algo == "sb3-ppo":
-                sb3_ppo.build_parser(args.preset).parse_args(rest)
-            else:
-                mappo.parse_args(rest)
+        if args.func is cli._cmd_train:  # as mjmarl.runs.main dispatches it
+            algo, rest = runs.algo_from_argv(args.algo, list(args.rest))
+            runs.parse_args(algo, args.preset, rest)
 
 
 @pytest.mark.parametrize("path", [README, README.parent / "training" / "README.md"])

@@ -28,7 +28,9 @@ from stable_baselines3.common.vec_env import (  # noqa: E402
 )
 
 import mjmarl  # noqa: E402
+from mjmarl import cli, runs  # noqa: E402
 from mjmarl.algos import sb3_ppo  # noqa: E402
+from mjmarl.algos.common import EVAL_SEED_OFFSET  # noqa: E402
 from mjmarl.record import record  # noqa: E402
 from mjmarl.wrappers.sb3 import MjMarlVecEnv  # noqa: E402
 
@@ -414,21 +416,28 @@ def test_main_writes_metrics_checkpoints_and_recordings(tmp_path):
         "--no-progress", "--record-episodes", "1", "--set", "max_steps=16",
         "--net-arch", "32,32",
     ]  # fmt: skip
-    assert sb3_ppo.main(EASY, argv) == 0
-    for name in ("metrics.jsonl", "metrics.rrd", "run.json", "policy.mp4", "policy.rrd"):
+    assert runs.main("sb3-ppo", EASY, argv) == 0
+    for name in ("metrics.jsonl", "metrics.rrd", "summary.json", "policy.mp4", "eval.rrd"):
         assert (out / name).stat().st_size > 0, name
-    for name in ("checkpoint", "best", "final"):
+    for name in ("checkpoint", "best"):
         assert zipfile.is_zipfile(out / f"{name}.zip") and (out / f"{name}.json").is_file()
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     assert "baseline/random_team_return" in lines[0] and lines[0]["step"] == 0
     evals = [x for x in lines if "eval/team_return" in x]
     assert [x["step"] for x in evals] == [512, 1024]
     assert "train/value_loss" in evals[-1]
-    run = json.loads((out / "run.json").read_text())
-    assert run["overrides"] == {"max_steps": 16} and run["config"]["net_arch"] == [32, 32]
+    run = json.loads((out / "summary.json").read_text())
+    assert run["overrides"] == {"max_steps": 16} and run["args"]["net_arch"] == [32, 32]
+    assert run["algo"] == "sb3-ppo" and run["checkpoint"] == "checkpoint.zip"
+    assert run["eval_team_return_per_seed"] == [pytest.approx(evals[-1]["eval/team_return"])]
     env = mjmarl.make_batch(EASY, 1, max_steps=16)
-    policy = sb3_ppo.load_sb3_policy(out / "final.zip", env)
+    policy = sb3_ppo.load_sb3_policy(out / "checkpoint.zip", env)
     assert policy.model.policy.mlp_extractor.policy_net[0].out_features == 32
+    # the run folder drives `mjmarl eval` and `mjmarl record`, as a MAPPO run's does
+    ev = ["eval", EASY, "--policy", str(out), "--episodes", "2", "--set", "max_steps=16"]
+    assert cli.main(ev) == 0
+    rec = ["record", EASY, "--policy", str(out), "--set", "max_steps=5", "--quiet"]
+    assert cli.main([*rec, "--rerun", str(tmp_path / "r.rrd")]) == 0
 
 
 def test_shaped_training_is_evaluated_and_loaded_without_shaping(tmp_path):
@@ -439,7 +448,7 @@ def test_shaped_training_is_evaluated_and_loaded_without_shaping(tmp_path):
         "--no-progress", "--record-episodes", "0", "--set", "max_steps=16",
         "--set", "shaping=5.0", "--net-arch", "16,16",
     ]  # fmt: skip
-    assert sb3_ppo.main("delivery-tiny-2ag", argv) == 0
+    assert runs.main("sb3-ppo", "delivery-tiny-2ag", argv) == 0
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     evals = [x["eval/team_return"] for x in lines if "eval/team_return" in x]
     rand = lines[0]["baseline/random_team_return"]
@@ -447,10 +456,10 @@ def test_shaped_training_is_evaluated_and_loaded_without_shaping(tmp_path):
     assert evals and all(float(2 * v).is_integer() for v in [*evals, rand])
     # the checkpoint drives the unshaped task (shaping is a tolerated difference)
     env = mjmarl.make_batch("delivery-tiny-2ag", 2, max_steps=16)
-    policy = sb3_ppo.load_sb3_policy(out / "final.zip", env)
+    policy = sb3_ppo.load_sb3_policy(out / "checkpoint.zip", env)
     from mjmarl.evaluate import evaluate
 
-    res = evaluate(env, policy, 2, seed=sb3_ppo.EVAL_SEED_OFFSET)
+    res = evaluate(env, policy, 2, seed=EVAL_SEED_OFFSET)
     assert res.mean_return == pytest.approx(evals[-1])
 
 
@@ -460,30 +469,28 @@ def test_missing_sb3_names_the_extra_to_install(monkeypatch, capsys, tmp_path):
     monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # import fails
     with pytest.raises(ImportError, match=r"MjMarlVecEnv needs stable-baselines3.*mjmarl\[sb3\]"):
         require_sb3("MjMarlVecEnv")
-    assert sb3_ppo.main(EASY, ["--out-dir", str(tmp_path / "run")]) == 2
+    assert runs.main("sb3-ppo", EASY, ["--out-dir", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err
     assert "sb3-ppo needs stable-baselines3 and torch" in err and "pip install -e '.[sb3]'" in err
     assert not (tmp_path / "run").exists()
 
 
 def test_main_help_and_errors(capsys, tmp_path):
-    with pytest.raises(SystemExit) as e:
-        sb3_ppo.main(EASY, ["-h"])
-    assert e.value.code == 0
+    assert runs.main("sb3-ppo", EASY, ["-h"]) == 0
     text = capsys.readouterr().out
     assert "mjmarl train picking-2ag-easy --algo sb3-ppo" in text
     assert "--total-timesteps" in text and "--ent-coef" in text and "--no-normalize-obs" in text
     # the output flag and default directory are named as mappo/ippo name theirs
     assert "--out-dir DIR" in text
     assert "runs/sb3-ppo-picking-2ag-easy-seed<seed>" in "".join(text.split())
-    assert sb3_ppo.main("no-such-preset", []) == 2
+    assert runs.main("sb3-ppo", "no-such-preset", []) == 2
     assert "unknown preset" in capsys.readouterr().err
-    assert sb3_ppo.main(EASY, ["--set", "n_itemz=1", "--out", str(tmp_path / "x")]) == 2
+    assert runs.main("sb3-ppo", EASY, ["--set", "n_itemz=1", "--out", str(tmp_path / "x")]) == 2
     assert "n_itemz" in capsys.readouterr().err
-    assert sb3_ppo.main(EASY, ["--gamma", "2", "--out", str(tmp_path / "y")]) == 2
+    assert runs.main("sb3-ppo", EASY, ["--gamma", "2", "--out", str(tmp_path / "y")]) == 2
     assert "gamma" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        sb3_ppo.main(EASY, ["--net-arch", "a,b"])
+    assert runs.main("sb3-ppo", EASY, ["--net-arch", "a,b"]) == 2
+    assert "--net-arch" in capsys.readouterr().err
     assert sb3_ppo.default_config("coverage-4ag").net_arch == (128, 128)
 
 
@@ -506,15 +513,19 @@ def test_shared_ppo_learns_picking_2ag_easy(tmp_path):
     on one torch thread) gives 0.953 vs random 0.125.  The test asks for at
     least half the maximum (1.0) and at least 3x random.
     """
-    cfg = sb3_ppo.SB3PPOConfig(total_timesteps=300_000, eval_episodes=32, eval_every=100_000)
-    res = sb3_ppo.train(
-        EASY, config=cfg, out=tmp_path, seed=0, progress=False, record_episodes=0, log=None
-    )
-    print(f"random {res.random_team_return:.3f}, evals {res.evals}, wall {res.wall_time:.0f} s")
+    cfg = sb3_ppo.SB3PPOConfig(
+        total_timesteps=300_000, eval_episodes=32, eval_every=100_000, out_dir=str(tmp_path),
+        progress=False, record_episodes=0,
+    )  # fmt: skip
+    run = runs.train("sb3-ppo", EASY, cfg)
+    res, random = run.result, run.summary["random_team_return"]
+    print(f"random {random:.3f}, evals {res.evals}, wall {res.wall_time:.0f} s")
     assert res.final_team_return >= 0.5
-    assert res.final_team_return >= 3 * res.random_team_return
+    assert res.final_team_return >= 3 * random
     # the final checkpoint reproduces the final evaluation
+    from mjmarl.evaluate import evaluate
+
     env = mjmarl.make_batch(EASY, 32)
     policy = sb3_ppo.load_sb3_policy(res.checkpoint, env)
-    rets = sb3_ppo.team_returns(env, policy, sb3_ppo.EVAL_SEED_OFFSET)
+    rets = evaluate(env, policy, 32, seed=EVAL_SEED_OFFSET).returns
     assert rets.mean() == pytest.approx(res.final_team_return)

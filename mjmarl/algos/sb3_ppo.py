@@ -1,67 +1,21 @@
-"""Shared-parameter PPO with Stable-Baselines3 on the batched CPU core.
+"""Shared-parameter PPO with Stable-Baselines3 (``mjmarl train PRESET --algo sb3-ppo``).
 
-``mjmarl train PRESET --algo sb3-ppo [options]`` and
-``python training/train_sb3_ppo.py PRESET [options]`` call :func:`main`, which
-calls :func:`train`:
-
-- the training env is :class:`mjmarl.wrappers.sb3.MjMarlVecEnv` (one SB3 slot
-  per agent of ``num_envs`` batched envs, so one policy is shared by all
-  agents) under ``VecMonitor`` and, by default, ``VecNormalize`` (observations
-  and rewards);
-- every ``eval_every`` agent-steps (SB3 timesteps: one per slot and step) the
-  deterministic policy plays one episode in each of ``eval_episodes`` envs
-  with fixed seeds (``seed + 10_000``); their mean team return (sum over
-  agents) and its std, the mean per-agent training return of VecMonitor, the
-  throughput and SB3's last training losses are logged through
-  :class:`mjmarl.metrics.MetricsLogger` to ``<out>/metrics.jsonl`` and
-  ``<out>/metrics.rrd``; a random policy's team return on the same episodes is
-  logged once at step 0 (``baseline/random_team_return``);
-- checkpoints ``<out>/checkpoint.zip`` (every ``checkpoint_every`` agent-steps,
-  replaced), ``<out>/best.zip`` (best evaluation so far) and
-  ``<out>/final.zip`` (end of training) are SB3 ``.zip`` files written
-  atomically (temporary name, then ``os.replace``);
-- at the end, ``record_episodes`` episodes of the trained policy are recorded
-  with :func:`mjmarl.record.record` to ``<out>/policy.mp4`` and
-  ``<out>/policy.rrd``.
-
-**Checkpoints.**  Besides SB3's own entries, each checkpoint zip holds
-``mjmarl.json``: the format tag, algorithm, preset, config overrides, the full
-task config, observation shape, action space, observation-normalization
-statistics (the ``VecNormalize`` mean/var/epsilon/clip at save time), the
-number of timesteps and the versions of mjmarl, MuJoCo, JAX, NumPy,
-Stable-Baselines3, torch and Python.  A copy is written next to it as a JSON
-sidecar (``final.json`` for ``final.zip``, informational: loading reads the
-copy inside the zip, so the two can never disagree).
-:func:`load_sb3_policy` turns a checkpoint into a policy callable
-``(state, obs) -> actions`` for :mod:`mjmarl.record` / ``mjmarl eval`` and
-refuses a checkpoint of another task, observation shape, action space or task
-config (``strict``) with a ``ValueError``.
-
-**Hyperparameters** (:class:`SB3PPOConfig`) default per task
-(the ``[train.sb3]`` table of the preset's TOML); every field is a command-line option.  The picking
-defaults are measured (``picking-2ag-easy``, seeds 0-5, 32 fixed eval episodes:
-a team return of 0.72-0.98 out of 1.0 after 300k agent-steps, about a minute on
-2 CPU cores; random 0.09-0.19); the delivery and
-coverage defaults are untuned starting points sized for their sparser rewards
-and larger teams.
-
-Small MLPs on a few CPU cores train fastest with one torch thread (MuJoCo and
-JAX use the others: on 2 cores, 2 torch threads made PPO 16x slower), so
-:func:`train` sets ``torch.set_num_threads(torch_threads)`` (default 1) for the
-process.
-
-Stable-Baselines3 and torch are imported inside the functions that need them,
-not when this module is imported.
+Every agent of ``num_envs`` batched envs is one SB3 slot
+(:class:`mjmarl.wrappers.sb3.MjMarlVecEnv`), so one policy is shared by all
+agents; ``VecMonitor`` and ``VecNormalize`` wrap it.  :func:`train` evaluates
+through an ``eval_fn`` callback every ``eval_every`` agent-steps, reports
+metrics to ``progress_fn`` and writes ``checkpoint.zip`` (periodic and final)
+and ``best.zip`` (best evaluation), SB3 zips with ``mjmarl.json`` inside.
+Outputs, defaults per preset and checkpoints: ``docs/training.md``.
+SB3 and torch are imported only inside the functions that need them.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
 import os
-import sys
 import time
 import warnings
 import zipfile
@@ -72,48 +26,86 @@ from typing import Any
 import numpy as np
 
 from ..wrappers.sb3 import require_sb3
+from . import common
 
 FORMAT = "mjmarl-sb3-checkpoint/1"
 META_NAME = "mjmarl.json"
-EVAL_SEED_OFFSET = 10_000
+CHECKPOINT_NAME = "checkpoint.zip"
+BEST_NAME = "best.zip"
 #: config fields that may differ between a checkpoint and the env it drives (and
 #: every reward-shaping field, see :func:`mjmarl.config.shaping_fields`)
 TOLERATED_CONFIG_FIELDS = ("max_steps", "impl", "mjx_max_geom_pairs", "mjx_max_contacts")
 _ALGOS = ("PPO", "A2C")
 
 
-# ------------------------------------------------------------------ config
+# ------------------------------------------------------------------ options
 @dataclasses.dataclass(frozen=True)
 class SB3PPOConfig:
-    """Hyperparameters of :func:`train` (SB3 PPO names where they exist)."""
+    """Options of an sb3-ppo run (``mjmarl train PRESET --algo sb3-ppo -h``); the
+    preset's ``[train.sb3]`` table replaces the defaults."""
 
-    num_envs: int = 16  # batched envs; SB3 sees num_envs * n_agents slots
-    total_timesteps: int = 300_000  # agent-steps (one per slot per env step)
-    n_steps: int = 128  # env steps per slot per rollout
-    n_minibatches: int = 4  # batch_size = n_steps * slots / n_minibatches
+    seed: int = 0
+    """Seed of training, evaluation and recording."""
+    set: tuple[str, ...] = ()
+    """Preset config override KEY=VALUE (value parsed as JSON when possible); repeatable."""
+    out_dir: str | None = dataclasses.field(default=None, metadata={"aliases": ("--out",)})
+    """Output directory (default runs/<algo>-<preset>-seed<seed>)."""
+    num_envs: int = 16
+    """Batched envs (SB3 sees num_envs * n_agents slots)."""
+    total_timesteps: int = 300_000
+    """Training length in agent-steps (one per agent per env step)."""
+    n_steps: int = 128
+    """Env steps per slot per rollout."""
+    n_minibatches: int = 4
+    """Minibatches per epoch (batch size = n_steps * slots / this)."""
     n_epochs: int = 10
+    """PPO epochs per rollout."""
     learning_rate: float = 3e-4
+    """Adam learning rate."""
     gamma: float = 0.99
+    """Discount factor."""
     gae_lambda: float = 0.95
+    """GAE lambda."""
     clip_range: float = 0.2
+    """PPO clip range."""
     ent_coef: float = 0.0
+    """Entropy bonus coefficient."""
     vf_coef: float = 0.5
+    """Value loss coefficient."""
     max_grad_norm: float = 0.5
-    net_arch: tuple[int, ...] = (64, 64)  # hidden layers of the policy and value MLPs
+    """Gradient clipping norm."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the policy and value MLPs, e.g. 64,64 (or 64 64)."""
     normalize_obs: bool = True
+    """VecNormalize observations (the statistics are stored in the checkpoint)."""
     normalize_reward: bool = True
-    eval_every: int = 0  # agent-steps between evaluations; 0 = total_timesteps / 10
+    """VecNormalize rewards (training only)."""
+    eval_every: int = 0
+    """Agent-steps between evaluations (0: total_timesteps / 10)."""
     eval_episodes: int = 8
-    checkpoint_every: int = 0  # agent-steps between checkpoint.zip saves; 0 = eval_every
+    """Episodes (one per env, fixed seeds) per evaluation."""
+    checkpoint_every: int = 0
+    """Agent-steps between checkpoint.zip saves (0: eval_every)."""
+    threads: int | None = None
+    """MuJoCo threads (default: all CPUs)."""
+    torch_threads: int = 1
+    """Torch threads, set process-wide (1 is fastest for small MLPs next to MuJoCo)."""
+    record_episodes: int = 2
+    """Episodes of the trained policy recorded at the end (0: none)."""
+    video: bool = True
+    """At the end, record policy.mp4 of the trained policy."""
+    rerun: bool = True
+    """Write metrics.rrd and, at the end, eval.rrd (Rerun) beside the JSON lines and video."""
+    progress: bool = True
+    """Show progress bars."""
 
-    def validate(self) -> SB3PPOConfig:
-        """``self`` with 0-defaults resolved, or ValueError naming the bad field."""
+    def __post_init__(self):
         ints_pos = ("num_envs", "total_timesteps", "n_steps", "n_minibatches", "n_epochs")
-        for name in ints_pos + ("eval_episodes",):
+        for name in ints_pos + ("eval_episodes", "torch_threads"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
-        for name in ("eval_every", "checkpoint_every"):
+        for name in ("eval_every", "checkpoint_every", "record_episodes"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"{name} must be an int >= 0 (0 = default), got {v!r}")
@@ -135,37 +127,36 @@ class SB3PPOConfig:
         arch = tuple(self.net_arch)
         if not arch or any(not isinstance(h, int) or isinstance(h, bool) or h < 1 for h in arch):
             raise ValueError(f"net_arch must be positive layer sizes, got {self.net_arch!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise ValueError(f"seed must be an int in 0..2**31-1, got {self.seed!r}")
+        if not 0 <= self.seed < 2**31:
+            raise ValueError(f"seed must be an int in 0..2**31-1, got {self.seed!r}")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
+        object.__setattr__(self, "net_arch", arch)
+        object.__setattr__(self, "set", tuple(self.set))
+
+    def validate(self) -> SB3PPOConfig:
+        """``self`` with the 0-defaults of eval_every and checkpoint_every resolved."""
         eval_every = self.eval_every or max(self.total_timesteps // 10, 1)
         return dataclasses.replace(
-            self,
-            net_arch=arch,
-            eval_every=eval_every,
-            checkpoint_every=self.checkpoint_every or eval_every,
+            self, eval_every=eval_every, checkpoint_every=self.checkpoint_every or eval_every
         )
+
+
+DESCRIPTION = "Shared-parameter PPO (Stable-Baselines3): one policy for all agents."
 
 
 def default_config(preset: str) -> SB3PPOConfig:
     """:class:`SB3PPOConfig` with the preset's ``[train.sb3]`` table applied.
 
     An unknown key in that table raises ValueError naming the preset file."""
-    from ..registry import get_preset
+    from .options import preset_defaults
 
-    p = get_preset(preset)
-    table = dict(p.train.get("sb3", {}))
-    fields = {f.name for f in dataclasses.fields(SB3PPOConfig)}
-    for k in table:
-        if k not in fields:
-            from ..config import suggest
-
-            raise ValueError(
-                f"preset file {p.path}: unknown key {k!r} in [train.sb3].{suggest(k, fields)} "
-                f"Valid keys: {', '.join(sorted(fields))}."
-            )
-    if "net_arch" in table:
-        table["net_arch"] = tuple(table["net_arch"])
-    return SB3PPOConfig(**table)
+    return SB3PPOConfig(**preset_defaults(SB3PPOConfig, preset, "sb3"))
 
 
+# ----------------------------------------------------------------- policies
 # ----------------------------------------------------------------- policies
 @dataclasses.dataclass(frozen=True)
 class ObsNorm:
@@ -243,25 +234,8 @@ class SB3Policy:
 
 # --------------------------------------------------------------- checkpoints
 def versions() -> dict[str, str]:
-    """Versions of the packages a checkpoint depends on."""
-    import platform
-
-    import jax
-    import mujoco
-    import stable_baselines3
-    import torch
-
-    from .. import __version__
-
-    return {
-        "mjmarl": __version__,
-        "mujoco": mujoco.__version__,
-        "jax": jax.__version__,
-        "numpy": np.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-    }
+    """Versions of the packages a checkpoint depends on (:func:`mjmarl.algos.common.versions`)."""
+    return common.versions("numpy", "stable_baselines3", "torch", "python")
 
 
 def _jsonable(x):
@@ -297,6 +271,7 @@ def checkpoint_meta(
         raise ValueError(f"checkpoints support SB3 {_ALGOS}, got {algo}")
     return {
         "format": FORMAT,
+        "trainer": "sb3-ppo",
         "algo": algo,
         "preset": preset,
         "overrides": _jsonable(dict(overrides or {})),
@@ -327,6 +302,16 @@ def save_checkpoint(model, path, meta: dict[str, Any]) -> Path:
     sidecar = path.with_suffix(".json")
     write_text(sidecar, text + "\n")
     return sidecar
+
+
+def is_checkpoint(path) -> bool:
+    """Whether ``path`` is a zip file (the container of SB3 checkpoints; a truncated
+    one too: :func:`read_checkpoint_meta` then says what is wrong)."""
+    p = Path(path)
+    if not p.is_file():
+        return False
+    with open(p, "rb") as f:
+        return f.read(2) == b"PK"
 
 
 def read_checkpoint_meta(path) -> dict[str, Any]:
@@ -451,144 +436,87 @@ def load_sb3_policy(
     return SB3Policy(model, norm, deterministic=deterministic)
 
 
-# ---------------------------------------------------------------- evaluation
-def team_returns(env, policy: Callable, seed: int) -> np.ndarray:
-    """(B,) team return of the first episode of each env of BatchEnv ``env`` under ``policy``.
-
-    The episodes start from ``reset(seed_key(seed))``, so a seed gives the same
-    episodes to every policy.
-    """
-    from ..engine import seed_key
-
-    state, obs = env.reset(seed_key(seed))
-    out = np.full(env.num_envs, np.nan)
-    for _ in range(env.task.max_steps):
-        state, obs, _, _, _, info = env.step(state, policy(state, obs))
-        done = np.asarray(info["done"], bool)
-        new = done & np.isnan(out)
-        if new.any():
-            out[new] = np.asarray(info["episode_return"])[new].sum(-1)
-        if not np.isnan(out).any():
-            break
-    return out
-
-
 # ------------------------------------------------------------------ training
+#: ``eval_fn(policy, step) -> (E,) team returns`` of the evaluation episodes
+EvalFn = Callable[[Callable, int], np.ndarray]
+ProgressFn = Callable[[int, dict], None]
+
+
 @dataclasses.dataclass
 class TrainResult:
     """What :func:`train` produced."""
 
     out: Path
     config: SB3PPOConfig
-    timesteps: int
-    wall_time: float  # seconds, training and evaluations (not the final recording)
-    random_team_return: float  # mean over the eval episodes
+    timesteps: int  # agent-steps
+    n_agents: int
+    wall_time: float  # seconds, training and evaluations
     evals: list[tuple[int, float, float]]  # (timesteps, mean team return, std)
-    final_team_return: float
+    final_returns: np.ndarray | None  # (E,) team returns of the last evaluation
     best_team_return: float
-    checkpoint: Path  # final.zip
-    best: Path | None
-    video: str | None = None
-    rerun: str | None = None
+    checkpoint: Path  # checkpoint.zip (the final model)
+    best: Path | None  # best.zip
+    policy: SB3Policy  # the final policy, normalisation frozen
+    info: dict  # slots, rollout and batch sizes
+
+    @property
+    def final_team_return(self) -> float:
+        return self.evals[-1][1]
 
 
-def _make_callback(ctx: dict):
+def _make_callback(on_step):
     from stable_baselines3.common.callbacks import BaseCallback
 
-    class _EvalCheckpoint(BaseCallback):
-        """Evaluates, logs and saves on the trainer's schedule."""
-
-        def __init__(self):
-            super().__init__()
-            self.next_eval = ctx["cfg"].eval_every
-            self.next_ckpt = ctx["cfg"].checkpoint_every
+    class _Schedule(BaseCallback):
+        """Calls ``on_step(num_timesteps)`` after every SB3 step."""
 
         def _on_step(self) -> bool:
-            t = self.num_timesteps
-            if t >= self.next_eval:
-                while self.next_eval <= t:
-                    self.next_eval += ctx["cfg"].eval_every
-                ctx["evaluate"](t)
-            if t >= self.next_ckpt:
-                while self.next_ckpt <= t:
-                    self.next_ckpt += ctx["cfg"].checkpoint_every
-                ctx["save"](ctx["out"] / "checkpoint.zip")
+            on_step(self.num_timesteps)
             return True
 
-    return _EvalCheckpoint()
+    return _Schedule()
 
 
 def train(
     preset: str,
-    *,
     config: SB3PPOConfig | None = None,
-    overrides: dict[str, Any] | None = None,
-    out: str | os.PathLike = "runs/sb3-ppo",
-    seed: int = 0,
-    threads: int | None = None,
-    torch_threads: int | None = 1,
-    progress: bool = True,
-    record_episodes: int = 1,
-    video: bool = True,
-    rerun: bool = True,
+    *,
+    eval_fn: EvalFn | None = None,
+    progress_fn: ProgressFn | None = None,
     log: Callable[[str], None] | None = print,
 ) -> TrainResult:
-    """Train shared PPO on ``preset`` (see the module docs); everything goes to ``out``.
+    """Train shared PPO on ``preset``; checkpoints go to ``config.out_dir``.
 
-    ``config`` defaults to :func:`default_config` of the preset; ``overrides``
-    replace task Config fields; ``threads`` is MuJoCo's thread count;
-    ``torch_threads`` (None: leave torch alone) is set process-wide;
-    ``record_episodes=0`` skips the final recording; ``log`` gets progress
-    lines (None: silent).
+    ``eval_fn(policy, step)`` returns the team returns of the evaluation
+    episodes; it runs every ``eval_every`` agent-steps and at the end (None: no
+    evaluations, no ``best.zip``).  ``progress_fn(step, values)`` gets the
+    evaluation metrics, SB3's losses and the throughput; ``log`` progress lines.
     """
     require_sb3("sb3-ppo training")
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+    from ..config import parse_overrides
     from ..engine import make_batch
-    from ..metrics import MetricsLogger
-    from ..policies import RandomPolicy
-    from ..registry import evaluation_overrides
     from ..wrappers.sb3 import MjMarlVecEnv
 
     say = log or (lambda s: None)
+    report = progress_fn or (lambda step, values: None)
     cfg = (config or default_config(preset)).validate()
-    overrides = dict(overrides or {})
-    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
-        raise ValueError(f"seed must be an int in 0..2**31-1, got {seed!r}")
-    if not isinstance(record_episodes, int) or record_episodes < 0:
-        raise ValueError(f"record_episodes must be an int >= 0, got {record_episodes!r}")
-    if torch_threads is not None:
-        if not isinstance(torch_threads, int) or torch_threads < 1:
-            raise ValueError(f"torch_threads must be a positive int, got {torch_threads!r}")
-        torch.set_num_threads(torch_threads)
-    core = make_batch(preset, cfg.num_envs, threads=threads, **overrides)  # validates overrides
-    out = Path(out)
+    overrides = parse_overrides(cfg.set)
+    torch.set_num_threads(cfg.torch_threads)
+    core = make_batch(preset, cfg.num_envs, threads=cfg.threads, **overrides)  # validates
+    if cfg.out_dir is None:
+        raise ValueError("config.out_dir is needed: the checkpoints go there")
+    out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    # evaluations (and the recording) run without reward shaping: the task's own return
-    eval_overrides = evaluation_overrides(preset, overrides)
-    eval_env = make_batch(preset, cfg.eval_episodes, threads=threads, **eval_overrides)
-    eval_seed = seed + EVAL_SEED_OFFSET
     n_slots = cfg.num_envs * core.n_agents
     rollout = cfg.n_steps * n_slots
     batch_size = max(rollout // cfg.n_minibatches, 1)
-    from ..atomic import write_json
+    info = {"slots": n_slots, "rollout": rollout, "batch_size": batch_size}
 
-    run_info = {
-        "algo": "sb3-ppo",
-        "preset": preset,
-        "overrides": _jsonable(overrides),
-        "seed": seed,
-        "config": _jsonable(dataclasses.asdict(cfg)),
-        "slots": n_slots,
-        "rollout": rollout,
-        "batch_size": batch_size,
-        "versions": versions(),
-    }
-    write_json(out / "run.json", run_info)
-
-    base = MjMarlVecEnv(core, seed=seed)
+    base = MjMarlVecEnv(core, seed=cfg.seed)
     venv = VecMonitor(base)
     normalizer = None
     if cfg.normalize_obs or cfg.normalize_reward:
@@ -609,12 +537,11 @@ def train(
         vf_coef=cfg.vf_coef,
         max_grad_norm=cfg.max_grad_norm,
         policy_kwargs={"net_arch": list(cfg.net_arch)},
-        seed=seed,
+        seed=cfg.seed,
         device="cpu",
         verbose=0,
     )
-    obs_norm_live = normalizer if cfg.normalize_obs else None
-    policy = SB3Policy(model, obs_norm_live)
+    live = SB3Policy(model, normalizer if cfg.normalize_obs else None)
 
     def frozen_norm():
         return ObsNorm.from_vecnormalize(normalizer) if cfg.normalize_obs else None
@@ -623,267 +550,79 @@ def train(
         save_checkpoint(model, path, checkpoint_meta(model, core, preset, overrides, frozen_norm()))
 
     evals: list[tuple[int, float, float]] = []
+    last: dict[str, Any] = {"returns": None}
     best = {"ret": -math.inf, "path": None}
-    t0 = time.monotonic()
-    metrics = MetricsLogger(out / "metrics.jsonl")
-    ok = False
+    say(
+        f"{preset}: sb3-ppo, {n_slots} slots ({cfg.num_envs} envs x {core.n_agents} agents), "
+        f"{cfg.total_timesteps} agent-steps"
+    )
+
+    def evaluate(step: int) -> None:
+        rets = np.asarray(eval_fn(live, step), np.float64)
+        last["returns"] = rets
+        mean, std = float(rets.mean()), float(rets.std())
+        evals.append((int(step), mean, std))
+        values: dict[str, float] = {
+            "eval/team_return": mean,
+            "eval/team_return_std": std,
+            "time/agent_steps_per_s": step / max(time.monotonic() - t_learn, 1e-9),
+        }
+        if model.ep_info_buffer:
+            values["train/agent_return"] = float(np.mean([e["r"] for e in model.ep_info_buffer]))
+            values["train/agent_episode_length"] = float(
+                np.mean([e["l"] for e in model.ep_info_buffer])
+            )
+        for k, v in model.logger.name_to_value.items():
+            if k.startswith("train/") and isinstance(v, (int, float)) and math.isfinite(v):
+                values.setdefault(k, float(v))
+        report(int(step), values)
+        if mean > best["ret"]:
+            best["ret"] = mean
+            best["path"] = out / BEST_NAME
+            save(best["path"])
+        say(f"  {step:>10} agent-steps: team return {mean:.3f} +- {std:.3f}")
+
+    due = {"eval": cfg.eval_every, "ckpt": cfg.checkpoint_every}
+
+    def on_step(t: int) -> None:
+        if eval_fn is not None and t >= due["eval"]:
+            while due["eval"] <= t:
+                due["eval"] += cfg.eval_every
+            evaluate(t)
+        if t >= due["ckpt"]:
+            while due["ckpt"] <= t:
+                due["ckpt"] += cfg.checkpoint_every
+            save(out / CHECKPOINT_NAME)
+
+    t0 = t_learn = time.monotonic()
     try:
-        rand = team_returns(eval_env, RandomPolicy(eval_env, seed), eval_seed)
-        metrics.log(
-            0,
-            {
-                "baseline/random_team_return": float(rand.mean()),
-                "baseline/random_team_return_std": float(rand.std()),
-            },
+        model.learn(
+            cfg.total_timesteps, callback=_make_callback(on_step), progress_bar=cfg.progress
         )
-        say(
-            f"{preset}: sb3-ppo, {n_slots} slots ({cfg.num_envs} envs x {core.n_agents} agents), "
-            f"{cfg.total_timesteps} agent-steps; random team return {rand.mean():.3f}"
-        )
-
-        def evaluate(step: int) -> float:
-            rets = team_returns(eval_env, policy, eval_seed)
-            mean, std = float(rets.mean()), float(rets.std())
-            evals.append((int(step), mean, std))
-            values: dict[str, float] = {
-                "eval/team_return": mean,
-                "eval/team_return_std": std,
-                "time/agent_steps_per_s": step / max(time.monotonic() - t_learn, 1e-9),
-            }
-            if model.ep_info_buffer:
-                values["train/agent_return"] = float(
-                    np.mean([e["r"] for e in model.ep_info_buffer])
-                )
-                values["train/agent_episode_length"] = float(
-                    np.mean([e["l"] for e in model.ep_info_buffer])
-                )
-            for k, v in model.logger.name_to_value.items():
-                if k.startswith("train/") and isinstance(v, (int, float)) and math.isfinite(v):
-                    values.setdefault(k, float(v))
-            metrics.log(int(step), values)
-            if mean > best["ret"]:
-                best["ret"] = mean
-                best["path"] = out / "best.zip"
-                save(best["path"])
-            say(f"  {step:>10} agent-steps: team return {mean:.3f} +- {std:.3f}")
-            return mean
-
-        ctx = {"cfg": cfg, "out": out, "evaluate": evaluate, "save": save}
-        t_learn = time.monotonic()
-        model.learn(cfg.total_timesteps, callback=_make_callback(ctx), progress_bar=progress)
-        if not evals or evals[-1][0] != model.num_timesteps:
+        if eval_fn is not None and (not evals or evals[-1][0] != model.num_timesteps):
             evaluate(model.num_timesteps)
-        final_path = out / "final.zip"
-        save(final_path)
-        ok = True
+        save(out / CHECKPOINT_NAME)
     finally:
-        metrics.close(ok=ok)
         venv.close()
     wall = time.monotonic() - t0
     result = TrainResult(
         out=out,
         config=cfg,
         timesteps=int(model.num_timesteps),
+        n_agents=int(core.n_agents),
         wall_time=wall,
-        random_team_return=float(rand.mean()),
         evals=evals,
-        final_team_return=evals[-1][1],
+        final_returns=last["returns"],
         best_team_return=best["ret"],
-        checkpoint=final_path,
+        checkpoint=out / CHECKPOINT_NAME,
         best=best["path"],
+        policy=SB3Policy(model, frozen_norm()),
+        info=info,
     )
-    say(
-        f"trained {result.timesteps} agent-steps in {wall:.0f} s: team return "
-        f"{result.final_team_return:.3f} (best {result.best_team_return:.3f}, random "
-        f"{result.random_team_return:.3f}); checkpoint {final_path}"
-    )
-    if record_episodes and (video or rerun):
-        trained = SB3Policy(model, frozen_norm())
-        result.video, result.rerun = _record(
-            preset,
-            trained,
-            record_episodes,
-            out,
-            eval_seed,
-            eval_overrides,
-            video,
-            rerun,
-            progress,
-            say,
+    if evals:
+        say(
+            f"trained {result.timesteps} agent-steps in {wall:.0f} s: team return "
+            f"{result.final_team_return:.3f} (best {result.best_team_return:.3f}); "
+            f"checkpoint {result.checkpoint}"
         )
     return result
-
-
-def _record(preset, policy, episodes, out, seed, overrides, video, rerun, progress, say):
-    """Record the trained policy; without a GL context, only the Rerun file."""
-    from ..record import record
-
-    vid = out / "policy.mp4" if video else None
-    rrd = out / "policy.rrd" if rerun else None
-    try:
-        res = record(
-            preset,
-            policy,
-            episodes,
-            video=vid,
-            rerun=rrd,
-            seed=seed,
-            progress=progress,
-            **overrides,
-        )
-    except RuntimeError as e:  # offscreen rendering unavailable
-        if rrd is None:
-            say(f"warning: no video recorded: {e}")
-            return None, None
-        say(f"warning: no video recorded ({e}); writing the Rerun recording only")
-        res = record(preset, policy, episodes, rerun=rrd, seed=seed, progress=progress, **overrides)
-    team = res.episode_returns.sum(-1)
-    say(
-        f"recorded {len(team)} episode(s), team return {team.mean():.3f}: "
-        + ", ".join(p for p in (res.video, res.rerun) if p)
-    )
-    return res.video, res.rerun
-
-
-# ------------------------------------------------------------------- CLI
-_HELP = {
-    "num_envs": "batched envs (SB3 sees num_envs * n_agents slots)",
-    "total_timesteps": "training length in agent-steps (one per agent per env step)",
-    "n_steps": "env steps per slot per rollout",
-    "n_minibatches": "minibatches per epoch (batch size = n_steps * slots / this)",
-    "n_epochs": "PPO epochs per rollout",
-    "learning_rate": "Adam learning rate",
-    "gamma": "discount factor",
-    "gae_lambda": "GAE lambda",
-    "clip_range": "PPO clip range",
-    "ent_coef": "entropy bonus coefficient",
-    "vf_coef": "value loss coefficient",
-    "max_grad_norm": "gradient clipping norm",
-    "net_arch": "hidden layer sizes of the policy and value MLPs, e.g. 64,64",
-    "normalize_obs": "VecNormalize observations (stored in the checkpoint)",
-    "normalize_reward": "VecNormalize rewards (training only)",
-    "eval_every": "agent-steps between evaluations (0: total / 10)",
-    "eval_episodes": "episodes (one per env, fixed seeds) per evaluation",
-    "checkpoint_every": "agent-steps between checkpoint.zip saves (0: eval_every)",
-}
-
-
-def _net_arch(text: str) -> tuple[int, ...]:
-    try:
-        arch = tuple(int(x) for x in text.replace(" ", "").split(",") if x)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected sizes like 64,64, got {text!r}") from None
-    if not arch or min(arch) < 1:
-        raise argparse.ArgumentTypeError(f"expected positive sizes like 64,64, got {text!r}")
-    return arch
-
-
-def build_parser(preset: str) -> argparse.ArgumentParser:
-    """The options of ``mjmarl train PRESET --algo sb3-ppo`` (defaults of PRESET's task)."""
-    defaults = default_config(preset)
-    p = argparse.ArgumentParser(
-        prog=f"mjmarl train {preset} --algo sb3-ppo",
-        description="Shared-parameter PPO (Stable-Baselines3): one policy for all agents.",
-    )
-    p.add_argument(
-        "--out-dir",
-        "--out",
-        dest="out",
-        metavar="DIR",
-        default=None,
-        help=f"output directory (default: runs/sb3-ppo-{preset}-seed<seed>)",
-    )
-    p.add_argument(
-        "--seed", type=int, default=0, help="seed of training, evaluation, recording (default: 0)"
-    )
-    p.add_argument(
-        "--set",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="task config override, e.g. --set max_steps=50 (values parsed as JSON)",
-    )
-    g = p.add_argument_group("hyperparameters (defaults of the preset's task)")
-    for f in dataclasses.fields(SB3PPOConfig):
-        flag = "--" + f.name.replace("_", "-")
-        d = getattr(defaults, f.name)
-        shown = ",".join(map(str, d)) if f.name == "net_arch" else d
-        text = f"{_HELP[f.name]} (default: {shown})"
-        if isinstance(d, bool):
-            g.add_argument(flag, action=argparse.BooleanOptionalAction, default=d, help=text)
-        elif f.name == "net_arch":
-            g.add_argument(flag, type=_net_arch, default=d, metavar="H1,H2", help=text)
-        else:
-            g.add_argument(flag, type=type(d), default=d, metavar=f.name.upper(), help=text)
-    r = p.add_argument_group("run")
-    r.add_argument("--threads", type=int, default=None, help="MuJoCo threads (default: all CPUs)")
-    r.add_argument(
-        "--torch-threads",
-        type=int,
-        default=1,
-        help="torch threads, set process-wide (default: 1, fastest for small MLPs)",
-    )
-    r.add_argument(
-        "--record-episodes",
-        type=int,
-        default=2,
-        help="episodes of the trained policy recorded at the end (default: 2; 0: none)",
-    )
-    r.add_argument("--no-video", action="store_true", help="no policy.mp4 at the end")
-    r.add_argument("--no-rerun", action="store_true", help="no policy.rrd at the end")
-    r.add_argument("--no-progress", action="store_true", help="no progress bars")
-    return p
-
-
-def main(preset: str, argv: list[str]) -> int:
-    """``mjmarl train PRESET --algo sb3-ppo ARGV...``: parse, train, report; 0 on success."""
-    from ..config import parse_overrides as _parse_overrides
-    from ..registry import get_preset
-
-    try:
-        get_preset(preset)
-    except ValueError as e:
-        print(f"mjmarl train: error: {e}", file=sys.stderr)
-        return 2
-    args = build_parser(preset).parse_args(list(argv))
-    try:
-        require_sb3("mjmarl train --algo sb3-ppo")
-    except ImportError as e:
-        print(f"mjmarl train: error: {e}", file=sys.stderr)
-        return 2
-    try:
-        cfg = SB3PPOConfig(
-            **{f.name: getattr(args, f.name) for f in dataclasses.fields(SB3PPOConfig)}
-        )
-        res = train(
-            preset,
-            config=cfg,
-            overrides=_parse_overrides(args.set),
-            out=args.out or f"runs/sb3-ppo-{preset}-seed{args.seed}",
-            seed=args.seed,
-            threads=args.threads,
-            torch_threads=args.torch_threads,
-            progress=not args.no_progress,
-            record_episodes=args.record_episodes,
-            video=not args.no_video,
-            rerun=not args.no_rerun,
-        )
-    except (ValueError, OSError) as e:
-        print(f"mjmarl train: error: {e}", file=sys.stderr)
-        return 2
-    print(
-        json.dumps(
-            {
-                "preset": preset,
-                "timesteps": res.timesteps,
-                "wall_time_s": round(res.wall_time, 1),
-                "random_team_return": res.random_team_return,
-                "final_team_return": res.final_team_return,
-                "best_team_return": res.best_team_return,
-                "checkpoint": os.fspath(res.checkpoint),
-                "video": res.video,
-                "rerun": res.rerun,
-            }
-        )
-    )
-    return 0

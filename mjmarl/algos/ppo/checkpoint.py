@@ -1,27 +1,14 @@
-"""Checkpoints of the JAX trainers, and :func:`load_policy` for ``--policy CKPT``.
+"""Checkpoints of the JAX PPO trainers (``checkpoint.msgpack``), and :func:`load_policy`.
 
-**Format**: one file (``checkpoint.msgpack`` in the run directory)::
-
-    b"MJMARL-JAX-CKPT\\n"   16 bytes, identifies the format
-    payload length         8 bytes, little-endian
-    sha256(payload)        32 bytes
-    payload                flax msgpack of {"meta": JSON text, "train": {...}, "env": {...}}
-
-``meta`` holds the format version, the algorithm, the preset and its config
-overrides, every :class:`~mjmarl.algos.mappo.Args` field, the observation /
-state / action shapes, the update counter and env steps, the wall time so far
-and the mujoco / mjmarl / jax / flax / optax versions.  ``train`` holds the
-leaves of the K-seed :class:`~mjmarl.algos.mappo.TrainState` (parameters,
-optimiser state, normaliser statistics, RNG keys, update counter) and ``env``
-those of the rollout carry (env states, last observations, death mask), so a
-resumed run continues exactly where the saved one stopped.  Leaves are
-restored into the structure that the saved Args rebuild; a count, shape or
-dtype mismatch is an error naming the leaf.
-
-The file is written under a temporary name in the same directory and renamed
-onto the path (:mod:`mjmarl.atomic`): a reader never sees half a checkpoint.
-A truncated, corrupted or foreign file raises :class:`CheckpointError` (a
-``ValueError``) saying which.
+One file: ``b"MJMARL-JAX-CKPT\\n"`` (16 bytes), the payload length (8 bytes,
+little-endian), ``sha256(payload)`` (32 bytes), then a flax msgpack of
+``{"meta": JSON text, "train": {...}, "env": {...}}``.  ``meta`` holds the
+format and its version, the algorithm, the preset and overrides, every
+:class:`~.args.Args` field, the shapes, the update counter, env steps, wall time
+and versions; ``train`` the leaves of the K-seed train state and ``env`` those
+of the rollout carry, so a resumed run continues exactly where it stopped.  The
+file is written atomically (:mod:`mjmarl.atomic`); a truncated, corrupted or
+foreign file raises :class:`CheckpointError` (a ``ValueError``) saying which.
 """
 
 from __future__ import annotations
@@ -32,12 +19,13 @@ import json
 import os
 import struct
 import time
-import zipfile
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .. import common
 
 MAGIC = b"MJMARL-JAX-CKPT\n"
 FORMAT = "mjmarl-jax-ppo"
@@ -67,7 +55,7 @@ def write(path, meta: dict, train_leaves: list, env_leaves: list) -> None:
     """Write a checkpoint file atomically (see the module docs)."""
     from flax import serialization
 
-    from ..atomic import atomic_path
+    from ...atomic import atomic_path
 
     tree = {
         "meta": json.dumps(meta),
@@ -130,19 +118,17 @@ def read_meta(path) -> dict:
 
 def versions() -> dict:
     """Versions of the packages a JAX run depends on (checkpoints, ``summary.json``)."""
-    import flax
-    import mujoco
-    import optax
+    return common.versions("flax", "optax")
 
-    from .. import __version__
 
-    return {
-        "mjmarl": __version__,
-        "mujoco": mujoco.__version__,
-        "jax": jax.__version__,
-        "flax": flax.__version__,
-        "optax": optax.__version__,
-    }
+def is_checkpoint(path) -> bool:
+    """Whether ``path`` is a file that starts as a JAX checkpoint does (or a prefix of one)."""
+    p = Path(path)
+    if not p.is_file():
+        return False
+    with open(p, "rb") as f:
+        head = f.read(len(MAGIC))
+    return bool(head) and MAGIC.startswith(head)
 
 
 def provenance(runner) -> dict:
@@ -205,13 +191,13 @@ def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
 
 
 def save(path, runner, ts, carry, wall_time: float) -> None:
-    """Checkpoint a run: ``runner`` (a :class:`~mjmarl.algos.mappo.Runner`), its states.
+    """Checkpoint a run: ``runner`` (a :class:`~.rollout.Runner`), its states.
 
     Arrays split over several devices are saved whole (the file does not depend
     on the number of devices).  Multi-host: every process must call this (the
     env states are gathered from all of them); process 0 writes the file.
     """
-    from ..multidevice import is_primary, to_host
+    from ...multidevice import is_primary, to_host
 
     train_leaves, env_leaves = to_host((jax.tree.leaves(ts), jax.tree.leaves(carry)))
     if is_primary():
@@ -240,20 +226,14 @@ def load_policy(path, env, seed_index: int = 0):
     """The deterministic policy ``(state, obs) -> actions`` of a checkpoint, for ``env``.
 
     ``path`` is a checkpoint file or run directory of ``mjmarl train --algo
-    mappo|ippo`` (seed ``seed_index`` of a multi-seed run), or a
-    Stable-Baselines3 ``.zip`` (delegated to :mod:`mjmarl.algos.sb3_ppo`).
-    The env must have the observation and action spaces the policy was trained
-    on.
+    mappo|ippo`` (seed ``seed_index`` of a multi-seed run).  The env must have
+    the observation and action spaces the policy was trained on.
     """
-    p = Path(path)
-    if p.is_file() and zipfile.is_zipfile(p):
-        from .sb3_ppo import load_sb3_policy
-
-        return load_sb3_policy(os.fspath(p), env)
-    p = checkpoint_file(p)
+    p = checkpoint_file(path)
     meta, train, _ = read(p)
-    from .mappo import GreedyPolicy, Setup, args_from_dict, init_train_state
+    from .args import args_from_dict
     from .networks import Policy
+    from .state import GreedyPolicy, Setup, init_train_state
 
     act = meta["action"]
     if bool(env.discrete) != bool(act["discrete"]):

@@ -1,0 +1,127 @@
+"""One PPO update of one seed from a rollout: values, GAE, value normalisation, and
+``update_epochs`` epochs of shuffled minibatches of :func:`~.losses.ppo_loss` with Adam."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from ... import multidevice as md
+from . import normalize as norm
+from .gae import gae
+from .losses import Minibatch, ppo_loss
+from .state import Setup, TrainState, Transition, critic_input, normalized_inputs
+
+
+def _masked_var(x, mask):
+    n = jnp.maximum(jnp.sum(mask), 1)
+    mean = jnp.sum(jnp.where(mask, x, 0.0)) / n
+    return jnp.sum(jnp.where(mask, (x - mean) ** 2, 0.0)) / n
+
+
+def _split_samples(setup: Setup, mbs: Minibatch) -> Minibatch:
+    """Several devices: each minibatch's samples split over the devices (axis 1 of
+    the (num_minibatches, mb_size, ...) arrays), so that every device computes the
+    loss of its share and XLA all-reduces the gradients.  One device: ``mbs``."""
+    mesh = setup.mesh
+    if mesh is None or mbs.mask.shape[1] % mesh.size:
+        return mbs
+    return jax.lax.with_sharding_constraint(mbs, md.env_sharding(mesh, 1))
+
+
+def learn(setup: Setup, ts: TrainState, traj: Transition):
+    """One PPO update of one seed from a rollout ``traj`` (leading axes T, B).
+
+    Returns ``(new train state, metrics)``; see the module docs for the steps.
+    """
+    a = setup.args
+    actor_p, critic_p = ts.params["actor"], ts.params["critic"]
+    mask = traj.alive
+
+    # values of every step and of every state reached, then GAE in real units
+    obs_in = normalized_inputs(setup, ts.obs_stats, traj.obs)
+    c_raw = critic_input(setup, traj.obs, traj.global_state)
+    c_in = normalized_inputs(setup, ts.critic_stats, c_raw)
+    c_next = normalized_inputs(
+        setup, ts.critic_stats, critic_input(setup, traj.final_obs, traj.final_global_state)
+    )
+    values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_in))
+    next_values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_next))
+    ended = traj.terminated | traj.done[..., None]
+    advantages, returns = gae(
+        traj.reward, values, next_values, traj.terminated, ended, a.gamma, a.gae_lambda
+    )
+    old_logp, _ = setup.policy.log_prob_entropy(actor_p, obs_in, traj.raw_action)
+
+    # value normalisation: targets in the units of the updated return statistics
+    value_stats = norm.update(ts.value_stats, returns, mask) if a.norm_value else ts.value_stats
+    samples = Minibatch(
+        obs=obs_in,
+        critic_in=c_in,
+        raw_action=traj.raw_action,
+        old_logp=old_logp,
+        old_value=norm.normalize(value_stats, values),
+        target=norm.normalize(value_stats, returns),
+        advantage=advantages,
+        mask=mask,
+    )
+    n = math.prod(mask.shape)
+    samples = jax.tree.map(lambda x: x.reshape((n,) + x.shape[mask.ndim :]), samples)
+    mb_size = n // a.num_minibatches
+
+    def minibatch_step(carry, mb: Minibatch):
+        params, opt_state = carry
+        grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
+        (loss, metrics), grads = grad_fn(params, mb, setup.policy, setup.critic, setup.loss)
+        updates, opt_state = setup.optimizer.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        metrics = {**metrics, "loss/total": loss, "loss/grad_norm": optax.tree.norm(grads)}
+        return (params, opt_state), metrics
+
+    def epoch(carry, key):
+        perm = jax.random.permutation(key, n)
+        mbs = jax.tree.map(
+            lambda x: x[perm].reshape((a.num_minibatches, mb_size) + x.shape[1:]), samples
+        )
+        return jax.lax.scan(minibatch_step, carry, _split_samples(setup, mbs))
+
+    key, sub = jax.random.split(ts.key)
+    (params, opt_state), metrics = jax.lax.scan(
+        epoch, (ts.params, ts.opt_state), jax.random.split(sub, a.update_epochs)
+    )
+    metrics = jax.tree.map(jnp.mean, metrics)
+
+    # statistics of the inputs, for the next rollout (live agents only)
+    obs_stats, critic_stats = ts.obs_stats, ts.critic_stats
+    if a.norm_obs:
+        obs_stats = norm.update(obs_stats, traj.obs, mask)
+        critic_stats = norm.update(critic_stats, c_raw, mask)
+
+    team = jnp.sum(traj.episode_return, -1)
+    episodes = jnp.sum(traj.done)
+    if setup.shaping_terms:  # the task's own return, as evaluations report it
+        task_team = jnp.sum(traj.episode_task_return, -1)
+        metrics["charts/task_return"] = jnp.sum(jnp.where(traj.done, task_team, 0.0)) / (
+            jnp.maximum(episodes, 1)
+        )
+    frac = 1.0 - ts.update.astype(jnp.float32) / a.num_updates
+    metrics.update(
+        {
+            "charts/episode_return": jnp.sum(jnp.where(traj.done, team, 0.0))
+            / jnp.maximum(episodes, 1),
+            "charts/episodes": episodes,
+            "charts/step_reward": jnp.sum(jnp.where(mask, traj.reward, 0.0))
+            / jnp.maximum(jnp.sum(mask), 1),
+            "charts/alive_frac": jnp.mean(mask.astype(jnp.float32)),
+            "charts/explained_variance": 1.0
+            - _masked_var(returns - values, mask) / (_masked_var(returns, mask) + 1e-8),
+            "charts/learning_rate": a.learning_rate * (frac if a.anneal_lr else 1.0),
+            "charts/value_mean": value_stats.mean,
+            "charts/value_std": jnp.sqrt(value_stats.var),
+        }
+    )
+    new = TrainState(params, opt_state, obs_stats, critic_stats, value_stats, key, ts.update + 1)
+    return new, metrics

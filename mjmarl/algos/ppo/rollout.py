@@ -1,0 +1,218 @@
+"""Rollouts of the PPO family: a Python loop over the MuJoCo C backend with jitted
+inference (``backend="cpu"``), or rollout and learn fused in one jitted
+``lax.scan`` over the MJX step (``backend="mjx"``, Anakin style), split over
+several devices with :mod:`mjmarl.multidevice`; :class:`Runner` holds the env and
+the jitted functions of a run."""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ... import multidevice as md
+from .args import Args
+from .learn import learn
+from .state import (
+    GreedyPolicy,
+    Setup,
+    TrainState,
+    Transition,
+    act,
+    init_train_states,
+    seed_keys,
+)
+
+
+class EnvCarry(NamedTuple):
+    """What the rollout carries between updates, besides the train state."""
+
+    state: Any  # EnvState: flat (K * B) on cpu, (K, B, ...) on mjx
+    obs: jax.Array  # (K, B, N, D)
+    dead: jax.Array  # (K, B, N) bool: agents dead before the next step
+    task_ret: jax.Array  # (K, B, N) running episode return without reward-shaping terms
+
+
+def task_returns(setup: Setup, task_ret, reward, terms, done):
+    """``(returns of the episodes that ended, new running returns)``, both (B, N),
+    of the reward without ``setup.shaping_terms`` (NumPy or JAX arrays)."""
+    r = reward
+    for name in setup.shaping_terms:
+        r = r - terms[name]
+    ended = task_ret + r
+    xp = np if isinstance(ended, np.ndarray) else jnp
+    return ended, xp.where(done[:, None], xp.zeros_like(ended), ended)
+
+
+def mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
+    """Rollout (``lax.scan`` over ``env_step``) and learn of one seed, all in JAX.
+
+    ``env_step(sim, state, actions)`` is the env's ``pure_step`` (or, on several
+    devices, :func:`mjmarl.multidevice.sharded_step` of it)."""
+
+    def step(c, _):
+        ts, state, obs, dead, task_ret = c
+        ts, raw, actions = act(setup, ts, obs)
+        state2, obs2, reward, terminated, _, info = env_step(sim, state, actions)
+        ended, task_ret = task_returns(setup, task_ret, reward, info["reward_terms"], info["done"])
+        tr = Transition(
+            obs,
+            state.global_state,
+            raw,
+            reward,
+            terminated,
+            info["done"],
+            info["final_obs"],
+            info["final_global_state"],
+            ~dead,
+            info["episode_return"],
+            ended,
+        )
+        return (ts, state2, obs2, terminated & ~info["done"][:, None], task_ret), tr
+
+    init = (ts, carry.state, carry.obs, carry.dead, carry.task_ret)
+    (ts, state, obs, dead, task_ret), traj = jax.lax.scan(step, init, None, setup.args.num_steps)
+    ts, metrics = learn(setup, ts, traj)
+    return ts, EnvCarry(state, obs, dead, task_ret), metrics
+
+
+class Runner:
+    """The env and the jitted functions of a run; :meth:`update` performs one update.
+
+    With ``backend="mjx"`` and ``devices`` resolving to N > 1 devices, each seed's
+    envs are split over a mesh of N devices (:mod:`mjmarl.multidevice`):
+    ``mesh`` is that mesh (else None), the env carry is split along its env
+    axis (axis 1 of the (K, B, ...) arrays) and the train state is replicated.
+    """
+
+    def __init__(self, preset: str, args: Args, overrides: dict):
+        from ...engine import make_batch
+
+        self.args, self.preset, self.overrides = args, preset, overrides
+        k, b = args.num_seeds, args.num_envs
+        self.mesh = None
+        if args.backend == "mjx" and md.resolve_devices(args.devices) > 1:
+            self.mesh = md.make_mesh(args.devices)
+            md.check_divisible(b, self.mesh.size, "--num-envs")
+        extra = {"threads": args.threads} if args.backend == "cpu" else {}
+        self.env = make_batch(preset, k * b, backend=args.backend, **extra, **overrides)
+        self.setup = Setup.make(args, self.env, self.mesh)
+        self.k, self.b = k, b
+        if self.mesh is not None:
+            self._init_sharded()
+        elif args.backend == "mjx":
+            self.sim = self.env.sim
+            fn = jax.vmap(partial(mjx_update, self.setup, self.env.pure_step), in_axes=(None, 0, 0))
+            self._update = jax.jit(fn, donate_argnums=(1, 2))
+        else:
+            self._act = jax.jit(jax.vmap(partial(act, self.setup)))
+            self._learn = jax.jit(jax.vmap(partial(learn, self.setup)))
+            self.env.warmup()  # compile the auto-reset now, not inside the first rollout
+
+    def _init_sharded(self) -> None:
+        """The jitted update and reset of a run split over the devices of ``self.mesh``."""
+        mesh = self.mesh
+        self._replicated, self._envs = md.replicated(mesh), md.env_sharding(mesh, 1)
+        self.sim = md.put(self.env.sim, self._replicated)
+        step = md.sharded_step(self.env, mesh)
+        fn = jax.vmap(partial(mjx_update, self.setup, step), in_axes=(None, 0, 0))
+        out = (self._replicated, self._envs, self._replicated)  # ts, carry, metrics
+        self._update = jax.jit(fn, donate_argnums=(1, 2), out_shardings=out)
+        reset = jax.vmap(md.sharded_reset(self.env, mesh), in_axes=(None, 0))
+        self._reset_sharded = jax.jit(reset, out_shardings=self._envs)
+
+    # ----------------------------------------------------------- state
+    def init(self) -> tuple[TrainState, EnvCarry]:
+        """Fresh train states of every seed and the first observations of their envs.
+
+        The env keys (hence the envs) of seed slot k are those of a one-seed,
+        one-device run of seed ``seed + k``, whatever the number of devices."""
+        train_keys, env_keys = seed_keys(self.args)
+        ts = jax.jit(partial(init_train_states, self.setup))(train_keys)
+        keys = jax.vmap(lambda kk: jax.random.split(kk, self.b))(env_keys)  # (K, B, 2)
+        n = self.setup.n_agents
+        dead = jnp.zeros((self.k, self.b, n), bool)
+        task_ret = jnp.zeros((self.k, self.b, n), jnp.float32)
+        if self.mesh is not None:  # each device resets its own envs
+            state, obs = self._reset_sharded(self.sim, md.put(keys, self._envs))
+            return self.commit(ts, EnvCarry(state, obs, dead, task_ret))
+        state, obs = self.env.reset(keys.reshape(-1, 2))
+        if self.args.backend == "mjx":
+            state = jax.tree.map(self._split, state)
+        carry = EnvCarry(state, self._split(obs), dead, task_ret)
+        return self.commit(ts, carry)
+
+    def commit(self, ts: TrainState, carry: EnvCarry):
+        """MJX: every array committed to the device, as the update's outputs are (a mix of
+        committed and uncommitted inputs would compile the update twice); several
+        devices: the train state replicated, the carry split along its env axis."""
+        if self.mesh is not None:
+            return md.put(ts, self._replicated), md.put(carry, self._envs)
+        if self.args.backend == "mjx":
+            return jax.device_put((ts, carry), self.env.physics.device)
+        return ts, carry
+
+    def _split(self, x, axis: int = 0):
+        """``(..., K * B, ...) -> (..., K, B, ...)`` at ``axis``: the seeds' envs apart."""
+        return x.reshape(x.shape[:axis] + (self.k, self.b) + x.shape[axis + 1 :])
+
+    def _join(self, x):
+        """``(K, B, ...) -> (K * B, ...)``: the seeds' envs as the env's one batch."""
+        return x.reshape((self.k * self.b,) + x.shape[2:])
+
+    def greedy(self, ts: TrainState, seed_slot: int) -> GreedyPolicy:
+        """The deterministic policy of seed slot ``seed_slot`` of the K-seed ``ts``."""
+        if self.mesh is not None:  # replicated global arrays: this process's copy
+            ts = md.to_host(ts)
+        one = jax.tree.map(lambda x: x[seed_slot], ts)
+        return GreedyPolicy(self.setup, one.params["actor"], one.obs_stats, self.env.action_dtype)
+
+    # ----------------------------------------------------------- one update
+    def update(self, ts: TrainState, carry: EnvCarry):
+        """One update of every seed: ``(ts, carry, metrics (K,) arrays)``."""
+        if self.args.backend == "mjx":
+            return self._update(self.sim, ts, carry)
+        ts, carry, traj = self._rollout_cpu(ts, carry)
+        ts, metrics = self._learn(ts, traj)
+        return ts, carry, metrics
+
+    def _rollout_cpu(self, ts: TrainState, carry: EnvCarry):
+        """``num_steps`` steps of the MuJoCo C backend; jitted policy inference per step."""
+        state = carry.state
+        obs, dead = self._join(np.asarray(carry.obs)), self._join(np.asarray(carry.dead))
+        task_ret = self._join(np.asarray(carry.task_ret))
+        steps = []
+        for _ in range(self.args.num_steps):
+            ts, raw, actions = self._act(ts, self._split(obs))
+            global_state = np.asarray(state.global_state)
+            actions = self._join(np.asarray(actions))
+            state, obs2, reward, terminated, _, info = self.env.step_unchecked(state, actions)
+            terminated, done = np.asarray(terminated), np.asarray(info["done"])
+            terms = {k: np.asarray(info["reward_terms"][k]) for k in self.setup.shaping_terms}
+            ended, task_ret = task_returns(self.setup, task_ret, np.asarray(reward), terms, done)
+            steps.append(
+                Transition(
+                    obs,
+                    global_state,
+                    self._join(np.asarray(raw)),
+                    np.asarray(reward),
+                    terminated,
+                    done,
+                    np.asarray(info["final_obs"]),
+                    np.asarray(info["final_global_state"]),
+                    ~dead,
+                    np.asarray(info["episode_return"]),
+                    ended,
+                )
+            )
+            dead = terminated & ~done[:, None]
+            obs = np.asarray(obs2)
+        # (T, K * B, ...) -> (K, T, B, ...): seeds first, for the learn step vmapped over seeds
+        traj = Transition(
+            *(self._split(np.stack(xs), 1).swapaxes(0, 1) for xs in zip(*steps, strict=True))
+        )
+        carry = EnvCarry(state, self._split(obs), self._split(dead), self._split(task_ret))
+        return ts, carry, traj

@@ -1,0 +1,180 @@
+"""The static setup of a PPO run, its training state, and acting (sampled and greedy)."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from jax.sharding import Mesh
+
+from ...engine import seed_key
+from . import normalize as norm
+from .args import Args
+from .losses import LossConfig
+from .networks import Critic, Policy
+
+OBS_CLIP = 10.0  # normalised inputs are clipped to +-OBS_CLIP
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """The static pieces of a run: shapes, networks, optimiser (closed over by jitted code)."""
+
+    args: Args
+    policy: Policy
+    critic: Critic
+    optimizer: optax.GradientTransformation
+    n_agents: int
+    obs_dim: int
+    critic_dim: int
+    loss: LossConfig
+    mesh: Mesh | None = None  # several devices: the env mesh the samples are split over
+    #: the env's reward-shaping terms (Task.shaping_terms): task returns leave them out
+    shaping_terms: tuple[str, ...] = ()
+
+    @classmethod
+    def make(cls, args: Args, env, mesh: Mesh | None = None) -> Setup:
+        """The setup of ``args`` for a :class:`~mjmarl.engine.BatchEnv` (on ``mesh``)."""
+        policy = Policy.for_env(env, args.hidden, args.init_log_std)
+        obs_dim = int(env.observation_space.shape[0])
+        state_dim = int(env.global_state_space.shape[0])
+        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh)
+        return dataclasses.replace(setup, shaping_terms=tuple(env.task.shaping_terms))
+
+    @classmethod
+    def build(
+        cls, args: Args, policy: Policy, n: int, obs_dim: int, state_dim: int, mesh=None
+    ) -> Setup:
+        """The setup of ``args`` for ``n`` agents with the given policy and input sizes.
+
+        ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.multidevice`."""
+        samples = args.num_envs * args.num_steps * n
+        if samples % args.num_minibatches:
+            raise ValueError(
+                f"num_envs * num_steps * n_agents = {samples} samples per update do not split "
+                f"into --num-minibatches {args.num_minibatches} equal minibatches"
+            )
+        critic_dim = obs_dim if args.algo == "ippo" else state_dim + n
+        steps = args.num_updates * args.update_epochs * args.num_minibatches
+        lr = args.learning_rate
+        if args.anneal_lr:  # linearly to 0 over every gradient step of the run
+            lr = optax.linear_schedule(args.learning_rate, 0.0, steps)
+        optimizer = optax.chain(
+            optax.clip_by_global_norm(args.max_grad_norm), optax.adam(lr, eps=1e-5)
+        )
+        loss = LossConfig(
+            args.clip_coef, args.clip_vloss, args.vf_coef, args.ent_coef, args.norm_adv
+        )
+        critic = Critic(tuple(args.hidden))
+        return cls(args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh)
+
+
+class TrainState(NamedTuple):
+    """Everything one seed's training carries from update to update."""
+
+    params: dict  # {"actor": ..., "critic": ...}
+    opt_state: Any
+    obs_stats: norm.RunningStats  # actor inputs
+    critic_stats: norm.RunningStats  # critic inputs
+    value_stats: norm.RunningStats  # returns (value normalisation)
+    key: jax.Array
+    update: jax.Array  # () int32 updates done
+
+
+class Transition(NamedTuple):
+    """One rollout step of B envs (a rollout stacks them on a leading T axis)."""
+
+    obs: jax.Array  # (B, N, D) observation the actions were chosen from
+    global_state: jax.Array  # (B, S)
+    raw_action: jax.Array  # (B, N, A) Gaussian sample, or (B, N) int
+    reward: jax.Array  # (B, N)
+    terminated: jax.Array  # (B, N) bool
+    done: jax.Array  # (B,) bool: the env reset after this step
+    final_obs: jax.Array  # (B, N, D) observation reached, before any reset
+    final_global_state: jax.Array  # (B, S)
+    alive: jax.Array  # (B, N) bool: False for agents dead before this step (death mask)
+    episode_return: jax.Array  # (B, N) return of an episode that ended here
+    episode_task_return: jax.Array  # (B, N) the same without reward-shaping terms
+
+
+def init_train_state(setup: Setup, key) -> TrainState:
+    """A fresh training state of one seed."""
+    k_actor, k_critic, key = jax.random.split(key, 3)
+    params = {
+        "actor": setup.policy.init(k_actor, setup.obs_dim),
+        "critic": setup.critic.init(k_critic, jnp.zeros((1, setup.critic_dim), jnp.float32)),
+    }
+    return TrainState(
+        params=params,
+        opt_state=setup.optimizer.init(params),
+        obs_stats=norm.init((setup.obs_dim,)),
+        critic_stats=norm.init((setup.critic_dim,)),
+        value_stats=norm.init(()),
+        key=key,
+        update=jnp.zeros((), jnp.int32),
+    )
+
+
+def init_train_states(setup: Setup, keys) -> TrainState:
+    """Fresh training states of ``len(keys)`` seeds, stacked on a leading seed axis.
+
+    ``lax.map``, not ``vmap``: a vmapped orthogonal init is one batched QR, whose
+    LAPACK kernel on the CPU splits the batch over XLA's thread pool
+    (``jax::ParallelBatchMap``) and now and then never returns (jaxlib 0.10.2 on 2
+    cores: 11 hangs in 83 runs of a 2-seed init, 0 in 36 with ``lax.map``; gdb
+    showed every worker idle and the caller in ``BlockingCounter::Wait``).  One QR
+    per seed gives the same parameters."""
+    return jax.lax.map(partial(init_train_state, setup), keys)
+
+
+def seed_keys(args: Args):
+    """``(K, 2)`` train keys and ``(K, 2)`` env keys: seed ``seed + k`` for seed slot k."""
+    keys = jnp.stack([seed_key(args.seed + k) for k in range(args.num_seeds)])
+    split = jax.vmap(jax.random.split)(keys)  # (K, 2, 2)
+    return split[:, 0], split[:, 1]
+
+
+# ------------------------------------------------------------------------ 3. acting
+
+
+def critic_input(setup: Setup, obs, global_state):
+    """MAPPO: global state with each agent's one-hot id, per agent; IPPO: the agent's obs."""
+    if setup.args.algo == "ippo":
+        return obs
+    n = setup.n_agents
+    gs = jnp.broadcast_to(global_state[..., None, :], obs.shape[:-1] + global_state.shape[-1:])
+    ids = jnp.broadcast_to(jnp.eye(n, dtype=obs.dtype), obs.shape[:-2] + (n, n))
+    return jnp.concatenate([gs, ids], -1)
+
+
+def normalized_inputs(setup: Setup, stats: norm.RunningStats, x):
+    return norm.normalize(stats, x, OBS_CLIP) if setup.args.norm_obs else x
+
+
+def act(setup: Setup, ts: TrainState, obs):
+    """Sample one seed's actions for obs (B, N, D): ``(ts with a new key, raw, env actions)``."""
+    key, sub = jax.random.split(ts.key)
+    raw = setup.policy.sample(ts.params["actor"], normalized_inputs(setup, ts.obs_stats, obs), sub)
+    return ts._replace(key=key), raw, setup.policy.to_env(raw)
+
+
+def greedy_actions(setup: Setup, params, obs_stats, obs):
+    """The deterministic actions (Gaussian mean, clipped; or arg-max) of one seed."""
+    return setup.policy.to_env(setup.policy.mode(params, normalized_inputs(setup, obs_stats, obs)))
+
+
+class GreedyPolicy:
+    """A ``policy(state, obs) -> actions`` callable of one trained seed (deterministic)."""
+
+    def __init__(self, setup: Setup, params, obs_stats, action_dtype):
+        self.params, self.obs_stats, self.dtype = params, obs_stats, action_dtype
+        self._fn = jax.jit(partial(greedy_actions, setup))
+
+    def __call__(self, state, obs) -> np.ndarray:
+        a = self._fn(self.params, self.obs_stats, jnp.asarray(obs, jnp.float32))
+        return np.asarray(a).astype(self.dtype)

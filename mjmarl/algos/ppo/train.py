@@ -1,0 +1,198 @@
+"""The training loop of the PPO family: ``train(preset, args, ...)``.
+
+The loop knows nothing of metrics files, evaluation or recording: it reports
+each update to ``progress_fn(step, metrics)`` and writes its own checkpoint
+(``<out_dir>/checkpoint.msgpack``, atomically) every ``checkpoint_every``
+updates and at the end.  :mod:`mjmarl.runs` builds the run folder around it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ... import multidevice as md
+from ...config import parse_overrides
+from . import checkpoint as ckpt
+from .args import SESSION_FIELDS, Args, args_from_dict
+from .rollout import EnvCarry, Runner
+from .state import GreedyPolicy, TrainState
+
+ProgressFn = Callable[[int, dict], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainResult:
+    """What :func:`train` did."""
+
+    out_dir: Path
+    checkpoint: Path
+    updates: int  # updates done in total (all invocations)
+    finished: bool  # reached total_timesteps (else stopped by --stop-after / --time-limit)
+    out_of_time: bool  # stopped by --time-limit
+    wall_time: float  # seconds of this invocation
+    env_steps_per_s: float  # env steps of all seeds per second, after the first (compiling) update
+    train_state: TrainState  # the final (K-seed) train state
+    runner: Runner
+
+    @property
+    def env_steps_per_seed(self) -> int:
+        a = self.runner.args
+        return self.updates * a.num_envs * a.num_steps
+
+    def policy(self, seed_slot: int) -> GreedyPolicy:
+        """The deterministic policy of seed slot ``seed_slot``."""
+        return self.runner.greedy(self.train_state, seed_slot)
+
+
+def default_out_dir(preset: str, args: Args) -> Path:
+    name = Path(preset).stem if preset.endswith(".toml") else preset
+    return Path("runs") / f"{args.algo}-{name}-seed{args.seed}"
+
+
+def resolve_resume(preset: str, args: Args, given: set[str] | None) -> Args:
+    """The Args of a resumed run: the checkpoint's, with this call's session options.
+
+    ``given`` names the options set explicitly (None: those that differ from the
+    defaults); an explicit option outside :data:`SESSION_FIELDS` that differs from
+    the checkpoint's is an error."""
+    if given is None:
+        given = {f.name for f in dataclasses.fields(Args) if getattr(args, f.name) != f.default}
+    meta = ckpt.read_meta(ckpt.checkpoint_file(args.resume))
+    if meta["preset"] != preset:
+        raise ValueError(
+            f"--resume {args.resume}: the checkpoint is of preset {meta['preset']!r}, "
+            f"not {preset!r}"
+        )
+    saved = args_from_dict(meta["args"])
+    changes = {}
+    for name in given:
+        mine, theirs = getattr(args, name), getattr(saved, name)
+        if name in SESSION_FIELDS:
+            changes[name] = mine
+        elif mine != theirs:
+            raise ValueError(
+                f"--resume continues a run with its saved options: --{name.replace('_', '-')} "
+                f"is {theirs!r} in the checkpoint, not {mine!r} (start a new run to change it)"
+            )
+    changes["resume"] = args.resume
+    if "out_dir" not in given:
+        changes["out_dir"] = os.fspath(ckpt.checkpoint_file(args.resume).parent)
+    return dataclasses.replace(saved, **changes)
+
+
+def out_dir(preset: str, args: Args) -> Path:
+    """Where a run of ``args`` writes (``--out-dir`` or the default)."""
+    return Path(args.out_dir) if args.out_dir is not None else default_out_dir(preset, args)
+
+
+def train(
+    preset: str,
+    args: Args,
+    given: set[str] | None = None,
+    *,
+    progress_fn: ProgressFn | None = None,
+) -> TrainResult:
+    """Train (or, with ``args.resume``, continue) a run of ``args`` on ``preset``.
+
+    ``progress_fn(step, metrics)`` gets every update's metrics (mean over seeds;
+    ``seedK/...`` per seed when K > 1) at ``step`` env steps per seed.  A resumed
+    run takes its options from the checkpoint (:func:`resolve_resume`).  With
+    ``backend="mjx"`` under a multi-process launcher ``jax.distributed`` is
+    initialised first; every process runs the same updates, process 0 writes.
+    """
+    from ...registry import make_task
+
+    if args.backend == "mjx":
+        md.maybe_init_distributed()
+    primary = md.is_primary()
+    if args.resume is not None:
+        args = resolve_resume(preset, args, given)
+    overrides = parse_overrides(args.set)
+    make_task(preset, **overrides)  # clear errors before anything is built or written
+    out = out_dir(preset, args)
+    ckpt_path = out / ckpt.CHECKPOINT_NAME
+    if args.resume is None and ckpt_path.exists():
+        raise ValueError(
+            f"{ckpt_path} exists: continue that run with --resume {out}, or choose "
+            "another --out-dir"
+        )
+    if primary:
+        out.mkdir(parents=True, exist_ok=True)
+    report = progress_fn if (progress_fn is not None and primary) else (lambda step, m: None)
+
+    t0 = time.monotonic()
+    runner = Runner(preset, args, overrides)
+    ts, carry = runner.init()
+    previous_wall = 0.0
+    if args.resume is not None:
+        ts, carry, meta = ckpt.restore(ckpt.checkpoint_file(args.resume), runner, ts, carry)
+        previous_wall = float(meta.get("wall_time", 0.0))
+    start = int(md.to_host(ts.update)[0])
+    num_updates = args.num_updates
+    steps_per_update = args.num_envs * args.num_steps  # per seed
+
+    from tqdm.auto import tqdm
+
+    t_first = t_last = 0.0  # end of the first and of the last update of this invocation
+    sps = 0.0
+    out_of_time = False
+    done_here = 0
+    bar = tqdm(
+        total=num_updates, initial=start, disable=not (args.progress and primary),
+        unit="update", desc=f"{args.algo} {preset}",
+    )  # fmt: skip
+    u = start
+    while u < num_updates:
+        t_u = time.monotonic()
+        ts, carry, m = runner.update(ts, carry)
+        m = md.to_host(m)
+        u += 1
+        done_here += 1
+        now = t_last = time.monotonic()
+        if done_here == 1:
+            t_first = now
+        sps = runner.k * steps_per_update / max(now - t_u, 1e-9)
+        report(u * steps_per_update, update_metrics(m, sps, previous_wall + now - t0, runner.k))
+        bar.update(1)
+        bar.set_postfix(ret=f"{m['charts/episode_return'].mean():.3f}", sps=f"{sps:.0f}")
+        out_of_time = bool(args.time_limit and now - t0 >= args.time_limit)
+        out_of_time = md.broadcast_flag(out_of_time)  # multi-host: process 0's clock decides
+        stop = out_of_time or bool(args.stop_after and done_here >= args.stop_after)
+        if u < num_updates and args.checkpoint_every and u % args.checkpoint_every == 0:
+            ckpt.save(ckpt_path, runner, ts, carry, previous_wall + now - t0)
+        if stop:
+            break
+    bar.close()
+    wall = time.monotonic() - t0
+    ckpt.save(ckpt_path, runner, ts, carry, previous_wall + wall)
+    if done_here > 1:  # the first update compiles: leave it out
+        sps = runner.k * steps_per_update * (done_here - 1) / (t_last - t_first)
+    finished = u >= num_updates
+    return TrainResult(out, ckpt_path, u, finished, out_of_time, wall, sps, ts, runner)
+
+
+def update_metrics(m: dict, sps: float, wall: float, k: int) -> dict[str, float]:
+    """The logged values of one update's (K,) metrics: means over seeds, and per seed."""
+    values = {}
+    for name, v in m.items():
+        if name in ("charts/episode_return", "charts/task_return"):
+            has = m["charts/episodes"] > 0
+            if has.any():
+                values[name] = float(v[has].mean())
+            if k > 1:
+                short = name.split("/")[1]
+                values.update({f"seed{i}/{short}": float(v[i]) for i in range(k) if has[i]})
+        else:
+            values[name] = float(np.mean(v))
+    values["perf/env_steps_per_s"] = sps
+    values["perf/wall_time"] = wall
+    return values
+
+
+__all__ = ["EnvCarry", "TrainResult", "default_out_dir", "resolve_resume", "train"]
