@@ -30,7 +30,7 @@ has none (it grows with time).
 Episode ``i`` of a run with ``seed`` is env ``i``'s episode of
 ``reset(seed_key(seed))`` (``jax.random.PRNGKey(seed)`` below 2**32) on ``B`` envs,
 so results depend on ``B``.
-``mjmarl eval`` (:func:`main`) prints a table or, with ``--json``, one object with
+``mjmarl eval`` (:mod:`mjmarl.cli`) prints a table or, with ``--json``, one object with
 the keys ``preset, policy, allocator, episodes, mean_return, std_return,
 completion_rate, mean_steps_to_complete, solve_time_s`` (and a few more, see
 :meth:`EvalResult.summary`).

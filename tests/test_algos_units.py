@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import re
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -423,3 +424,23 @@ def test_unknown_and_bad_args_are_clear_errors(capsys):
     assert runs.main("mappo", PRESET, ["-h"]) == 0
     out = capsys.readouterr().out
     assert "--num-seeds" in out and "Train this many seeds" in out
+
+
+def test_preset_train_tables_set_the_defaults_and_flags_override_them(tmp_path, capsys):
+    """``[train.mappo]`` / ``[train.ippo]`` of a preset TOML are the JAX trainer's
+    defaults, as ``[train.sb3]`` is SB3's; a flag wins, an unknown key is an error
+    naming the file."""
+    src = (Path(__file__).parents[1] / "tasks" / f"{PRESET}.toml").read_text()
+    path = tmp_path / "mine.toml"
+    path.write_text(
+        src + "\n[train.mappo]\ngamma = 0.9\nhidden = [32]\n[train.ippo]\ngamma = 0.8\n"
+    )
+    args, given = runs.parse_args("mappo", str(path), [])
+    assert args.gamma == 0.9 and args.hidden == (32,) and args.algo == "mappo"
+    args, _ = runs.parse_args("ippo", str(path), ["--gamma", "0.7"])
+    assert args.gamma == 0.7 and args.algo == "ippo" and args.hidden == (64, 64)
+    assert runs.main("mappo", str(path), ["-h"]) == 0
+    assert "0.9" in capsys.readouterr().out  # the help shows the preset's default
+    path.write_text(src + "\n[train.mappo]\ngama = 0.9\n")
+    with pytest.raises(ValueError, match=r"mine.toml: unknown key 'gama' in \[train.mappo\]"):
+        runs.parse_args("mappo", str(path), [])

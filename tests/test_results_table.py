@@ -191,3 +191,30 @@ def test_gpu_table_lists_ours_raw_and_vmas_rows(tmp_path):
     f.write_text(json.dumps({"meta": {}, "overrides": {"solver": "cg"}, "rows": rows}))
     names = [ln.split(" | ")[0] for ln in gpu.table([f]).splitlines()[2:]]
     assert names == ["| picking-4ag (`solver=cg`)", "| VMAS simple_spread-4ag"]
+
+
+def test_sb3_run_folder_of_summary_json_pools_with_older_run_json(tmp_path):
+    """An SB3 run folder of today (summary.json, metrics in agent-steps) reads as the
+    older run.json folders did: one seed, its evaluations as the curve in env steps."""
+    old = _sb3_dir(tmp_path, 0, 0.5)
+    new = tmp_path / "sb3-new"
+    new.mkdir()
+    summary = {
+        "preset": "picking-4ag", "algo": "sb3-ppo", "backend": "cpu", "seeds": [1],
+        "step_unit": "agent_steps", "n_agents": 4, "env_steps_per_seed": 2000,
+        "wall_time_s": 9.0, "env_steps_per_s": 222.0, "shaping_terms": [],
+        "eval_team_return_per_seed": [0.7],
+    }  # fmt: skip
+    (new / "summary.json").write_text(json.dumps(summary))
+    lines = [
+        {"step": 0, "time": 1.0, "baseline/random_team_return": 0.1},
+        {"step": 4000, "time": 5.0, "eval/team_return": 0.3},
+        {"step": 8000, "time": 9.0, "eval/team_return": 0.7},
+    ]
+    (new / "metrics.jsonl").write_text("\n".join(map(json.dumps, lines)))
+    runs = results.pool([old, new])
+    (run,) = runs.values()
+    assert run.key == ("picking-4ag", "sb3-ppo", "cpu")
+    assert run.finals == [0.5, 0.7]
+    assert run.curves[1] == [(1000, 0.3), (2000, 0.7)]
+    assert run.env_steps == [2000, 2000]

@@ -4,10 +4,10 @@
         --baselines benchmarks/results/baselines.json \
         --out docs/results.md --plots docs/results
 
-A run directory is what ``training/train_mappo.py`` (``summary.json``,
-``metrics.jsonl``; one or several vmapped seeds) or
-``training/train_sb3_ppo.py`` (``run.json``, ``metrics.jsonl``; one seed)
-writes.  Runs of the same preset and method are pooled across directories, so
+A run directory is what ``mjmarl train`` writes (``summary.json``,
+``metrics.jsonl``; MAPPO/IPPO: one or several vmapped seeds, SB3 PPO: one seed,
+its metrics counted in agent-steps), or an older SB3 run of ``run.json`` and
+``metrics.jsonl``.  Runs of the same preset and method are pooled across directories, so
 three single-seed SB3 runs make one row; runs of one method on different
 devices (``backend`` of ``summary.json``, or ``--device``) stay apart, so a CPU
 MAPPO run and an MJX one are two rows.  A run trained with reward shaping
@@ -84,14 +84,19 @@ def read_run(d: Path, device: str = "") -> Run:
         )
         run = Run(s["preset"], algo, device or s["backend"])
         run.finals = [float(x) for x in s["eval_team_return_per_seed"]]
-        names = [f"seed{i}/{curve}" for i in range(k)] if k > 1 else []
-        names = names or [f"charts/{curve}"]  # one seed logs no per-seed curve
-        run.curves = [[(x["step"], x[n]) for x in lines if n in x] for n in names]
+        if s.get("step_unit") == "agent_steps":  # SB3 PPO: its evaluations are the curve
+            n = int(s["n_agents"])
+            evals = [x for x in lines if "eval/team_return" in x]
+            run.curves = [[(x["step"] // n, x["eval/team_return"]) for x in evals]]
+        else:
+            names = [f"seed{i}/{curve}" for i in range(k)] if k > 1 else []
+            names = names or [f"charts/{curve}"]  # one seed logs no per-seed curve
+            run.curves = [[(x["step"], x[n]) for x in lines if n in x] for n in names]
         run.env_steps = [int(s["env_steps_per_seed"])]
         run.env_steps_per_s = [float(s["env_steps_per_s"])]  # already of all k seeds
         run.wall_s = [float(s["wall_time_s"])]
         return run
-    if meta.exists():  # SB3 PPO: steps are agent-steps
+    if meta.exists():  # an SB3 PPO run written before summary.json: steps are agent-steps
         m = json.loads(meta.read_text())
         n = int(m["slots"]) // int(m["config"]["num_envs"])  # agents per env
         evals = [x for x in lines if "eval/team_return" in x]

@@ -19,7 +19,7 @@ has ``agent_id_obs``):
 **Critic**: an MLP to one scalar.  MAPPO feeds it the env's global state with
 the agent's one-hot id appended (each agent gets its own value of the shared
 state); IPPO feeds it the agent's local observation.  It predicts *normalised*
-values (see :mod:`mjmarl.algos.normalize`).
+values (see :mod:`mjmarl.algos.ppo.normalize`).
 
 Both are tanh MLPs with orthogonal initialisation (gain sqrt 2 in hidden
 layers, 0.01 on the policy head, 1 on the value head), as in CleanRL's PPO.

@@ -124,11 +124,8 @@ def init_train_states(setup: Setup, keys) -> TrainState:
     """Fresh training states of ``len(keys)`` seeds, stacked on a leading seed axis.
 
     ``lax.map``, not ``vmap``: a vmapped orthogonal init is one batched QR, whose
-    LAPACK kernel on the CPU splits the batch over XLA's thread pool
-    (``jax::ParallelBatchMap``) and now and then never returns (jaxlib 0.10.2 on 2
-    cores: 11 hangs in 83 runs of a 2-seed init, 0 in 36 with ``lax.map``; gdb
-    showed every worker idle and the caller in ``BlockingCounter::Wait``).  One QR
-    per seed gives the same parameters."""
+    LAPACK kernel on the CPU now and then never returns (XLA's thread pool; see
+    docs/performance-notes-trainers.md).  One QR per seed gives the same parameters."""
     return jax.lax.map(partial(init_train_state, setup), keys)
 
 
