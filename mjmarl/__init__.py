@@ -60,7 +60,7 @@ if not _started and "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in _os.environ:
     _jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 from .engine import BatchEnv, EnvState, make_batch  # noqa: E402
-from .registry import get_preset, list_tasks, make_task  # noqa: E402
+from .registry import get_preset, list_tasks, make_task, register_task  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -93,5 +93,6 @@ __all__ = [
     "list_tasks",
     "get_preset",
     "make_task",
+    "register_task",
     "__version__",
 ]

@@ -6,26 +6,20 @@ i + B, ...`` so every env plays its share and early-finishing envs do not bias t
 sample) and returns an :class:`EvalResult` with, per episode:
 
 - the **team return**: the sum over agents of the episode's return;
-- **completion** (task-specific):
-
-  * picking: every item collected (the episode terminated);
-  * delivery: the team delivered at least ``n_agents`` shelves, i.e. one delivery
-    per agent on average (the episode never terminates, so this is the milestone);
-  * coverage: every target covered;
-
+- **completion**, as the task's :meth:`~mjmarl.tasks.Task.progress` declares it:
+  the episode's total of one event reaches a goal (picking: every item
+  collected; delivery: ``n_agents`` shelves delivered, one per agent on average;
+  coverage: every target covered); never, for a task that declares no progress;
 - **steps to complete**: the control step (1-based) at which completion happened,
   NaN if it never did;
-- task metrics: ``collected_fraction`` (picking), ``deliveries_per_agent`` and
-  ``returns_per_agent`` (delivery: shelves delivered / put back), ``covered_fraction``
-  and ``deaths`` (coverage);
+- the task's metrics, event totals over divisors (picking ``collected_fraction``;
+  delivery ``deliveries_per_agent``, ``returns_per_agent``; coverage
+  ``covered_fraction``, ``deaths``);
 
 plus the allocation time of a scripted policy (``solve_time_s``: total seconds in
-:func:`mjmarl.allocation.solve` over the run, 0 for other policies) and
-``max_return``, the largest team return the reward allows where it is defined:
-picking ``1.0`` (LBF normalisation: every item collected; ``n_agents`` with
-``reward="shared"``; step penalties ignored), coverage ``n_targets * n_agents``
-(``cover_reward="shared"``, no drone lost) or ``n_targets`` (``"split"``); delivery
-has none (it grows with time).
+:func:`mjmarl.baselines.allocation.solve` over the run, 0 for other policies) and
+``max_return``, the task's :meth:`~mjmarl.tasks.Task.max_return` (the largest team
+return the reward allows; None where it has none, e.g. delivery's grows with time).
 
 Episode ``i`` of a run with ``seed`` is env ``i``'s episode of
 ``reset(seed_key(seed))`` (``jax.random.PRNGKey(seed)`` below 2**32) on ``B`` envs,
@@ -50,7 +44,7 @@ import numpy as np
 
 from .engine import BatchEnv, make_batch, seed_key
 
-__all__ = ["EvalResult", "evaluate", "main", "max_team_return"]
+__all__ = ["EvalResult", "evaluate", "main"]
 
 SUMMARY_KEYS = (
     "preset",
@@ -138,70 +132,33 @@ class EvalResult:
         return out
 
 
-def max_team_return(task) -> float | None:
-    """The largest team return ``task``'s reward allows (see the module docs), or None."""
-    cfg = task.cfg
-    if task.name == "picking":
-        return float(cfg.n_agents) if cfg.reward == "shared" else 1.0
-    if task.name == "coverage":
-        per = cfg.n_agents if cfg.cover_reward == "shared" else 1
-        return float(cfg.n_targets * per)
-    return None
-
-
 class _Tracker:
-    """Task-specific completion and metrics of the running episode of every env."""
+    """Completion and metrics of the running episode of every env, as the task's
+    :meth:`~mjmarl.tasks.Task.progress` declares them (none where it returns None)."""
 
     def __init__(self, task, b: int):
-        self.task = task
-        self.name = task.name
-        self.count = np.zeros(b, np.int64)  # collected / delivered / covered so far
-        self.extra = np.zeros(b, np.int64)  # delivery: returned; coverage: deaths
+        self.spec = spec = task.progress()
+        names = [] if spec is None else [spec.goal_event, *(e for e, _ in spec.metrics.values())]
+        self.counts = {e: np.zeros(b, np.int64) for e in dict.fromkeys(names)}
         self.done_at = np.full(b, np.nan)
-        cfg = task.cfg
-        if self.name == "picking":
-            self.need = cfg.n_items
-        elif self.name == "delivery":
-            self.need = cfg.n_agents
-        elif self.name == "coverage":
-            self.need = cfg.n_targets
-        else:
-            self.need = None
 
     def step(self, events, t):
-        ev = {k: np.asarray(v) for k, v in events.items()}
-        if self.name == "picking":
-            self.count += ev["collected"].sum(-1)
-        elif self.name == "delivery":
-            self.count += ev["delivered"].sum(-1)
-            self.extra += ev["returned"].sum(-1)
-        elif self.name == "coverage":
-            self.count += ev["covered"].sum(-1)
-            self.extra += ev["died"].sum(-1)
-        if self.need is not None:
-            now = np.isnan(self.done_at) & (self.count >= self.need)
-            self.done_at = np.where(now, t, self.done_at)
+        if self.spec is None:
+            return
+        for name, total in self.counts.items():
+            ev = np.asarray(events[name])
+            total += ev.reshape(ev.shape[0], -1).sum(-1)
+        now = np.isnan(self.done_at) & (self.counts[self.spec.goal_event] >= self.spec.goal)
+        self.done_at = np.where(now, t, self.done_at)
 
     def metrics(self, i: int) -> dict[str, float]:
-        cfg = self.task.cfg
-        if self.name == "picking":
-            return {"collected_fraction": self.count[i] / cfg.n_items}
-        if self.name == "delivery":
-            n = cfg.n_agents
-            return {
-                "deliveries_per_agent": self.count[i] / n,
-                "returns_per_agent": self.extra[i] / n,
-            }
-        if self.name == "coverage":
-            return {
-                "covered_fraction": self.count[i] / cfg.n_targets,
-                "deaths": float(self.extra[i]),
-            }
-        return {}
+        if self.spec is None:
+            return {}
+        return {k: self.counts[e][i] / d for k, (e, d) in self.spec.metrics.items()}
 
     def clear(self, i: int):
-        self.count[i] = 0
-        self.extra[i] = 0
+        for total in self.counts.values():
+            total[i] = 0
         self.done_at[i] = np.nan
 
 
@@ -234,7 +191,7 @@ def evaluate(
         seed: seed of the episodes and of the random policy.
         num_envs: envs stepped at once (default: all episodes at once).
     """
-    from .allocation import METHODS
+    from .baselines.allocation import METHODS
     from .policies import make_policy
 
     episodes = _positive_int(episodes, "episodes")
@@ -313,7 +270,7 @@ def evaluate(
         steps_to_complete=np.array([r[2] for r in rows], np.float64),
         episode_steps=np.array([r[3] for r in rows], np.int64),
         metrics={k: np.array([r[4][k] for r in rows], np.float64) for k in metric_names},
-        max_return=max_team_return(env.task),
+        max_return=env.task.max_return(),
         solve_time_s=float(getattr(act, "solve_time_s", 0.0)) - solve0,
         n_solves=int(getattr(act, "n_solves", 0)) - nsolve0,
         wall_s=wall,

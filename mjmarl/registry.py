@@ -12,6 +12,18 @@ A preset file looks like::
 A preset is named by its file's stem, or given as the path of any ``.toml``
 file (``mjmarl eval my_preset.toml``).
 
+**Tasks of your own.**  ``task`` names a registered task (``picking``,
+``delivery``, ``coverage`` and whatever :func:`register_task` added), or points
+to a Task class that the preset's loading imports and registers:
+
+- ``task = "rendezvous.py:Rendezvous"``: class ``Rendezvous`` of the file
+  ``rendezvous.py``, a path relative to the TOML file (or absolute);
+- ``task = "mypackage.tasks:Rendezvous"``: an importable module's class.
+
+So a task written in one file, next to its preset, works with every tool
+(``mjmarl eval rendezvous.toml``, ``mjmarl.make_batch("rendezvous.toml", 8)``)
+without flags or edits to mjmarl.  See ``docs/adding-a-task.md``.
+
 The registry is built from the files on disk: there is no list of names to
 keep in sync with them.
 """
@@ -19,6 +31,9 @@ keep in sync with them.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import importlib
+import importlib.util
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +60,65 @@ class Preset:
     train: dict = dataclasses.field(default_factory=dict)
 
 
+def register_task(cls: type[Task]) -> type[Task]:
+    """Register a Task class under its ``name`` so presets can name it; returns ``cls``.
+
+    ``cls`` must subclass :class:`~mjmarl.tasks.Task` and declare a ``name`` and
+    a ``Config`` dataclass.  Registering the same class again does nothing;
+    another class under a taken name raises ValueError.  Usable as a decorator.
+    """
+    if not (isinstance(cls, type) and issubclass(cls, Task)):
+        raise TypeError(f"register_task needs a subclass of mjmarl.tasks.Task, got {cls!r}")
+    name = cls.__dict__.get("name")
+    if not (isinstance(name, str) and name):
+        raise ValueError(f"task class {cls.__qualname__} must set a class attribute name = '...'")
+    config = getattr(cls, "Config", None)
+    if not (isinstance(config, type) and dataclasses.is_dataclass(config)):
+        raise ValueError(f"task class {cls.__qualname__} must set Config to a dataclass")
+    taken = TASKS.get(name)
+    if taken is not None and taken is not cls:
+        raise ValueError(
+            f"task name {name!r} is taken by {taken.__module__}.{taken.__qualname__}; "
+            f"{cls.__module__}.{cls.__qualname__} needs another name"
+        )
+    TASKS[name] = cls
+    return cls
+
+
+def load_object(ref: str, base_dir: Path | str | None = None) -> Any:
+    """The object a ``"module:attr"`` or ``"path/file.py:attr"`` reference names.
+
+    A ``.py`` path is relative to ``base_dir`` (default: the working directory);
+    each file is imported once per process (a second load returns the same
+    objects, so a task class stays one class).
+    """
+    mod_ref, sep, attr = str(ref).rpartition(":")
+    if not (sep and mod_ref and attr):
+        raise ValueError(f"{ref!r} is not a reference of the form 'module:attr' or 'file.py:attr'")
+    if mod_ref.endswith(".py"):
+        file = (Path(base_dir or ".") / mod_ref).resolve()
+        if not file.is_file():
+            raise ImportError(f"no such file {file}")
+        digest = hashlib.sha1(str(file).encode()).hexdigest()[:12]
+        mod_name = f"mjmarl_user_{file.stem}_{digest}"
+        module = sys.modules.get(mod_name)
+        if module is None:
+            spec = importlib.util.spec_from_file_location(mod_name, file)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[mod_name] = module  # before exec: dataclasses look the module up
+            try:
+                spec.loader.exec_module(module)
+            except BaseException:
+                del sys.modules[mod_name]
+                raise
+    else:
+        module = importlib.import_module(mod_ref)
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise AttributeError(f"{mod_ref} has no attribute {attr!r}") from None
+
+
 def load_preset_file(path: Path) -> Preset:
     """Parse one preset file; malformed files raise ValueError naming the file."""
     path = Path(path)
@@ -63,10 +137,17 @@ def load_preset_file(path: Path) -> Preset:
             f".{suggest(k, allowed)}"
         )
     task = data.get("task")
+    if isinstance(task, str) and ":" in task:
+        try:
+            cls = load_object(task, path.parent)
+            task = register_task(cls).name
+        except (ImportError, AttributeError, TypeError, ValueError) as e:
+            raise ValueError(f"preset file {path}: task {task!r}: {e}") from e
     if task not in TASKS:
         raise ValueError(
             f"preset file {path}: task {task!r} is not a known task; choose one of "
-            f"{sorted(TASKS)}.{suggest(task, TASKS)}"
+            f"{sorted(TASKS)}, or a class as 'file.py:Class' / 'module:Class'."
+            f"{suggest(task, TASKS)}"
         )
     config = data.get("config", {})
     if not isinstance(config, dict):

@@ -8,7 +8,7 @@ before MuJoCo's GL is initialised (unless you set ``MUJOCO_GL`` yourself, e.g.
 Cameras: ``"overview"`` looks straight down and fits the whole arena;
 ``"track"`` follows agent ``track_agent`` from behind and above.  Task state the
 physics does not show by itself (levels, requested shelves, dead drones) is
-drawn from the task's :meth:`~mjmarl.tasks.Task.visual` (see :mod:`mjmarl.visual`).
+drawn from the task's :meth:`~mjmarl.tasks.Task.visual` (see :mod:`mjmarl.tasks.visual`).
 Works for both backends: the env's physics copies one env into an ``MjData``.
 """
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .visual import Visual, env_slice
+from .tasks.visual import Visual, env_slice
 
 CAMERAS = ("overview", "track")
 _SHAPES = {
@@ -76,7 +76,7 @@ class FrameRenderer:
             ) from e
 
     def visual(self, state, env_index: int = 0) -> Visual:
-        """The task's :class:`~mjmarl.visual.Visual` of env ``env_index`` (after a render)."""
+        """The task's :class:`~mjmarl.tasks.visual.Visual` of env ``env_index`` (after a render)."""
         return self.env.task.visual(env_slice(state.task, env_index), self.data.qpos)
 
     def render(self, state, env_index: int = 0) -> np.ndarray:

@@ -47,7 +47,8 @@ entity                                 content
 ``agents/<agent>/action/<k>``          ``Scalars``: action channel ``k`` (0, 1, ...;
                                        ``discrete`` for Discrete action modes)
 ``agents/<agent>/reward_terms/<term>`` ``Scalars``: the named reward terms
-``events``                             ``TextLog``: task events ("robot_1 picked
+``events``                             ``TextLog``: task events as the task's
+                                       ``event_text`` reads them ("robot_1 picked
                                        item 3", "target 2 covered", or generically
                                        "<event>: entity indices [...]"), episode
                                        starts and ends
@@ -94,7 +95,7 @@ import mujoco
 import numpy as np
 
 from .atomic import commit, discard, temp_path
-from .visual import Marker, Visual, env_slice
+from .tasks.visual import Marker, Visual, env_slice
 
 _INSTALL = "Rerun recordings need the rerun-sdk package: pip install rerun-sdk"
 _DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)
@@ -341,7 +342,7 @@ def geom_shape(model: mujoco.MjModel, g: int) -> _Shape | None:
 
 
 def marker_shape(m: Marker) -> _Shape:
-    """A :class:`~mjmarl.visual.Marker` as a Rerun shape in the world frame."""
+    """A :class:`~mjmarl.tasks.visual.Marker` as a Rerun shape in the world frame."""
     pos = [np.asarray(m.pos, np.float32)]
     size = np.asarray(m.size, np.float32)
     if m.shape == "sphere":
@@ -439,33 +440,23 @@ def log_model_geometry(
 # ------------------------------------------------------------------ events
 
 
-#: how the events of the known tasks read: (task, event) -> (axis kinds, template)
-EVENT_TEXT: dict[tuple[str, str], tuple[tuple[str, ...], str]] = {
-    ("picking", "collected"): (("item",), "item {0} collected"),
-    ("picking", "collectors"): (("agent", "item"), "{agent} picked item {1}"),
-    ("delivery", "delivered"): (("agent",), "{agent} delivered a requested shelf"),
-    ("delivery", "loaded"): (("agent",), "{agent} loaded a shelf"),
-    ("delivery", "unloaded"): (("agent",), "{agent} unloaded a shelf"),
-    ("delivery", "returned"): (("agent",), "{agent} returned a delivered shelf"),
-    ("coverage", "covered"): (("target",), "target {0} covered"),
-    ("coverage", "died"): (("agent",), "{agent} died"),
-}
+def event_lines(event_text: dict, events: dict, agent_names: list[str]) -> list[str]:
+    """Text lines of one env's events (``name -> array``; entries != 0 happened).
 
-
-def event_lines(task_name: str, events: dict, agent_names: list[str]) -> list[str]:
-    """Text lines of one env's events (``name -> array``; entries != 0 happened)."""
+    ``event_text`` is the task's :attr:`~mjmarl.tasks.Task.event_text`; events it
+    does not describe read generically."""
     lines = []
     for name in sorted(events):
         a = np.asarray(events[name])
         hits = np.argwhere(a != 0)
         if not len(hits):
             continue
-        spec = EVENT_TEXT.get((task_name, name))
+        spec = event_text.get(name)
         if spec is not None and a.ndim == len(spec[0]):
             axes, template = spec
             for idx in hits:
                 i = [int(x) for x in idx]
-                agent = agent_names[i[0]] if axes[0] == "agent" else ""
+                agent = agent_names[i[0]] if axes and axes[0] == "agent" else ""
                 text = template.format(*i, agent=agent)
                 if a.dtype != bool and a[tuple(i)] != 1:
                     text += f" (x{a[tuple(i)]})"
@@ -691,7 +682,7 @@ class RerunSink:
             values[f"reward_terms/{entity_part(term, 'term')}"] = np.asarray(v, np.float64)[i]
         self._scalar_rows.append((self._step, values))
         events = {k: np.asarray(v)[i] for k, v in info.get("events", {}).items()}
-        for line in event_lines(self.task.name, events, self.agent_names):
+        for line in event_lines(self.task.event_text, events, self.agent_names):
             self._text(line)
         if done:
             why = "max_steps reached" if self._t >= self.task.max_steps else "terminated"
@@ -888,7 +879,6 @@ def _u8_alpha(key: tuple) -> int:
 
 
 __all__ = [
-    "EVENT_TEXT",
     "RerunSink",
     "RrdFile",
     "body_entity_paths",

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mjmarl.allocation import METHODS, Allocation, allocation_value, solve
+from mjmarl.baselines.allocation import METHODS, Allocation, allocation_value, solve
 
 # --------------------------------------------------------------------------- helpers
 

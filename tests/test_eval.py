@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mjmarl import cli
-from mjmarl.allocation import METHODS
+from mjmarl.baselines.allocation import METHODS
 from mjmarl.evaluate import SUMMARY_KEYS, evaluate
 
 from .conftest import cached_batch

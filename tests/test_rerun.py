@@ -28,7 +28,8 @@ from mjmarl.rerun_rec import (  # noqa: E402
     log_model_geometry,
 )
 from mjmarl.scene import PARK_Z  # noqa: E402
-from mjmarl.visual import Marker, Visual, env_slice  # noqa: E402
+from mjmarl.tasks import Coverage, Picking, Task  # noqa: E402
+from mjmarl.tasks.visual import Marker, Visual, env_slice  # noqa: E402
 
 from .conftest import cached_batch, key, random_actions  # noqa: E402
 from .helpers import place  # noqa: E402
@@ -359,12 +360,17 @@ def test_discrete_actions_unbatched_inputs_and_a_manual_reset(tmp_path):
 def test_event_text_of_unknown_events_is_generic():
     names = ["robot_0", "robot_1"]
     ev = {"bumped": np.array([False, True, True]), "hits": np.array([[0, 2], [1, 0]])}
-    assert event_lines("other", ev, names) == [
+    assert event_lines({}, ev, names) == [
         "bumped: entity indices [1, 2]",
         "hits: entity indices [(0, 1), (1, 0)] (counts [2, 1])",
     ]
-    assert event_lines("coverage", {"died": np.array([False, True])}, names) == ["robot_1 died"]
-    assert event_lines("picking", {"collected": np.zeros(3, bool)}, names) == []
+    assert event_lines(Coverage.event_text, {"died": np.array([False, True])}, names) == [
+        "robot_1 died"
+    ]
+    assert event_lines(Picking.event_text, {"collected": np.zeros(3, bool)}, names) == []
+    # a scalar event with text of its own, and the text of a task that declares none
+    assert event_lines({"met": ((), "all met")}, {"met": np.array(True)}, names) == ["all met"]
+    assert event_lines(Task.event_text, {"met": np.array(True)}, names) == ["met"]
 
 
 # ------------------------------------------------------------------ geometry

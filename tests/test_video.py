@@ -12,8 +12,8 @@ import pytest
 import mjmarl
 from mjmarl.record import record
 from mjmarl.render import FrameRenderer
+from mjmarl.tasks.visual import env_slice, level_rgba
 from mjmarl.video import VideoWriter
-from mjmarl.visual import env_slice, level_rgba
 
 from .conftest import cached_batch, key
 

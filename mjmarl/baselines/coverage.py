@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import ScriptedPolicy
+from .base import ScriptedPolicy
 from .control import drone_actions, drone_velocity
 
 _RING = 12  # candidate goal points around a target

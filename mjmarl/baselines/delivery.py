@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import ScriptedPolicy
+from .base import ScriptedPolicy
 from .control import GroundController, ground_actions, ground_pose
 
 INF = np.inf

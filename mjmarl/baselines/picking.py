@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import ScriptedPolicy
+from .base import ScriptedPolicy
 from .control import GroundController, ground_actions, ground_pose, wrap_angle
 
 ITEM_RADIUS = 0.1  # the item ball (assets/item.xml)

@@ -1,15 +1,16 @@
-"""Tasks: pure array logic (JAX) plus scene building.  One module per task.
+"""Tasks: pure array logic (JAX) plus scene building, and all else about each task.
 
-Tasks never import a backend; backends never import a task.  The registry in
-:mod:`mjmarl.registry` maps preset names to tasks.
+One module per task.  Tasks never import a backend or a renderer; backends
+never import a task.  The registry in :mod:`mjmarl.registry` maps preset names
+to tasks, and :func:`mjmarl.register_task` adds tasks defined elsewhere.
 """
 
-from .base import Phys, Task
+from .base import Phys, Progress, Task
 from .coverage import Coverage
 from .delivery import Delivery
 from .picking import Picking
 
-#: task name (the ``task`` key of a preset) -> Task class
+#: task name (the ``task`` key of a preset) -> Task class (see mjmarl.register_task)
 TASKS: dict[str, type[Task]] = {t.name: t for t in (Picking, Delivery, Coverage)}
 
-__all__ = ["TASKS", "Phys", "Task", "Picking", "Delivery", "Coverage"]
+__all__ = ["TASKS", "Phys", "Progress", "Task", "Picking", "Delivery", "Coverage"]

@@ -16,6 +16,13 @@ backends call them unchanged:
 
 ``phys`` is a :class:`Phys`, the backend-neutral view of the physics state
 (float32 ``qpos``/``qvel``).
+
+Everything else the tools need to know about a task is declared on it as data
+that they read (so no tool branches on a task's name): ``event_text`` (how
+events read in recordings), :meth:`Task.progress` (completion and metrics of
+evaluations), :meth:`Task.max_return`, ``scripted_policy`` (a reference to its
+scripted baseline) and :meth:`Task.visual` (colours and markers, see
+:mod:`mjmarl.tasks.visual`).  The defaults suit a task that declares none.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from ..arrays import any_along, array_namespace, min_along, sum_along
 from ..config import field
 from ..robots import ROBOT_RADIUS, DriveLimits, motion_bounds
 from ..scene import SOLVERS
-from ..visual import Visual
+from .visual import Visual
 
 
 def zero_ctrl(model: mujoco.MjModel, action):
@@ -48,6 +55,21 @@ class Phys(NamedTuple):
 
     qpos: jax.Array
     qvel: jax.Array
+
+
+class Progress(NamedTuple):
+    """What an evaluation counts of a task's episodes (:mod:`mjmarl.evaluate`).
+
+    The totals over an episode of the named events (each step's event array
+    summed over its entities) decide completion and give the metrics.
+    """
+
+    #: event whose episode total measures completion
+    goal_event: str
+    #: the episode is complete at the step where that total reaches this
+    goal: int
+    #: metric name -> (event, divisor): the event's episode total / divisor
+    metrics: dict[str, tuple[str, float]] = {}
 
 
 class Update(NamedTuple):
@@ -181,6 +203,17 @@ class Task:
     agent_prefix: ClassVar[str] = "robot"
     #: reward terms that only shape training (trainers report returns without them)
     shaping_terms: tuple[str, ...] = ()
+    #: how events read in recordings: event name -> (axis kinds, template).  The
+    #: axis kinds name the event array's axes (``"agent"`` for an agent axis, any
+    #: other word for other entities); the template is formatted per entry that
+    #: happened with the entry's indices as ``{0}``, ``{1}``, ... and the agent's
+    #: name as ``{agent}`` (a first ``"agent"`` axis).  Events not listed (or of
+    #: another rank) read generically: ``"<event>: entity indices [...]"``.
+    event_text: ClassVar[dict[str, tuple[tuple[str, ...], str]]] = {}
+    #: the scripted baseline, as ``"module:Class"`` or ``"file.py:Class"`` (a path
+    #: relative to the task's own module file), resolved lazily by
+    #: :func:`mjmarl.baselines.scripted_policy`; None: the task has none
+    scripted_policy: ClassVar[str | None] = None
 
     @property
     def obs_dim(self) -> int:
@@ -207,6 +240,14 @@ class Task:
     def control_dt(self) -> float:
         return float(self.cfg.timestep * self.cfg.substeps)
 
+    def progress(self) -> Progress | None:
+        """Completion and per-episode metrics of evaluations; None: the task has none."""
+        return None
+
+    def max_return(self) -> float | None:
+        """The largest team return (sum over agents) the reward allows, or None."""
+        return None
+
     def init(self, key):  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -223,7 +264,7 @@ class Task:
         """Colours and markers showing one env's task state (numpy ``state``/``qpos``).
 
         The default shows the model's own colours; tasks override it to show
-        what physics alone does not (see :mod:`mjmarl.visual`).
+        what physics alone does not (see :mod:`mjmarl.tasks.visual`).
         """
         return Visual(self.model.geom_rgba.copy())
 

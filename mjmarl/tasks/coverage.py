@@ -72,11 +72,11 @@ from ..arrays import any_along, array_namespace, clip, set_last, sum_along
 from ..config import field
 from ..robots import DRONE_PARK_Z, DroneIds, drone_spec
 from ..scene import PARK_Z, attach, load_part
-from ..visual import Visual, disc
 from .base import (
     ArenaConfig,
     CommonConfig,
     Phys,
+    Progress,
     SpawnGrid,
     Task,
     Update,
@@ -88,6 +88,7 @@ from .base import (
     sq_dist,
     zero_ctrl,
 )
+from .visual import Visual, disc
 
 _DRONE_COLOURS = [
     (0.20, 0.50, 0.95, 0.6),
@@ -182,7 +183,23 @@ class Coverage(Task):
     name = "coverage"
     Config = CoverageConfig
     description = "drone swarm covers targets (k at a time), avoids hazards, communicates"
+    event_text = {
+        "covered": (("target",), "target {0} covered"),
+        "died": (("agent",), "{agent} died"),
+    }
+    scripted_policy = "mjmarl.baselines.coverage:CoveragePolicy"
     agent_prefix = "drone"
+
+    def progress(self) -> Progress:
+        """Complete when every target is covered; ``deaths`` counts lost drones."""
+        t = self.cfg.n_targets
+        return Progress("covered", t, {"covered_fraction": ("covered", t), "deaths": ("died", 1)})
+
+    def max_return(self) -> float:
+        """``n_targets * n_agents`` (``cover_reward="shared"``, no drone lost) or
+        ``n_targets`` (``"split"``)."""
+        per = self.cfg.n_agents if self.cfg.cover_reward == "shared" else 1
+        return float(self.cfg.n_targets * per)
 
     def __init__(self, cfg: CoverageConfig):
         self.cfg = cfg

@@ -85,10 +85,10 @@ from ..arrays import any_along, min_along, set_last, sum_along
 from ..config import field
 from ..robots import make_robot
 from ..scene import PARK_Z, attach, load_part
-from ..visual import Visual
 from .base import (
     GroundConfig,
     Phys,
+    Progress,
     Task,
     Update,
     clipped_concat,
@@ -102,6 +102,7 @@ from .base import (
     step_uniform,
     zero_ctrl,
 )
+from .visual import Visual
 
 #: lift plate height when carrying (m), and how high a carried shelf rides
 LIFT_UP = 0.30
@@ -226,6 +227,22 @@ class Delivery(Task):
     name = "delivery"
     Config = DeliveryConfig
     description = "warehouse: fetch requested shelves, deliver them, put them back"
+    event_text = {
+        "delivered": (("agent",), "{agent} delivered a requested shelf"),
+        "loaded": (("agent",), "{agent} loaded a shelf"),
+        "unloaded": (("agent",), "{agent} unloaded a shelf"),
+        "returned": (("agent",), "{agent} returned a delivered shelf"),
+    }
+    scripted_policy = "mjmarl.baselines.delivery:DeliveryPolicy"
+
+    def progress(self) -> Progress:
+        """Complete once the team delivered ``n_agents`` shelves (one per agent on
+        average: the episode never terminates, so this is the milestone)."""
+        n = self.cfg.n_agents
+        metrics = {"deliveries_per_agent": ("delivered", n), "returns_per_agent": ("returned", n)}
+        return Progress("delivered", n, metrics)
+
+    # no max_return: the return grows with the episode's length
 
     def __init__(self, cfg: DeliveryConfig):
         self.cfg = cfg

@@ -62,11 +62,11 @@ from ..arrays import any_along, sum_along
 from ..config import field
 from ..robots import ITEM_BIT, make_robot
 from ..scene import PARK_Z, attach, load_part
-from ..visual import Visual, disc, level_rgba
 from .base import (
     ArenaConfig,
     GroundConfig,
     Phys,
+    Progress,
     SpawnGrid,
     Task,
     Update,
@@ -79,6 +79,7 @@ from .base import (
     sq_dist,
     zero_ctrl,
 )
+from .visual import Visual, disc, level_rgba
 
 ITEM_Z = 0.0
 
@@ -137,6 +138,11 @@ class Picking(Task):
     name = "picking"
     Config = PickingConfig
     description = "level-based foraging: robots with levels collect items together"
+    event_text = {
+        "collected": (("item",), "item {0} collected"),
+        "collectors": (("agent", "item"), "{agent} picked item {1}"),
+    }
+    scripted_policy = "mjmarl.baselines.picking:PickingPolicy"
 
     def __init__(self, cfg: PickingConfig):
         self.cfg = cfg
@@ -157,6 +163,16 @@ class Picking(Task):
         self.action_low, self.action_high = ground_action_bounds(cfg, 1)
         self.discrete_table = ground_discrete_table(cfg)
         self._bounds()
+
+    def progress(self) -> Progress:
+        """Complete when every item is collected (the episode then terminates)."""
+        m = self.cfg.n_items
+        return Progress("collected", m, {"collected_fraction": ("collected", m)})
+
+    def max_return(self) -> float:
+        """1.0 (LBF normalisation: every item collected); ``n_agents`` with
+        ``reward="shared"``; step penalties ignored."""
+        return float(self.cfg.n_agents) if self.cfg.reward == "shared" else 1.0
 
     # ------------------------------------------------------------ scene
     def _build(self) -> mujoco.MjModel:

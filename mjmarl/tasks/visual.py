@@ -1,8 +1,10 @@
-"""What the task state looks like: colours and markers shared by video and Rerun.
+"""The data a task gives renderers: colours and markers of its state, as plain arrays.
 
-MJX cannot change the model per env, so task state that the physics does not
-show by itself (item levels, requested shelves, dead drones ...) is drawn at
-review time from one env's task state, on the host:
+Video (:mod:`mjmarl.render`) and Rerun (:mod:`mjmarl.rerun_rec`) read it; a task
+imports this module, never a renderer.  MJX cannot change the model per env, so
+task state that the physics does not show by itself (item levels, requested
+shelves, dead drones ...) is drawn at review time from one env's task state, on
+the host:
 
 - ``Visual.geom_rgba`` (ngeom, 4): the colour of every model geom in this
   frame (the model's own colours, recoloured by the task, e.g. requested

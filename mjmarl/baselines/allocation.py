@@ -2,7 +2,7 @@
 
 One entry point, :func:`solve`::
 
-    from mjmarl.allocation import solve
+    from mjmarl.baselines.allocation import solve
 
     alloc = solve(utility, method="milp", capacity=2, requirement=[2, 0, 1])
     alloc.assignment   # (A, T) int8 0/1 matrix
