@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import allocation
+from .allocation import METHODS, Allocation, solve
 
 __all__ = ["ScriptedPolicy"]
 
@@ -18,10 +18,8 @@ class ScriptedPolicy:
     """
 
     def __init__(self, env, allocator: str = "greedy", seed: int = 0):
-        if not (isinstance(allocator, str) and allocator in allocation.METHODS):
-            raise ValueError(
-                f"unknown allocator {allocator!r}; choose one of {', '.join(allocation.METHODS)}"
-            )
+        if not (isinstance(allocator, str) and allocator in METHODS):
+            raise ValueError(f"unknown allocator {allocator!r}; choose one of {', '.join(METHODS)}")
         self.env = env
         self.task = env.task
         self.cfg = env.task.cfg
@@ -32,9 +30,9 @@ class ScriptedPolicy:
         self.solve_time_s = 0.0
         self.n_solves = 0
 
-    def solve(self, utility, **kw) -> allocation.Allocation:
+    def solve(self, utility, **kw) -> Allocation:
         """:func:`mjmarl.baselines.allocation.solve` with this policy's method, timed."""
-        alloc = allocation.solve(utility, self.allocator, **kw)
+        alloc = solve(utility, self.allocator, **kw)
         self.solve_time_s += alloc.solve_time_s
         self.n_solves += 1
         return alloc
