@@ -211,7 +211,8 @@ def test_sb3_vec_env():
 
 
 def test_evaluation_uses_the_tasks_progress_and_scripted_policy():
-    res = evaluate(TOML, "scripted", episodes=8)
+    env = mjmarl.make_batch(TOML, 8)
+    res = evaluate(env, scripted_policy(env), episodes=8)
     assert res.completion_rate == 1.0 and res.max_return == 6.0
     arrivals = res.metrics["arrivals_per_agent"]  # a robot that starts there never arrives
     assert np.all((arrivals > 0.5) & (arrivals <= 1.0)) and arrivals.mean() > 0.9

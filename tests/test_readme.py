@@ -11,6 +11,7 @@ README = ROOT / "README.md"
 DOCS = sorted((ROOT / "docs").glob("*.md"))
 PAGES = [README, *DOCS]
 #: (page, snippet) of every ```python block of the README and the docs pages
+#: (```python excerpt blocks quote code that a test runs elsewhere, e.g. the plugin task)
 SNIPPETS = [
     (page.relative_to(ROOT).as_posix(), code)
     for page in PAGES
