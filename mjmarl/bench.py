@@ -45,7 +45,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from .engine import _act_one, make_batch
+from .engine import make_batch, task_controls
 from .multidevice import device_kind
 
 
@@ -152,12 +152,12 @@ def raw_physics_loop(env, threads: int):
 
 def raw_controls(env, state, n: int = 8, seed: int = 0) -> list[np.ndarray]:
     """``n`` (B, substeps, nu) float64 control sequences for :func:`raw_physics_loop`:
-    the env's controls for random actions at ``state`` (``BatchEnv._host_act``),
+    the env's controls for random actions at ``state`` (``BatchEnv.controls``),
     each held for the substeps of one control step."""
     sub = env.task.substeps
     rng = np.random.default_rng(seed)
     return [
-        np.repeat(np.asarray(env._host_act(state, a), np.float64)[:, None, :], sub, axis=1)
+        np.repeat(np.asarray(env.controls(state, a), np.float64)[:, None, :], sub, axis=1)
         for a in _random_actions(env.action_space, env.action_shape, rng, n=n)
     ]
 
@@ -367,7 +367,7 @@ def raw_mjx_call(env, chunk: int, model=None, substeps: int | None = None):
         data0 = phys.mjx.make_data(m, device=phys.device, impl=phys.impl)
         d0 = phys.reset_batch(data0, d0.qpos, d0.mocap_pos)
     policy = _jax_random_policy(env)
-    act = jax.vmap(partial(_act_one, env.task))
+    act = jax.vmap(partial(task_controls, env.task))
 
     @jax.jit
     def run(m, d, ts, key):
@@ -427,7 +427,7 @@ def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
         compile_s=compile_s,
         peak_gpu_mem_mb=_peak_mb(),
         device=_device_name(),
-        compiles=env._rollout._cache_size(),
+        compiles=env.compile_counts()["rollout"],
         n_agents=env.n_agents,
     )
 

@@ -46,6 +46,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from .engine import check_n_steps, scan_rollout
+
 #: the name of the mesh axis the envs are split along
 ENV_AXIS = "envs"
 #: set to "0" to never call ``jax.distributed.initialize()`` automatically
@@ -275,7 +277,7 @@ class ShardedBatchEnv:
     """
 
     def __init__(self, env, mesh: Mesh):
-        env._need("mjx", "ShardedBatchEnv")
+        env.require("pure", "ShardedBatchEnv")
         check_divisible(env.num_envs, mesh.size)
         self.env, self.mesh = env, mesh
         self.num_envs = env.num_envs
@@ -286,12 +288,12 @@ class ShardedBatchEnv:
         self._step = jax.jit(step, out_shardings=self.sharding)
         out = (self.sharding, self.sharding, env_sharding(mesh, 1))  # state, obs, (T, B) traj
         self._rollout = jax.jit(
-            partial(_rollout, env, step), static_argnums=(3, 4), out_shardings=out
+            partial(scan_rollout, step), static_argnums=(3, 4), out_shardings=out
         )
 
     def reset(self, key):
         """Like :meth:`BatchEnv.reset`: a PRNGKey (split into B env keys) or (B, 2) keys."""
-        keys = put(self.env._keys(key), self.sharding)
+        keys = put(self.env.env_keys(key), self.sharding)
         return self._reset(self.sim, keys)
 
     def step(self, state, actions):
@@ -305,11 +307,4 @@ class ShardedBatchEnv:
         actions do not depend on the number of devices; ``traj`` arrays are
         (n_steps, B, ...) split along B.
         """
-        from .engine import check_n_steps
-
         return self._rollout(self.sim, state, obs, policy, check_n_steps(n_steps), key)
-
-
-def _rollout(env, step, sim, state, obs, policy, n_steps, key):
-    m, d0 = sim
-    return env._rollout_impl(state, obs, policy, n_steps, m, d0, key, step_fn=step)

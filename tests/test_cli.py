@@ -71,7 +71,7 @@ def test_raw_physics_drives_the_scene_with_the_envs_own_controls():
     assert len(controls) == 4
     for c, a in zip(controls, acts, strict=True):
         assert c.shape == (3, env.task.substeps, env.task.model.nu) and c.dtype == np.float64
-        np.testing.assert_array_equal(c[:, 0], env._host_act(state, a))
+        np.testing.assert_array_equal(c[:, 0], env.controls(state, a))
         np.testing.assert_array_equal(c[:, -1], c[:, 0])  # held over the substeps
         np.testing.assert_allclose(c[..., alt], env.task.cfg.cruise_altitude, rtol=1e-6)
         assert np.all(c >= lo - 1e-6) and np.all(c <= hi + 1e-6)

@@ -52,12 +52,12 @@ def rollout_obs(env, seed, steps=STEPS):
 def test_observations_finite_typed_inside_space_and_varying(preset):
     env = cached_batch(preset, 8)
     env.warmup()
-    jitted = {n: getattr(env, n) for n in ("_reset", "_post", "_autoreset", "_mask")}
-    compiled = {n: f._cache_size() for n, f in jitted.items()}
+    compiled = env.compile_counts()
+    assert set(compiled) == {"reset", "post", "autoreset", "mask"}
     obs = rollout_obs(env, 0)
     # no recompiles after warm-up (chex.assert_max_traces's concern): steps, auto-resets
     # and the divergence mask reuse the compiled functions
-    assert {n: f._cache_size() for n, f in jitted.items()} == compiled
+    assert env.compile_counts() == compiled
     space = env.observation_space
     assert obs.dtype == space.dtype == np.float32
     assert np.isfinite(obs).all()

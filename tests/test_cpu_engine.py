@@ -13,6 +13,7 @@ import pytest
 
 import mjmarl
 from mjmarl import engine
+from mjmarl.backends import cpu as cpu_backend
 
 from .conftest import key
 
@@ -28,7 +29,7 @@ def _jit_options(monkeypatch, **env):
         seen.append(kw.get("compiler_options"))
         return real(fn, **kw)
 
-    monkeypatch.setattr(engine.jax, "jit", spy)
+    monkeypatch.setattr(cpu_backend.jax, "jit", spy)
     mjmarl.make_batch("picking-2ag-easy", 1).warmup()  # compiles with the options
     return seen
 
@@ -36,13 +37,13 @@ def _jit_options(monkeypatch, **env):
 def test_task_logic_compiles_with_the_memory_optimised_schedule(monkeypatch):
     seen = _jit_options(monkeypatch)
     # reset, post-physics, auto-reset and divergence masking (act runs on the host)
-    assert seen.count(engine.CPU_COMPILER_OPTIONS) == 4
+    assert seen.count(cpu_backend.CPU_COMPILER_OPTIONS) == 4
 
 
 def test_a_scheduler_in_xla_flags_wins(monkeypatch):
     flags = "--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_DEFAULT"
     seen = _jit_options(monkeypatch, XLA_FLAGS=flags)
-    assert engine.CPU_COMPILER_OPTIONS not in seen
+    assert cpu_backend.CPU_COMPILER_OPTIONS not in seen
 
 
 def _settings_after(code: str, **env) -> tuple[bool, str]:
@@ -96,7 +97,7 @@ def test_unstable_flag_matches_the_numpy_check():
     env = mjmarl.make_batch("picking-2ag-easy", 4)
     state, _ = env.reset(key(0))
     zeros = np.zeros(env.action_shape, env.action_dtype)
-    inputs = env._inputs(state.phys, zeros)
+    inputs = env.backend.inputs(state.phys, zeros)
     nq, nv = env.task.model.nq, env.task.model.nv
     qv = inputs[:, : nq + nv].view(np.float32)
     qpos, qvel = qv[:, :nq], qv[:, nq:]  # views: the edits below reach inputs
@@ -104,7 +105,8 @@ def test_unstable_flag_matches_the_numpy_check():
     qpos[1, 0] = np.nan
     qvel[2, 1] = np.float32(bound) * 2
     qvel[3, 0] = -np.inf
-    out = env._packer.unpack(env._post(env._state_blobs(state), inputs))
+    backend = env.backend
+    out = backend.packer.unpack(backend.post(backend.state_blobs(state), inputs))
     expect = ~np.isfinite(qpos).all(1) | ~(np.abs(qvel) <= bound).all(1)
     np.testing.assert_array_equal(out["unstable"], expect)
     np.testing.assert_array_equal(expect, [False, True, True, True])
@@ -129,7 +131,7 @@ def test_host_act_equals_the_jitted_act(preset, overrides):
     XLA:CPU fuses a multiply-add into an FMA (NumPy does not)."""
     env = mjmarl.make_batch(preset, 5, **overrides)
     state, _ = env.reset(key(1))
-    jitted = jax.jit(jax.vmap(partial(engine._act_one, env.task)))
+    jitted = jax.jit(jax.vmap(partial(engine.task_controls, env.task)))
     rng = np.random.default_rng(0)
     ts = state.task
     n = env.n_agents
@@ -144,7 +146,7 @@ def test_host_act_equals_the_jitted_act(preset, overrides):
             lo = np.broadcast_to(env.action_space.low, env.action_shape)
             hi = np.broadcast_to(env.action_space.high, env.action_shape)
             acts = (rng.uniform(lo, hi) * (1 + 2 * (trial % 2))).astype(np.float32)
-        host = env._host_act(state._replace(task=ts), acts)
+        host = env.controls(state._replace(task=ts), acts)
         assert host.dtype == np.float32 and host.shape == (5, env.task.model.nu)
         if overrides.get("robot") == "wheeled":
             # rad/s up to ~60: an ulp of the products, wherever the sum cancels
@@ -162,25 +164,25 @@ def _trajectory(env, state, acts, before_step):
     hits, out = 0, []
     for a in acts:
         state = before_step(state)
-        hits += env._last is not None and env._last[0] is state.task
+        hits += env.backend.owns(state)
         state, obs, rew, *_ = env.step(state, a)
         out.append([np.asarray(x) for x in (obs, rew, *jax.tree.leaves(state))])
     return hits, out
 
 
-@pytest.mark.parametrize("own_blob_elements", [engine.OWN_BLOB_ELEMENTS, 1])
+@pytest.mark.parametrize("own_blob_elements", [cpu_backend.OWN_BLOB_ELEMENTS, 1])
 def test_state_blobs_fast_path_equals_the_packed_state(monkeypatch, own_blob_elements):
     """A state the last step returned (auto-reset or not) reuses that step's
     output blobs; a copy of it (or any other state) is packed on the host.  Both
     give the same steps, over episode ends and with another env's steps
     interleaved, and the task logic stays compiled once; also with every output
     in a blob of its own (``OWN_BLOB_ELEMENTS = 1``, as big outputs are at large B)."""
-    monkeypatch.setattr(engine, "OWN_BLOB_ELEMENTS", own_blob_elements)
+    monkeypatch.setattr(cpu_backend, "OWN_BLOB_ELEMENTS", own_blob_elements)
     env = mjmarl.make_batch("delivery-tiny-2ag", 3, max_steps=40).warmup()
-    n_leaves = len(env._packer.slots)
+    n_leaves = len(env.backend.packer.slots)
     # bool, float32, int32 and the uint32 PRNG key of the task state share the
     # word blob
-    assert len(env._packer.dtypes) == (n_leaves if own_blob_elements == 1 else 1)
+    assert len(env.backend.packer.dtypes) == (n_leaves if own_blob_elements == 1 else 1)
     rng = np.random.default_rng(0)
     acts = [rng.uniform(-1, 1, env.action_shape).astype(np.float32) for _ in range(100)]
     start = env.reset(key(3))[0]
@@ -198,8 +200,8 @@ def test_state_blobs_fast_path_equals_the_packed_state(monkeypatch, own_blob_ele
         for f, s in zip(fast, slow, strict=True):
             for x, y in zip(f, s, strict=True):
                 np.testing.assert_array_equal(x, y)
-    assert env._post._cache_size() == 1
-    assert env._autoreset._cache_size() == 1
+    assert env.compile_counts()["post"] == 1
+    assert env.compile_counts()["autoreset"] == 1
 
 
 @pytest.mark.parametrize("own_blob", [None, 4])
@@ -256,7 +258,7 @@ def test_blob_layout_changes_no_step(monkeypatch):
     (coverage-8ag-k2, whose episodes end early when all targets are covered)."""
     runs = []
     for own in (10**9, 1):
-        monkeypatch.setattr(engine, "OWN_BLOB_ELEMENTS", own)
+        monkeypatch.setattr(cpu_backend, "OWN_BLOB_ELEMENTS", own)
         env = mjmarl.make_batch("coverage-8ag-k2", 2, max_steps=30)
         rng = np.random.default_rng(1)
         acts = [rng.uniform(-1, 1, env.action_shape).astype(np.float32) for _ in range(70)]
@@ -298,11 +300,11 @@ def test_reset_compiles_once_for_every_kind_of_key():
     a = env.reset(jax.random.PRNGKey(3))  # one JAX key: split into 2
     b = env.reset(np.asarray(jax.random.split(jax.random.PRNGKey(3), 2)))  # NumPy keys
     c = env.reset(jax.random.split(jax.random.PRNGKey(3), 2))  # JAX keys
-    assert env._reset._cache_size() == 1
+    assert env.compile_counts()["reset"] == 1
     for x, y in [(a, b), (a, c)]:
         jax.tree.map(np.testing.assert_array_equal, x, y)
     # the state is host arrays, as the step's are (no second compile of the step)
     assert all(isinstance(leaf, np.ndarray) for leaf in jax.tree.leaves(a[0]))
     state, *_ = env.step(a[0], np.zeros(env.action_shape, np.float32))
     env.step(state, np.zeros(env.action_shape, np.float32))
-    assert env._post._cache_size() == 1
+    assert env.compile_counts()["post"] == 1

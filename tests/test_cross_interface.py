@@ -18,13 +18,13 @@ MAX_STEPS = 25
 def test_pettingzoo_equals_batched_core(name):
     """Also: what the env returned stays as it was over later steps (its core
     writes each step's outputs into two reused buffers, see
-    ``BatchEnv._reuse_outputs``; the plain core here builds fresh arrays), and
+    ``make_batch(..., reuse_outputs=True)``; the plain core here builds fresh arrays), and
     after an episode's last step ``state()`` and the physics are that step's (its
-    core does not auto-reset, see ``BatchEnv._without_autoreset``)."""
+    core does not auto-reset, see ``autoreset=False``)."""
     pz = mjmarl.parallel_env(name, max_steps=MAX_STEPS)
     core = mjmarl.make_batch(name, 1, max_steps=MAX_STEPS)
-    assert pz.core._out_buffers is not None and core._out_buffers is None
-    assert not pz.core._auto_reset and core._auto_reset
+    assert pz.core.backend.reuse_outputs and not core.backend.reuse_outputs
+    assert not pz.core.backend.autoreset and core.backend.autoreset
     rng = np.random.default_rng(0)
     returned, expected = [], []
     for seed in (3, 4):

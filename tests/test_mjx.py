@@ -173,7 +173,7 @@ def test_rollout_matches_steps_and_compiles_once():
         s, o, r, *_ = env.step(s, traj["actions"][t])
         np.testing.assert_allclose(np.asarray(r), np.asarray(traj["reward"][t]), atol=1e-6)
     np.testing.assert_allclose(np.asarray(o), np.asarray(o1), atol=1e-5)
-    assert env._fused._cache_size() == 1  # one compile for reset-born and stepped states
+    assert env.compile_counts()["step"] == 1  # one compile for reset-born and stepped states
     # no retrace after the first rollout: one from the stepped (auto-reset) state and
     # one with other keys reuse the compiled scan
     env.rollout(s1, o1, counted, 10, jax.random.PRNGKey(2))
@@ -201,12 +201,21 @@ def test_mjx_rejects_wheeled_and_bad_impl():
 
 
 def test_backend_only_methods_name_the_backend_they_need():
-    mjx_env = mjmarl.make_batch("picking-2ag-easy", 2, backend="mjx")
-    for method in ("_reuse_outputs", "_without_autoreset"):
-        with pytest.raises(ValueError, match=f"{method} needs backend='cpu'.*runs on 'mjx'"):
-            getattr(mjx_env, method)()
+    for option, value in (("reuse_outputs", True), ("autoreset", False)):
+        with pytest.raises(
+            ValueError, match=f"{option}={value} needs backend='cpu'.*runs on 'mjx'"
+        ):
+            mjmarl.make_batch("picking-2ag-easy", 2, backend="mjx", **{option: value})
     cpu_env = mjmarl.make_batch("picking-2ag-easy", 2)
-    with pytest.raises(ValueError, match="sim needs backend='mjx'.*runs on 'cpu'"):
+    calls = {
+        "sim": lambda: cpu_env.sim,
+        "pure_step": lambda: cpu_env.pure_step(None, None, None),
+        "pure_reset": lambda: cpu_env.pure_reset(None, None),
+    }
+    for what, call in calls.items():
+        with pytest.raises(ValueError, match=f"{what} needs backend='mjx'.*runs on 'cpu'"):
+            call()
+    with pytest.raises(NotImplementedError):  # also one, for who catches that
         _ = cpu_env.sim
 
 

@@ -1,7 +1,29 @@
-"""Physics backends.  ``cpu``: MuJoCo's C engine over a batch of simulations."""
+"""Physics backends, by name: ``cpu`` (MuJoCo's C engine over a batch of
+simulations) and ``mjx`` (MuJoCo XLA, fused with the task logic, for GPUs).
 
-from .cpu import CpuPhysics
+A backend is a :class:`~mjmarl.backends.base.Backend` subclass in a module of its
+own; adding one is that module and an entry in :data:`BACKENDS`.
+"""
 
-BACKENDS = ("cpu", "mjx")
+from .base import CAPABILITIES, Backend
+from .cpu import CpuBackend, CpuPhysics
+from .mjx import MjxBackend
 
-__all__ = ["BACKENDS", "CpuPhysics"]
+#: backend classes by the name ``make_batch(..., backend=NAME)`` takes
+BACKENDS: dict[str, type[Backend]] = {"cpu": CpuBackend, "mjx": MjxBackend}
+
+
+def supporting(capability: str) -> list[str]:
+    """Names of the backends that have ``capability`` (see :data:`CAPABILITIES`)."""
+    return [name for name, cls in BACKENDS.items() if capability in cls.capabilities]
+
+
+__all__ = [
+    "BACKENDS",
+    "CAPABILITIES",
+    "Backend",
+    "CpuBackend",
+    "CpuPhysics",
+    "MjxBackend",
+    "supporting",
+]

@@ -1,4 +1,5 @@
-"""CPU backend: MuJoCo's C engine steps every env of the batch.
+"""CPU backend: MuJoCo's C engine steps every env of the batch; the task logic is
+jitted for XLA:CPU and tuned for microsecond steps at B = 1.
 
 The physics state of env b is its ``mjSTATE_INTEGRATION`` row (float64):
 time, qpos, qvel, act, warm-start, ctrl, mocap poses, ...  An
@@ -7,15 +8,50 @@ Python loop over envs or substeps), bit-identical to stepping one ``MjData``
 per env.  The rows travel in the engine's state as a NumPy array, so
 ``step(state, ...)`` is a function of its inputs: the same rows and controls
 give the same result whatever was stepped before.
+
+Around the physics (:class:`CpuBackend`): the task's act runs on the host under
+NumPy; the post-physics task logic is one jitted call that takes the previous
+step's packed outputs and returns packed ones (:mod:`mjmarl.packing`), which the
+host reads as NumPy views; a state the last step returned is recognised by
+identity, so its packed form is reused as is.
 """
 
 from __future__ import annotations
 
 import os
+from functools import partial
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
+
+from ..arrays import traced_for
+from ..packing import Packer
+from .base import Backend
+
+#: XLA options of the jitted task logic: XLA:CPU's memory-optimised schedule
+#: chains the small kernels of a few envs' task logic on one thread instead of
+#: waking other threads for them (faster at B = 1; figures in docs/performance.md).
+CPU_COMPILER_OPTIONS = {"xla_cpu_scheduler_type": "CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED"}
+
+#: a post-physics output with at least this many elements over the batch (e.g. the
+#: observations at large B) is a blob of its own rather than concatenated into its
+#: dtype's shared blob (:class:`~mjmarl.packing.Packer`): past it the copy costs more
+#: than the extra output.
+OWN_BLOB_ELEMENTS = 4096
+
+
+def cpu_jit(fn):
+    """``jax.jit(fn)`` with :data:`CPU_COMPILER_OPTIONS` when JAX computes on the
+    CPU, unless the user's ``XLA_FLAGS`` choose a scheduler themselves."""
+    if jax.default_backend() != "cpu" or "xla_cpu_scheduler_type" in os.environ.get(
+        "XLA_FLAGS", ""
+    ):
+        return jax.jit(fn)
+    return jax.jit(fn, compiler_options=CPU_COMPILER_OPTIONS)
+
 
 _SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 _W = mujoco.mjtWarning
@@ -79,8 +115,8 @@ class CpuPhysics:
         1e10 (and zeroes all controls on one bad control), raising a warning
         counter: a rise of the bad-qpos/qvel/qacc/ctrl counters flags the env, so
         such a silent reset is never passed off as a normal step.  The counters are
-        compared as bytes first (one memcmp; their per-env sums cost ~1.6 us at
-        B = 1 and ~43 us at B = 1024) and summed only when some changed.
+        compared as bytes first (one memcmp, cheaper than their per-env sums) and
+        summed only when some changed.
         """
         self.rows[...] = rows
         self.rows[:, self.sl_ctrl] = ctrl
@@ -92,6 +128,10 @@ class CpuPhysics:
             warned = after > self._bad_before
             self._bad_before, self._bad_bytes = after, now
         return self.rows.copy(), warned
+
+    def qpos(self, rows) -> np.ndarray:
+        """(B, nq) float64 joint positions of ``rows``."""
+        return rows[:, self.sl_qpos]
 
     def merge(self, rows, done, any_done: bool, qpos_reset, mocap_pos) -> np.ndarray:
         """Next rows: envs that are ``done`` (``any_done``: ``done.any()``, which the
@@ -123,3 +163,206 @@ class CpuPhysics:
         mujoco.mj_setState(self.model, data, np.ascontiguousarray(rows[env]), _SPEC)
         mujoco.mj_forward(self.model, data)
         return data
+
+
+def _post_packed(core, packer: Packer, blobs, inputs):
+    """``core.post``, packed, of the state in the previous step's packed outputs and
+    one env's row of :meth:`CpuBackend.inputs` (uint32 words: qpos and qvel as
+    float32, then the actions, float32 or int32 if discrete)."""
+    task = core.task
+    prev = packer.unpack_one(blobs)
+    nq, nv = task.model.nq, task.model.nv
+    qv = jax.lax.bitcast_convert_type(inputs[: nq + nv], jnp.float32)
+    dtype = jnp.float32 if task.discrete_table is None else jnp.int32
+    action = jax.lax.bitcast_convert_type(inputs[nq + nv :], dtype)
+    if task.discrete_table is None:
+        action = action.reshape(task.n_agents, task.act_dim)
+    out = core.post(prev["task"], prev["t"], prev["ret"], action, qv[:nq], qv[nq:])
+    return packer.pack(out)
+
+
+def _autoreset_packed(core, packer: Packer, done, key, blobs):
+    """``core.autoreset`` of one env's packed post-physics outputs: those outputs
+    (packed) with the new episode's in place if ``done``, the env's next key and the
+    new episode's qpos.  The step's reward, events, ... stay as they were."""
+    out = packer.unpack_one(blobs)
+    r = core.autoreset(done, key, out)
+    return packer.pack({**out, **{k: r[k] for k in core.fresh}}), r["key"], r["qpos_reset"]
+
+
+class CpuBackend(Backend):
+    """The CPU engine: :class:`CpuPhysics` and the jitted, packed task logic.
+
+    ``autoreset=False`` leaves an env whose episode ended at its final state (the
+    returned state is then ``info["final_state"]``), skipping the reset's work
+    and its compile.  ``reuse_outputs=True`` has each step write its outputs into
+    one of two alternating host buffers whose views are built once: the caller
+    passes ``step`` only the state the last step (or ``reset``) returned and is
+    done with a step's results before the step after next overwrites them.
+    """
+
+    name = "cpu"
+    capabilities = frozenset({"no_autoreset", "reuse_outputs"})
+
+    def __init__(self, core, num_envs: int, *, threads=None, autoreset=True, reuse_outputs=False):
+        task = core.task
+        self.core, self.task, self.num_envs = core, task, num_envs
+        self.physics = CpuPhysics(task.model, num_envs, task.substeps, threads)
+        self.autoreset = autoreset
+        discrete = task.discrete_table is not None
+        act_shape = (task.n_agents,) if discrete else (task.n_agents, task.act_dim)
+        act_dtype = np.int32 if discrete else np.float32
+
+        def batched(fn):
+            """``fn`` vmapped, traced for this batch size (see
+            :func:`mjmarl.arrays.take`) and jitted for the CPU."""
+            return cpu_jit(jax.vmap(traced_for(num_envs, fn)))
+
+        # a leaf of >= OWN_BLOB_ELEMENTS elements over the batch is a blob of its own
+        self.packer = Packer(
+            core.post_shapes(act_shape, act_dtype), own_blob=-(-OWN_BLOB_ELEMENTS // num_envs)
+        )
+        self._reset = batched(core.reset)
+        # the task logic takes the previous step's packed outputs (see state_blobs)
+        # and qpos, qvel and the actions as one array (see inputs); act runs on the
+        # host, under NumPy (see controls)
+        self._post = batched(partial(_post_packed, core, self.packer))
+        self._autoreset = batched(partial(_autoreset_packed, core, self.packer))
+        self._mask = cpu_jit(jax.vmap(core.mask_diverged))
+        nqv = task.model.nq + task.model.nv
+        self._in_buf = np.zeros((num_envs, nqv + int(np.prod(act_shape))), np.uint32)
+        self._in_qv = self._in_buf[:, :nqv].view(np.float32)
+        self._in_act = self._in_buf[:, nqv:].view(act_dtype)
+        self._last = None  # (task, t, ret, blobs) of the state the last step returned
+        self._zero_out = None  # zero outputs, the fill of a state packed on the host
+        self._out_buffers = None
+        if reuse_outputs:
+            pairs = []
+            for _ in range(2):
+                bufs = self.packer.zeros(num_envs)
+                pairs.append((bufs, self.packer.unpack(bufs)))
+            self._out_buffers = pairs
+            self._next_buffer = 0
+
+    @property
+    def reuse_outputs(self) -> bool:
+        return self._out_buffers is not None
+
+    def reset(self, keys):
+        key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
+        phys = self.physics.initial(np.asarray(qpos), np.asarray(mocap))
+        state = self.core.initial_state(np, phys, ts, key_next, gs, self.num_envs)
+        # host arrays, as the step returns: jit caches a device array and a NumPy
+        # array of the same shape separately, so a state fresh from reset would
+        # compile the task logic a second time at the second step
+        return jax.tree.map(np.asarray, (state, obs))
+
+    def step(self, state, actions):
+        core, packer = self.core, self.packer
+        blobs = self.state_blobs(state)
+        rows, warned = self.physics.step(state.phys, self.controls(state, actions))
+        out_blobs = self._post(blobs, self.inputs(rows, actions))
+        out = packer.unpack(out_blobs) if self._out_buffers is None else self._into(out_blobs)
+        # the post-physics jit flags non-finite and too-fast states itself (cheaper
+        # than NumPy passes here); a rare diverged env has its step undone and the
+        # task logic rerun on the restored physics (see core.mask_diverged).
+        # np.count_nonzero: a fraction of the cost of ndarray.any() on small arrays
+        bad = out["unstable"] if warned is None else warned | out["unstable"]
+        any_bad = np.count_nonzero(bad) > 0
+        if any_bad:
+            rows[bad] = state.phys[bad]
+            out = packer.unpack(self._post(blobs, self.inputs(rows, actions)))
+            out = jax.tree.map(np.asarray, self._mask(bad, state.task, state.ret, out))
+            out_blobs = jax.device_put(packer.pack_host(out))
+        done = out["done"]
+        obs = out["obs"]
+        info = core.step_info(out, bad)
+        div = state.divergences + bad if any_bad else state.divergences
+        key, qpos_reset, final = state.key, None, None
+        any_done = np.count_nonzero(done) > 0
+        new_episodes = any_done and self.autoreset
+        if new_episodes:
+            # only steps in which an episode ends pay for drawing new episodes
+            final_phys = self.physics.with_mocap(rows, out["mocap_pos"])
+            final = core.state_from(final_phys, key, out, div)
+            out_blobs, key, qpos_reset = self._autoreset(done, state.key, out_blobs)
+            key, qpos_reset = np.asarray(key), np.asarray(qpos_reset)
+            out = packer.unpack(out_blobs)  # reward, terminated, ... unchanged
+            obs = out["obs"]
+        phys = self.physics.merge(rows, done, new_episodes, qpos_reset, out["mocap_pos"])
+        new = core.state_from(phys, key, out, div)
+        self._last = (new.task, new.t, new.ret, out_blobs)  # views of out_blobs
+        info["final_state"] = new if final is None else final
+        return new, obs, out["reward"], out["terminated"], out["truncated"], info
+
+    def controls(self, state, actions) -> np.ndarray:
+        """Controls (B, nu) of ``actions``: the task's act on the host, under NumPy
+        (a jitted call of its few array ops cost more than the ops)."""
+        ts, last = state.task, self._last
+        if last is None or ts is not last[0]:  # not the last step's NumPy views
+            ts = jax.tree.map(np.asarray, ts)
+        return self.core.controls(ts, np.asarray(actions))
+
+    def owns(self, state) -> bool:
+        """``state``'s task state is the one the last step returned (by identity)."""
+        return self._last is not None and state.task is self._last[0]
+
+    def rollout(self, state, obs, policy, n_steps: int, key):
+        return self.core.loop_rollout(self.step, state, obs, policy, n_steps, key)
+
+    def warmup(self, state, actions) -> None:
+        blobs = self._post(self.state_blobs(state), self.inputs(state.phys, actions))
+        if self.autoreset:
+            self._autoreset(np.ones((self.num_envs,), bool), state.key, blobs)
+        self.step(state, actions)
+
+    def compile_counts(self) -> dict[str, int]:
+        fns = {"reset": self._reset, "post": self._post, "autoreset": self._autoreset}
+        return {n: f._cache_size() for n, f in {**fns, "mask": self._mask}.items()}
+
+    # ------------------------------------------------------------ internals
+    def _into(self, blobs):
+        """The output pytree of ``blobs``: copied into the buffer the step before
+        last filled (``reuse_outputs``)."""
+        j = self._next_buffer
+        self._next_buffer = 1 - j
+        bufs, views = self._out_buffers[j]
+        for dst, src in zip(bufs, blobs, strict=True):
+            np.copyto(dst, src)
+        return views
+
+    def inputs(self, rows, actions) -> np.ndarray:
+        """The task logic's host input, (B, nq + nv + actions) uint32 words: each
+        env's qpos and qvel as float32 (rounded from ``rows``' float64), then its
+        actions, bit for bit; one argument, as each argument of a jitted call costs.
+        The buffer is reused: each call's outputs are read before the next fill."""
+        self._in_qv[...] = rows[:, self.physics.sl_qv]
+        self._in_act[...] = actions.reshape(self._in_act.shape)
+        return self._in_buf
+
+    def state_blobs(self, state):
+        """``state``'s task state, step count and return packed as the task logic
+        takes them: the last step's own output blobs (no conversion at the jit
+        boundary) when ``state`` is the state that step returned, else packed here
+        (after resets, or for a state built elsewhere)."""
+        last = self._last
+        if (
+            last is not None
+            and last[0] is state.task
+            and last[1] is state.t
+            and last[2] is state.ret
+        ):
+            return last[3]
+        if self._zero_out is None:
+            self._zero_out = self.packer.unpack(self.packer.zeros(self.num_envs))
+        # JAX arrays like the step's own outputs: jit caches NumPy and JAX arguments
+        # separately, and one kind for both keeps the task logic compiled once
+        return jax.device_put(
+            self.packer.pack_host(
+                {**self._zero_out, "task": state.task, "t": state.t, "ret": state.ret}
+            )
+        )
+
+    def post(self, blobs, inputs):
+        """The jitted, packed post-physics task logic (tests check its outputs)."""
+        return self._post(blobs, inputs)

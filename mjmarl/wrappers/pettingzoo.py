@@ -36,8 +36,7 @@ class MjMarlParallelEnv(ParallelEnv):
         # the env keeps its state private and copies or converts what it returns,
         # so the core may write each step's outputs into reused buffers; it resets
         # by itself, so an ended episode stays at its last step (state(), render())
-        core = make_batch(name, 1, threads=1, **overrides)
-        self.core = core._reuse_outputs()._without_autoreset()
+        self.core = make_batch(name, 1, threads=1, autoreset=False, reuse_outputs=True, **overrides)
         task = self.core.task
         self.preset = name
         self.render_mode = render_mode

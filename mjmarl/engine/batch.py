@@ -1,0 +1,339 @@
+"""The batched env's front: :class:`BatchEnv` and :func:`make_batch`.
+
+It validates what users pass (actions, keys, seeds, options), holds the spaces,
+and hands the work to a backend object from :data:`mjmarl.backends.BACKENDS`;
+it never branches on the backend's name.  See :mod:`mjmarl.engine` for the API.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..backends import BACKENDS, supporting
+from ..config import suggest
+from ..registry import make_task
+from ..tasks import Task
+from .core import EnvState, TaskCore
+
+
+class UnsupportedError(ValueError, NotImplementedError):
+    """A feature this env's backend does not have; the message names the backends
+    that have it (a ValueError, as every bad argument, and a NotImplementedError)."""
+
+
+def check_seed(seed) -> int:
+    """``seed`` as a Python int, or ValueError unless it is an int in 0..2**64-1
+    (a bool, a float, a negative or a larger int is refused)."""
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an int, got {seed!r}")
+    if not 0 <= int(seed) < 2**64:
+        raise ValueError(f"seed must lie in 0..2**64-1, got {seed}")
+    return int(seed)
+
+
+def seed_key(seed: int) -> np.ndarray:
+    """The (2,) uint32 PRNG key of an episode seed in 0..2**64-1 (:func:`check_seed`):
+    ``[seed >> 32, seed & 0xFFFFFFFF]``.
+
+    That is ``jax.random.PRNGKey(seed)`` for seeds below 2**32, and for every seed
+    under ``jax_enable_x64``; without x64, ``PRNGKey`` keeps the low 32 bits, so
+    ``PRNGKey(2**32 + s)`` equals ``PRNGKey(s)`` and ``PRNGKey(-1)`` equals
+    ``PRNGKey(2**32 - 1)``.  Every seed-taking entry point (PettingZoo ``reset``,
+    the SB3 VecEnv, evaluation, recording, training) goes through this function, so
+    different seeds give different episodes.  Built in NumPy, which is cheaper per
+    PettingZoo reset than the JAX call and its conversion."""
+    seed = check_seed(seed)
+    return np.array([seed >> 32, seed & 0xFFFFFFFF], np.uint32)
+
+
+def check_n_steps(n_steps) -> int:
+    """``n_steps`` of a rollout as an int, or ValueError unless it is a positive int."""
+    if not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive int, got {n_steps!r}")
+    return int(n_steps)
+
+
+class BatchEnv:
+    """B envs of one task on one physics backend (see :mod:`mjmarl.engine`).
+
+    ``autoreset`` (default True): an env whose episode ends starts a new one inside
+    the step; False leaves it at its final state (for an owner that resets by
+    itself and never steps an ended env, as the PettingZoo wrapper).
+    ``reuse_outputs`` (default False): True lets each step write its outputs into
+    reused host buffers, so a step's results stay valid only until the step after
+    next, and ``step`` must be given the state the last step or ``reset`` returned.
+    Both non-defaults are CPU-backend options (see
+    :class:`~mjmarl.backends.cpu.CpuBackend`); other backends raise
+    :class:`UnsupportedError`.  ``threads``: the CPU backend's thread count
+    (default: all CPUs).
+    """
+
+    def __init__(
+        self,
+        task: Task,
+        num_envs: int,
+        backend: str = "cpu",
+        threads: int | None = None,
+        *,
+        autoreset: bool = True,
+        reuse_outputs: bool = False,
+    ):
+        if (
+            not isinstance(num_envs, (int, np.integer))
+            or isinstance(num_envs, bool)
+            or num_envs < 1
+        ):
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        cls = BACKENDS.get(backend) if isinstance(backend, str) else None
+        if cls is None:
+            names = tuple(BACKENDS)
+            raise ValueError(
+                f"unknown backend {backend!r}; choose one of {names}.{suggest(backend, names)}"
+            )
+        self.task = task
+        self.num_envs = int(num_envs)
+        self.backend_name = backend
+        self.n_agents = task.n_agents
+        wanted = {"no_autoreset": not autoreset, "reuse_outputs": bool(reuse_outputs)}
+        for cap, what in (
+            ("no_autoreset", "autoreset=False"),
+            ("reuse_outputs", "reuse_outputs=True"),
+        ):
+            if wanted[cap] and cap not in cls.capabilities:
+                raise UnsupportedError(self._needs(cap, what))
+        self.autoreset = bool(autoreset)
+        self.reuse_outputs = bool(reuse_outputs)
+        self.backend = cls(
+            TaskCore(task),
+            self.num_envs,
+            threads=threads,
+            autoreset=self.autoreset,
+            reuse_outputs=self.reuse_outputs,
+        )
+        #: the backend's physics object (``to_mjdata``, ``qpos``, ``replace``, ...)
+        self.physics = self.backend.physics
+        self._xp = self.backend.xp
+        self._device_actions = self.backend.device_actions
+        self.observation_space = gymnasium.spaces.Box(task.obs_low, task.obs_high, dtype=np.float32)
+        self.discrete = task.discrete_table is not None
+        if self.discrete:
+            self.action_space = gymnasium.spaces.Discrete(len(task.discrete_table))
+            self.action_shape = (self.num_envs, self.n_agents)
+            self.action_dtype = np.int32
+        else:
+            self.action_space = gymnasium.spaces.Box(
+                task.action_low, task.action_high, dtype=np.float32
+            )
+            self.action_shape = (self.num_envs, self.n_agents, task.act_dim)
+            self.action_dtype = np.float32
+        self.global_state_space = gymnasium.spaces.Box(
+            task.state_low, task.state_high, dtype=np.float32
+        )
+
+    # ------------------------------------------------------------------ API
+    def reset(self, key) -> tuple[EnvState, jax.Array]:
+        """New episodes of every env from ``key`` (see :meth:`env_keys`)."""
+        return self.backend.reset(self.env_keys(key))
+
+    def step(self, state: EnvState, actions):
+        """Validated step: raises ValueError on a bad action array."""
+        if self._device_actions and isinstance(actions, jax.Array):
+            return self.backend.step(state, self._check_device_actions(actions))
+        return self.backend.step(state, self.check_actions(actions))
+
+    def step_unchecked(self, state: EnvState, actions):
+        """Fast path: a finite float32 (B, N, A) array, or int32 (B, N) in range if discrete.
+
+        Nothing is checked; NaN actions would reach the physics.
+        """
+        return self.backend.step(state, actions)
+
+    def controls(self, state: EnvState, actions):
+        """Controls (B, nu) that ``actions`` give at ``state`` (the task's act; on
+        the CPU backend computed on the host under NumPy)."""
+        return self.backend.controls(state, actions)
+
+    def rollout(self, state: EnvState, obs, policy, n_steps: int, key):
+        """``n_steps`` steps under ``policy(obs, key) -> actions`` (or ``(actions, extras)``).
+
+        Returns ``(state, obs, traj)``: the state and observation after the last
+        step and a dict of (n_steps, B, ...) arrays: ``obs`` (seen before each
+        step), ``actions``, ``reward``, ``terminated``, ``truncated``, ``done``,
+        ``final_obs``, ``global_state``, ``final_global_state`` and the policy's
+        ``extras``.  With the ``pure`` capability (MJX) the whole rollout is one
+        ``lax.scan`` on the device (``policy`` must be a JAX function and is static:
+        pass the same function object to reuse the compiled rollout); on CPU it is
+        a Python loop over :meth:`step_unchecked` with the same outputs.
+        """
+        return self.backend.rollout(state, obs, policy, check_n_steps(n_steps), key)
+
+    @property
+    def sim(self):
+        """Pure backends (MJX) only: the ``(mjx_model, data0)`` pytree that
+        :meth:`pure_step` takes.
+
+        Pass it as an argument of your own jitted function (never close over it)."""
+        self.require("pure", "sim")
+        return self.backend.sim
+
+    def pure_step(self, sim, state: EnvState, actions):
+        """Pure backends (MJX) only: :meth:`step_unchecked` as a pure JAX function of
+        ``(sim, state, actions)``.
+
+        Use it inside your own ``jit``/``lax.scan`` (e.g. a trainer that keeps the
+        whole update on the device), with ``sim = env.sim`` passed in as an
+        argument (:func:`mjmarl.engine.scan_rollout` scans it)."""
+        self.require("pure", "pure_step")
+        return self.backend.pure_step(sim, state, actions)
+
+    def pure_reset(self, sim, keys) -> tuple[EnvState, jax.Array]:
+        """Pure backends (MJX) only: :meth:`reset` of ``len(keys)`` envs as a pure JAX
+        function.
+
+        ``keys`` is a (B', 2) array of env keys (env ``i`` equals the env that
+        :meth:`reset` draws from ``keys[i]``); ``sim = env.sim``.  For use inside
+        your own ``jit`` / ``shard_map`` (see :mod:`mjmarl.multidevice`)."""
+        self.require("pure", "pure_reset")
+        return self.backend.pure_reset(sim, keys)
+
+    def supports(self, capability: str) -> bool:
+        """Whether this env's backend has ``capability`` (see
+        :data:`mjmarl.backends.base.CAPABILITIES`)."""
+        return capability in self.backend.capabilities
+
+    def require(self, capability: str, what: str) -> None:
+        """:class:`UnsupportedError` naming the backends that have ``capability``
+        unless this env's has it (``what``: the feature asked for, for the message)."""
+        if capability not in self.backend.capabilities:
+            raise UnsupportedError(self._needs(capability, what))
+
+    def _needs(self, capability: str, what: str) -> str:
+        names = " or ".join(repr(n) for n in supporting(capability)) or "another backend"
+        return f"{what} needs backend={names} (this env runs on {self.backend_name!r})"
+
+    def warmup(self) -> BatchEnv:
+        """Compile every jitted piece now (reset, post-physics, auto-reset; on MJX
+        the fused step).
+
+        Otherwise the auto-reset compiles at the first episode end, inside
+        whatever loop is running then (benchmarks call this first).
+        """
+        state, _ = self.reset(jax.random.PRNGKey(0))
+        self.backend.warmup(state, np.zeros(self.action_shape, self.action_dtype))
+        return self
+
+    def compile_counts(self) -> dict[str, int]:
+        """How many variants of each jitted piece (by name) have been compiled: one
+        each after :meth:`warmup` and any number of steps, unless something
+        retraced (tests and benchmarks check it)."""
+        return self.backend.compile_counts()
+
+    def global_state(self, state: EnvState) -> jax.Array:
+        """(B, S) global state of the current step, for centralized critics."""
+        return state.global_state
+
+    def env_keys(self, key):
+        """(B, 2) env keys of ``reset(key)``: ``key`` a PRNGKey (split into B env
+        keys) or a (B, 2) array of keys (used as is); ValueError otherwise.  An array
+        of the backend's host kind (NumPy on the CPU), so the reset compiles once."""
+        xp = self._xp
+        key = xp.asarray(key)
+        if key.dtype != np.uint32 or key.shape[-1:] != (2,) or key.ndim not in (1, 2):
+            raise ValueError(
+                "reset(key) needs a jax.random.PRNGKey (shape (2,), uint32) or a (B, 2) "
+                f"array of them; got shape {key.shape} dtype {key.dtype}"
+            )
+        if key.ndim == 1:
+            return xp.asarray(jax.random.split(key, self.num_envs))
+        if key.shape[0] != self.num_envs:
+            raise ValueError(f"reset got {key.shape[0]} keys for num_envs={self.num_envs}")
+        return key
+
+    def check_actions(self, actions) -> np.ndarray:
+        """``actions`` as the fast path's array, or ValueError naming the problem.
+
+        Continuous tasks take a finite (B, N, A) array (cast to float32);
+        ``action_mode="discrete"`` takes integers in [0, k) of shape (B, N).
+        """
+        a = np.asarray(actions)
+        what = "(num_envs, n_agents)" if self.discrete else "(num_envs, n_agents, act_dim)"
+        if a.shape != self.action_shape:
+            raise ValueError(f"actions must have shape {what} = {self.action_shape}, got {a.shape}")
+        if self.discrete:
+            if a.dtype.kind not in "iu":
+                raise ValueError(f"discrete actions must be integers, got dtype {a.dtype}")
+            k = self.action_space.n
+            bad = (a < 0) | (a >= k)
+            if bad.any():
+                b, n = np.argwhere(bad)[0]
+                raise ValueError(
+                    f"discrete action {a[b, n]} of env {b}, agent {n} is outside 0..{k - 1}"
+                )
+            return a.astype(np.int32)
+        if a.dtype.kind not in "fiu":
+            raise ValueError(f"actions must be a real numeric array, got dtype {a.dtype}")
+        a = a.astype(np.float32)
+        bad = ~np.isfinite(a)
+        if bad.any():
+            b, n, c = np.argwhere(bad)[0]
+            raise ValueError(
+                f"actions contain non-finite values (NaN or inf), first at env {b}, agent {n}, "
+                f"channel {c}: {a[b, n, c]}"
+            )
+        return a
+
+    def _check_device_actions(self, actions: jax.Array) -> jax.Array:
+        """Checks of a device array without copying it to the host (one sync)."""
+        what = "(num_envs, n_agents)" if self.discrete else "(num_envs, n_agents, act_dim)"
+        if actions.shape != self.action_shape:
+            raise ValueError(
+                f"actions must have shape {what} = {self.action_shape}, got {actions.shape}"
+            )
+        if self.discrete:
+            if not jnp.issubdtype(actions.dtype, jnp.integer):
+                raise ValueError(f"discrete actions must be integers, got dtype {actions.dtype}")
+            k = self.action_space.n
+            if not bool(jnp.all((actions >= 0) & (actions < k))):
+                raise ValueError(f"discrete actions must lie in 0..{k - 1}")
+            return actions.astype(jnp.int32)
+        if not (
+            jnp.issubdtype(actions.dtype, jnp.floating)
+            or jnp.issubdtype(actions.dtype, jnp.integer)
+        ):
+            raise ValueError(f"actions must be a real numeric array, got dtype {actions.dtype}")
+        actions = actions.astype(jnp.float32)
+        if not bool(jnp.all(jnp.isfinite(actions))):
+            self.check_actions(np.asarray(actions))  # copies to the host only to name the entry
+        return actions
+
+    def replace_phys(self, state: EnvState, env, *, qpos=None, qvel=None) -> EnvState:
+        """``state`` with env ``env``'s qpos and/or qvel replaced (tests and tools)."""
+        return state._replace(phys=self.physics.replace(state.phys, env, qpos=qpos, qvel=qvel))
+
+    def qpos(self, state: EnvState) -> np.ndarray:
+        """(B, nq) joint positions (float64 on CPU, float32 on MJX)."""
+        return self.physics.qpos(state.phys)
+
+
+def make_batch(
+    name: str,
+    num_envs: int = 1,
+    backend: str = "cpu",
+    *,
+    threads: int | None = None,
+    autoreset: bool = True,
+    reuse_outputs: bool = False,
+    **overrides,
+) -> BatchEnv:
+    """Batched env of preset ``name`` (see :func:`mjmarl.list_tasks`).
+
+    ``overrides`` replace fields of the preset's Config (validated); ``threads``,
+    ``autoreset`` and ``reuse_outputs`` are :class:`BatchEnv`'s options.
+    """
+    task = make_task(name, **overrides)
+    return BatchEnv(
+        task, num_envs, backend, threads, autoreset=autoreset, reuse_outputs=reuse_outputs
+    )
