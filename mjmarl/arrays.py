@@ -25,11 +25,11 @@ __all__ = [
 ]
 
 #: traced reductions along an axis of at most this many entries are written as a
-#: chain of elementwise ops (why and what it measured: :func:`_along`)
+#: chain of elementwise ops (why: :func:`_along`)
 SMALL_AXIS = 4
 
 #: traces for at least this many envs per call read regular index blocks by
-#: slicing, smaller ones by gathering (why and what it measured: :func:`take`)
+#: slicing, smaller ones by gathering (why: :func:`take`)
 SLICE_FROM_ENVS = 64
 
 _gather_blocks = contextvars.ContextVar("mjmarl_gather_blocks", default=False)
@@ -41,8 +41,8 @@ def array_namespace(x):
     ``Task.act`` takes its module of array functions from its ``action``
     (``xp = array_namespace(action)``) and indexes with ``...`` in front, so one
     body serves the CPU engine's host call on a (B, N, A) NumPy batch and the
-    MJX backend's per-env trace.  Measured at B = 1 (PettingZoo, 2 cores): the
-    jitted act cost 33-36 us of a 240-270 us step, the NumPy one a few.
+    MJX backend's per-env trace (at B = 1 the NumPy call costs a fraction of a
+    jitted one).
     """
     return np if isinstance(x, np.ndarray) else jnp
 
@@ -81,15 +81,10 @@ def take(a, idx: np.ndarray):
 
     Why: a gather of a vmapped (B, nq) array puts the batch axis last in
     XLA:CPU's layout of its result, so every later (B, N, M) op of the robots'
-    positions read them with a stride of B entries -- a cache line (and often a
-    page) per element.  At B = 1024, in-process A/B of the post-physics task
-    logic, identical outputs: coverage-64ag -50 % (the teammates' distance keys
-    alone 14 -> 1.4 ms), coverage-8ag-k2 -19 %, coverage-16ag-hazards -15 %,
-    picking-4ag-coop -14 %, the others within noise.  For a few envs the gather
-    is kept: it is one kernel that the rest waits on, and without it XLA:CPU's
-    executor found several independent kernels to start at once and handed
-    them to other threads, which costs more than such small kernels (B = 1:
-    picking-4ag +30 us of a ~40 us call; B = 4: delivery-small-4ag +15 %).
+    positions read them with a stride of B entries (a cache line per element).
+    For a few envs the gather is kept: it is one kernel that the rest waits on,
+    and without it XLA:CPU handed independent small kernels to other threads,
+    which costs more than they do.  Figures: docs/performance.md.
     """
     idx = np.asarray(idx)
     plan = None
@@ -135,12 +130,8 @@ def _along(name: str, op, x, axis: int):
     fusion of the ops before it; the same result written as ``op`` over the
     axis's entries fuses with its neighbours.  Over axes of <= :data:`SMALL_AXIS`
     entries (the agents of a small team, a few stations) the chain is cheaper at
-    every batch size measured; over longer axes it grows the kernels and is
-    slower at B = 1024, so those stay reductions.  Measured, post-physics task
-    logic alone, in-process A/B, bit-identical outputs: at B = 1 (min us per
-    call) delivery-tiny-2ag 55 -> 49, delivery-small-4ag 58 -> 51,
-    picking-2ag-easy 41 -> 36, coverage-4ag 37 -> 35; at B = 1024 -25 %, -21 %,
-    +24 % and +11 % (a fraction of a percent of those steps, mostly physics)."""
+    B = 1; over longer axes it grows the kernels and is slower at B = 1024, so
+    those stay reductions (bit-identical outputs; figures: docs/performance.md)."""
     x = jnp.asarray(x)
     axis = axis % x.ndim
     n = x.shape[axis]

@@ -37,9 +37,7 @@ class Packer:
     another dtype shares a blob of its dtype; a leaf with at least
     ``own_blob`` elements per env is a blob of its own: at large B,
     concatenating big leaves costs more than it saves (XLA:CPU copies them
-    element by element; at 64 drones and B = 1024 packing the observations
-    took a quarter of the task logic's time), while a blob of its own is the
-    leaf itself, reshaped.
+    element by element), while a blob of its own is the leaf itself, reshaped.
 
     ``dtypes`` and ``sizes`` are each blob's dtype and elements per env;
     ``slots`` is each leaf's (blob, offset, size, shape).
@@ -91,7 +89,7 @@ class Packer:
         """How :meth:`unpack` takes each leaf out of the (B, P) blobs: the
         segments (one view of a blob per dtype of its leaves), then per leaf its
         segment, an int index (scalar) or slice (vector), and a shape if it is a
-        matrix (an int index or slice needs no reshape, which costs 0.6 us a leaf)."""
+        matrix (an int index or slice needs no reshape, which costs per leaf)."""
         self._segments: list[tuple[int, int, int, np.dtype]] = []  # blob, start, stop, dtype
         seg_of: dict[tuple[int, np.dtype], int] = {}
         self._host = [None] * len(self.slots)
@@ -122,7 +120,7 @@ class Packer:
         for g, idx in enumerate(self._members):
             # concatenate each dtype's leaves, then bit-cast the (few) segments
             # into words: converting leaf by leaf kept XLA from fusing the
-            # concatenation (+25 us of delivery-tiny's 85 us task logic)
+            # concatenation
             segs: dict[np.dtype, list] = {}
             for i in idx:
                 segs.setdefault(self._leaf_dtypes[i], []).append(jnp.reshape(leaves[i], (-1,)))

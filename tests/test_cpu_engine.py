@@ -308,3 +308,53 @@ def test_reset_compiles_once_for_every_kind_of_key():
     state, *_ = env.step(a[0], np.zeros(env.action_shape, np.float32))
     env.step(state, np.zeros(env.action_shape, np.float32))
     assert env.compile_counts()["post"] == 1
+
+
+def test_autoreset_and_reuse_outputs_options():
+    """``autoreset=False`` leaves an ended env at its final state (the returned state
+    is ``info["final_state"]``); ``reuse_outputs=True`` gives the same values as
+    fresh outputs.  Both are refused by name on a backend without them."""
+    kw = dict(max_steps=5)
+    plain = mjmarl.make_batch("picking-2ag-easy", 2, **kw)
+    held = mjmarl.make_batch("picking-2ag-easy", 2, autoreset=False, reuse_outputs=True, **kw)
+    assert held.autoreset is False and held.reuse_outputs is True
+    rng = np.random.default_rng(0)
+    s1, _ = plain.reset(key(0))
+    s2, _ = held.reset(key(0))
+    for t in range(5):
+        a = rng.uniform(-1, 1, plain.action_shape).astype(np.float32)
+        s1, o1, r1, *_, i1 = plain.step(s1, a)
+        s2, o2, r2, *_, i2 = held.step(s2, a)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(i1["final_obs"], i2["final_obs"])
+        if t < 4:
+            np.testing.assert_array_equal(o1, o2)
+    assert i2["done"].all() and i2["final_state"] is s2
+    np.testing.assert_array_equal(s2.t, [5, 5])  # not reset
+    jax.tree.map(np.testing.assert_array_equal, i1["final_state"].task, s2.task)
+    assert s1.t.tolist() == [0, 0]  # the plain env started new episodes
+
+
+def test_a_backend_is_a_registry_entry(monkeypatch):
+    """A backend class registered by name runs through make_batch with no other
+    change, and an option it lacks is refused naming the backends that have it."""
+    from mjmarl import backends
+
+    class Plain(cpu_backend.CpuBackend):
+        name = "plain"
+        capabilities = frozenset()
+
+    monkeypatch.setitem(backends.BACKENDS, "plain", Plain)
+    env = mjmarl.make_batch("picking-2ag-easy", 2, backend="plain")
+    ref = mjmarl.make_batch("picking-2ag-easy", 2)
+    assert isinstance(env.backend, Plain) and env.backend_name == "plain"
+    a = np.zeros(env.action_shape, np.float32)
+    out = env.step(env.reset(key(1))[0], a)
+    want = ref.step(ref.reset(key(1))[0], a)
+    np.testing.assert_array_equal(out[1], want[1])
+    with pytest.raises(
+        engine.UnsupportedError, match="autoreset=False needs backend='cpu'.*'plain'"
+    ):
+        mjmarl.make_batch("picking-2ag-easy", 2, backend="plain", autoreset=False)
+    with pytest.raises(ValueError, match="unknown backend 'nope'"):
+        mjmarl.make_batch("picking-2ag-easy", 2, backend="nope")

@@ -318,7 +318,8 @@ class CpuBackend(Backend):
 
     def compile_counts(self) -> dict[str, int]:
         fns = {"reset": self._reset, "post": self._post, "autoreset": self._autoreset}
-        return {n: f._cache_size() for n, f in {**fns, "mask": self._mask}.items()}
+        fns["mask"] = self._mask
+        return {n: f._cache_size() for n, f in fns.items()}  # (JAX has no public count)
 
     # ------------------------------------------------------------ internals
     def _into(self, blobs):
