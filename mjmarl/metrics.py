@@ -165,9 +165,9 @@ class MetricsLogger:
         self._file.write(line + "\n")
         self._file.flush()
         if self._rrd is not None:
-            from .rerun_rec import _rerun
+            from .rerun_rec import import_rerun
 
-            rr = _rerun()
+            rr = import_rerun()
             rec = self._rrd.rec
             rec.set_time("step", sequence=s)
             rec.set_time("wall_time", duration=t)

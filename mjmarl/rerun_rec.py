@@ -102,7 +102,7 @@ _DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)
 _G = mujoco.mjtGeom
 
 
-def _rerun():
+def import_rerun():
     """The ``rerun`` module, or ImportError saying how to install it."""
     try:
         import rerun
@@ -123,7 +123,7 @@ class RrdFile:
     """
 
     def __init__(self, path, app_id: str, *, blueprint=None, recording_id: str | None = None):
-        rr = _rerun()
+        rr = import_rerun()
         self.path = Path(os.fspath(path))
         self.tmp = temp_path(self.path)  # OSError naming path if it cannot be written
         self.closed = False
@@ -356,7 +356,7 @@ def marker_shape(m: Marker) -> _Shape:
 
 def _primitive_archetype(kind: str):
     """The Rerun archetype class of a primitive shape kind (not a mesh)."""
-    rr = _rerun()
+    rr = import_rerun()
     return {
         "box": rr.Boxes3D,
         "ellipsoid": rr.Ellipsoids3D,
@@ -367,7 +367,7 @@ def _primitive_archetype(kind: str):
 
 def _archetype(shape: _Shape, rgba_u8: np.ndarray):
     """The complete archetype of ``shape`` in colour ``rgba_u8``."""
-    rr = _rerun()
+    rr = import_rerun()
     solid = rr.components.FillMode.Solid
     if shape.kind == "mesh":
         return rr.Mesh3D(**shape.fields, albedo_factor=rgba_u8)
@@ -377,7 +377,7 @@ def _archetype(shape: _Shape, rgba_u8: np.ndarray):
 
 def _recolour(shape: _Shape, rgba_u8: np.ndarray):
     """A partial update of ``shape``'s entity: its colour only."""
-    rr = _rerun()
+    rr = import_rerun()
     if shape.kind == "mesh":
         return rr.Mesh3D.from_fields(albedo_factor=rgba_u8)
     cls = _primitive_archetype(shape.kind)
@@ -411,7 +411,7 @@ def log_model_geometry(
     :class:`RerunSink`, which logs the same layout on its timelines.
     Returns the entity path of every geom (None for skipped ones).
     """
-    rr = _rerun()
+    rr = import_rerun()
     colours = effective_rgba(model, rgba)
     bodies = body_entity_paths(model, root)
     paths = geom_entity_paths(model, root)
@@ -532,7 +532,7 @@ class RerunSink:
         jpeg_quality: int = 85,
         buffer_steps: int = 256,
     ):
-        rr = _rerun()
+        rr = import_rerun()
         if not isinstance(env_index, (int, np.integer)) or not 0 <= env_index < env.num_envs:
             raise ValueError(f"env_index must be in 0..{env.num_envs - 1}, got {env_index!r}")
         self.env = env
@@ -566,7 +566,7 @@ class RerunSink:
     # ------------------------------------------------------------ setup
     def default_blueprint(self):
         """3D view on the left, reward/return plots on the right, the event log below."""
-        rrb = _rerun().blueprint
+        rrb = import_rerun().blueprint
         right = [
             rrb.TimeSeriesView(
                 name="reward", contents=[f"/agents/{a}/reward" for a in self.agent_names]
@@ -709,7 +709,7 @@ class RerunSink:
         per value: the same rows on the same timelines, at a fraction of the cost.
         """
         self._check_open()
-        rr = _rerun()
+        rr = import_rerun()
         if self._scalar_rows:
             steps = np.array([r[0] for r in self._scalar_rows], np.int64)
             names = dict.fromkeys(k for _, d in self._scalar_rows for k in d)
@@ -783,7 +783,7 @@ class RerunSink:
         self.rec.set_time("sim_time", duration=step * self.dt)
 
     def _text(self, line: str) -> None:
-        self.rec.log("events", _rerun().TextLog(line, level="INFO"))
+        self.rec.log("events", import_rerun().TextLog(line, level="INFO"))
 
     def _log_image(self, frame) -> None:
         if not self.log_video:
@@ -793,7 +793,7 @@ class RerunSink:
             raise ValueError(
                 f"frame must be an (H, W, 3) or (H, W, 4) uint8 image, got {f.shape} {f.dtype}"
             )
-        rr = _rerun()
+        rr = import_rerun()
         self.rec.log("camera", rr.Image(f[..., :3]).compress(jpeg_quality=self.jpeg_quality))
 
     def _log_frame(self, state) -> None:
@@ -813,7 +813,7 @@ class RerunSink:
         self._log_markers(vis.markers)
 
     def _log_colours(self, rgba: np.ndarray) -> None:
-        rr = _rerun()
+        rr = import_rerun()
         u8 = _u8(rgba)
         for g in np.flatnonzero(np.any(u8 != self._rgba, axis=1)):
             shape = self.shapes[g]
@@ -833,7 +833,7 @@ class RerunSink:
         self._rgba = u8
 
     def _log_markers(self, markers) -> None:
-        rr = _rerun()
+        rr = import_rerun()
         seen = set()
         for m in markers:
             path = "markers/" + "/".join(entity_part(p, "marker") for p in m.name.split("/"))
