@@ -35,7 +35,7 @@ def bench_once(tree: Path, bench_args: list[str], peers: bool) -> list[dict]:
         cmd = [sys.executable, str(tree / "benchmarks" / "peers.py"), *bench_args, "--json"]
     else:
         extra = ["--peers"] if peers else []
-        cmd = [sys.executable, "-m", "mjmarl.cli", "bench", *bench_args, *extra, "--json"]
+        cmd = [sys.executable, "-m", "mjmarl.tools.cli", "bench", *bench_args, *extra, "--json"]
     env = {**os.environ, "PYTHONPATH": str(tree)}
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd=tree)
     return json.loads(out.stdout)
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     p.add_argument("--peers", action="store_true", help="with LBF / RWARE / MPE2 / VMAS")
     p.add_argument("--out", required=True, help="JSON file to write")
     args = p.parse_args(own)
-    from mjmarl.bench import finish_doc, run_meta
+    from mjmarl.tools.bench import finish_doc, run_meta
 
     t0 = time.perf_counter()
     runs: dict[str, list[list[dict]]] = {"a": [], "b": []}

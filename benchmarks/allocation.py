@@ -33,8 +33,8 @@ import scipy
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mjmarl.atomic import write_json, write_text  # noqa: E402
 from mjmarl.baselines.allocation import METHODS, solve  # noqa: E402
+from mjmarl.util.atomic import write_json, write_text  # noqa: E402
 
 FAMILIES = ("one-to-one", "capacity", "count", "level")
 DEFAULT_SIZES = ("4x4", "8x8", "16x16", "32x32", "64x64")

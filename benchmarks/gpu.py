@@ -3,7 +3,7 @@
     python benchmarks/gpu.py --out results.json --budget-s 500 \
         --plan picking-4ag:1024,4096,16384,65536 coverage-64ag:1024,4096 --vmas 1024,4096
 
-Each plan item is ``PRESET:B1,B2,...``.  Rows are :class:`mjmarl.bench.Row`
+Each plan item is ``PRESET:B1,B2,...``.  Rows are :class:`mjmarl.tools.bench.Row`
 dicts (``mjmarl bench --backend mjx`` semantics: a ``lax.scan`` rollout of
 ``--steps`` control steps per call, random actions on the device, vs the same
 scene's raw ``vmap(mjx.step)`` rollout).  Results are written after every row,
@@ -81,9 +81,9 @@ def main(argv=None) -> int:
     if not args.plan or not args.out:
         p.error("a benchmark run needs --plan and --out (or print results with --table)")
 
-    from mjmarl import bench
-    from mjmarl.atomic import write_json
     from mjmarl.config import parse_overrides
+    from mjmarl.tools import bench
+    from mjmarl.util.atomic import write_json
 
     overrides = parse_overrides(args.set)
     t0 = time.perf_counter()

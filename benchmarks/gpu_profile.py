@@ -49,7 +49,7 @@ def ceilings(min_seconds: float) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from mjmarl.bench import timed_calls
+    from mjmarl.tools.bench import timed_calls
 
     n = 1 << 28  # 1 GiB of float32
     big = {"x": jax.random.normal(jax.random.PRNGKey(0), (n,), jnp.float32)}
@@ -295,8 +295,8 @@ def trace_breakdown(call, hlo: str, trace_dir: str, calls: int = 5) -> dict:
 def profile(preset, B, steps, min_seconds, trace_dir, log, only=()) -> list[dict]:
     import jax
 
-    from mjmarl.bench import peak_mb, raw_mjx_call, timed_calls
     from mjmarl.engine import make_batch
+    from mjmarl.tools.bench import peak_mb, raw_mjx_call, timed_calls
 
     base = make_batch(preset, B, backend="mjx")
     rows = []
@@ -362,8 +362,8 @@ def main(argv=None) -> int:
     p.add_argument("--budget-s", type=float, default=480.0, help="start no preset after this")
     args = p.parse_args(argv)
 
-    from mjmarl import bench
-    from mjmarl.atomic import write_json
+    from mjmarl.tools import bench
+    from mjmarl.util.atomic import write_json
 
     t0 = time.perf_counter()
     doc = {"meta": bench.run_meta(), "ceilings": ceilings(args.min_seconds)}

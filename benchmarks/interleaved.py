@@ -23,7 +23,7 @@ import numpy as np
 from peers import gym_peer_stepper  # benchmarks/peers.py, beside this script
 
 import mjmarl
-from mjmarl.bench import finish_doc, pettingzoo_stepper, run_meta, timed_turns
+from mjmarl.tools.bench import finish_doc, pettingzoo_stepper, run_meta, timed_turns
 
 
 def _rate(step, seconds: float) -> float:

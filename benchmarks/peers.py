@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import sys
 
-from mjmarl.bench import Row, format_row, timed, timed_turns
+from mjmarl.tools.bench import Row, format_row, timed, timed_turns
 
 #: the LBF layout whose agent-steps/s the project's PettingZoo targets are set against
 REFERENCE_PEER = "Foraging-15x15-4p-4f-v3"
@@ -224,7 +224,7 @@ def bench_peers(n_agents: int, num_envs_list, steps: int, min_seconds=1.0, log=p
 
 
 class Peers:
-    """The peer hooks of :func:`mjmarl.bench.run` (one env per gym id, cached)."""
+    """The peer hooks of :func:`mjmarl.tools.bench.run` (one env per gym id, cached)."""
 
     def __init__(self):
         self.cache: dict = {}
@@ -248,7 +248,7 @@ class Peers:
 
 def main(argv=None) -> int:
     """``mjmarl bench ARGS`` with :class:`Peers`."""
-    from mjmarl import cli
+    from mjmarl.tools import cli
 
     args = cli.build_parser().parse_args(["bench", *(sys.argv[1:] if argv is None else argv)])
     return cli.run_bench(args, peers=Peers())

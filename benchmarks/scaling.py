@@ -7,7 +7,7 @@ For every preset and every device count N (those above the devices present
 are skipped and listed), at a fixed number of envs *per device* (weak
 scaling: N devices run ``N * per_device_envs`` envs):
 
-- ``sim``: the sharded MJX rollout (:class:`mjmarl.multidevice.ShardedBatchEnv`;
+- ``sim``: the sharded MJX rollout (:class:`mjmarl.engine.multidevice.ShardedBatchEnv`;
   N = 1 is the plain :class:`~mjmarl.engine.BatchEnv`), ``--steps`` control
   steps per jitted ``lax.scan`` call under uniformly random actions drawn on
   the devices, timed over at least ``--min-seconds`` after a compiling call;
@@ -78,7 +78,7 @@ def meta() -> dict:
     import flax
     import optax
 
-    from mjmarl.bench import run_meta
+    from mjmarl.tools.bench import run_meta
 
     return run_meta(flax=flax.__version__, optax=optax.__version__)
 
@@ -89,8 +89,8 @@ def default_out(m: dict) -> Path:
 
 
 def write(path: Path, doc: dict) -> None:
-    from mjmarl.atomic import write_json
-    from mjmarl.multidevice import is_primary
+    from mjmarl.engine.multidevice import is_primary
+    from mjmarl.util.atomic import write_json
 
     if is_primary():
         write_json(path, doc)
@@ -102,9 +102,9 @@ def write(path: Path, doc: dict) -> None:
 def bench_sim(preset: str, n: int, per_device: int, steps: int, min_s: float, overrides) -> dict:
     """Env-steps/s of the sharded MJX rollout of ``n * per_device`` envs on ``n`` devices."""
 
-    from mjmarl import multidevice as md
-    from mjmarl.bench import jax_random_policy, timed_rollouts
     from mjmarl.engine import make_batch
+    from mjmarl.engine import multidevice as md
+    from mjmarl.tools.bench import jax_random_policy, timed_rollouts
 
     env = make_batch(preset, n * per_device, backend="mjx", **overrides)
     sim = env if n == 1 else md.ShardedBatchEnv(env, md.make_mesh(n))
@@ -166,7 +166,7 @@ def efficiency(rows: list[dict], row: dict) -> float | None:
 
 def main(argv=None) -> int:
     a = parse_args(argv)
-    from mjmarl import multidevice as md
+    from mjmarl.engine import multidevice as md
 
     md.maybe_init_distributed()  # before any other JAX call
     import jax

@@ -51,7 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import jax  # noqa: E402
 
 import mjmarl  # noqa: E402
-from mjmarl.atomic import write_json, write_text  # noqa: E402
+from mjmarl.util.atomic import write_json, write_text  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 MIB = 1024.0 * 1024.0

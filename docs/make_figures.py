@@ -16,9 +16,9 @@ import jax
 import numpy as np
 
 import mjmarl
-from mjmarl.atomic import atomic_path
 from mjmarl.policies import RandomPolicy
-from mjmarl.render import FrameRenderer
+from mjmarl.util.atomic import atomic_path
+from mjmarl.viz.render import FrameRenderer
 
 PRESETS = ("picking-4ag", "delivery-small-4ag", "coverage-16ag-hazards")
 

@@ -47,15 +47,15 @@ if not _started and "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in _os.environ:
 
     _jax.config.update("jax_cpu_enable_async_dispatch", False)
 
-from .engine import BatchEnv, EnvState, make_batch  # noqa: E402
-from .registry import get_preset, list_tasks, make_task, register_task  # noqa: E402
+from mjmarl.engine import BatchEnv, EnvState, make_batch  # noqa: E402
+from mjmarl.engine.registry import get_preset, list_tasks, make_task, register_task  # noqa: E402
 
 __version__ = "0.1.0"
 
 
 def parallel_env(name: str, render_mode: str | None = None, **overrides):
     """PettingZoo ``ParallelEnv`` of preset ``name`` (B = 1 batched core)."""
-    from .wrappers.pettingzoo import MjMarlParallelEnv
+    from mjmarl.wrappers.pettingzoo import MjMarlParallelEnv
 
     return MjMarlParallelEnv(name, render_mode=render_mode, **overrides)
 
@@ -67,7 +67,7 @@ def sb3_vec_env(name: str, num_envs: int = 1, seed: int = 0, **kwargs):
     for the slot layout, dones and the dead-agent convention.  ``kwargs`` are
     ``render_mode``, ``threads`` and Config overrides.  Needs stable-baselines3.
     """
-    from .wrappers.sb3 import sb3_vec_env as _make
+    from mjmarl.wrappers.sb3 import sb3_vec_env as _make
 
     return _make(name, num_envs, seed, **kwargs)
 

@@ -34,7 +34,7 @@ def field(
 
     ``shaping=True`` marks a field that only changes the training signal (a dense
     reward term); trainers' evaluations reset it to its default
-    (:func:`mjmarl.registry.evaluation_overrides`).
+    (:func:`mjmarl.engine.registry.evaluation_overrides`).
     """
     meta = {"doc": doc, "choices": choices, "ge": ge, "gt": gt, "le": le, "shaping": shaping}
     return dataclasses.field(default=default, metadata=meta)

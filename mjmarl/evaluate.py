@@ -24,7 +24,7 @@ return the reward allows; None where it has none, e.g. delivery's grows with tim
 Episode ``i`` of a run with ``seed`` is env ``i``'s episode of
 ``reset(seed_key(seed))`` (``jax.random.PRNGKey(seed)`` below 2**32) on ``B`` envs,
 so results depend on ``B``.
-``mjmarl eval`` (:mod:`mjmarl.cli`) prints a table or, with ``--json``, one object with
+``mjmarl eval`` (:mod:`mjmarl.tools.cli`) prints a table or, with ``--json``, one object with
 the keys ``preset, policy, allocator, episodes, mean_return, std_return,
 completion_rate, mean_steps_to_complete, solve_time_s`` (and a few more, see
 :meth:`EvalResult.summary`).
@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from .engine import BatchEnv, make_batch, seed_key
+from mjmarl.engine import BatchEnv, make_batch, seed_key
 
 __all__ = ["EvalResult", "RandomPolicy", "evaluate"]
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .evaluate import RandomPolicy
+from mjmarl.evaluate import RandomPolicy
 
 Policy = Callable[[Any, Any], np.ndarray]
 
@@ -36,13 +36,13 @@ class CheckpointFormat:
 
 
 def _ppo():
-    from .algos.ppo import checkpoint
+    from mjmarl.algos.ppo import checkpoint
 
     return checkpoint
 
 
 def _sb3():
-    from .algos import sb3_ppo
+    from mjmarl.algos import sb3_ppo
 
     return sb3_ppo
 
@@ -93,7 +93,7 @@ def make_policy(spec: str, env, seed: int = 0, allocator: str = "greedy") -> Pol
     if spec == "random":
         return RandomPolicy(env, seed)
     if spec == "scripted":
-        from .baselines import scripted_policy
+        from mjmarl.baselines import scripted_policy
 
         return scripted_policy(env, allocator, seed)
     if os.path.exists(spec):

@@ -43,7 +43,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mjmarl.metrics import read_lines
+from mjmarl.viz.metrics import read_lines
 
 
 @dataclass
@@ -198,7 +198,7 @@ def plot(runs: dict[Key, Run], baselines: dict, out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mjmarl.atomic import atomic_path
+    from mjmarl.util.atomic import atomic_path
 
     out_dir.mkdir(parents=True, exist_ok=True)
     by_preset = defaultdict(list)
@@ -283,7 +283,7 @@ def main(argv=None) -> int:
     if args.out is None:
         print(text, end="")
         return 0
-    from mjmarl.atomic import atomic_path
+    from mjmarl.util.atomic import atomic_path
 
     doc = args.out.read_text() if args.out.exists() else ""
     with atomic_path(args.out) as tmp:

@@ -6,14 +6,14 @@
     python training/train_sb3_ppo.py picking-2ag-easy -h        # every option
 
 The same as ``mjmarl train PRESET --algo sb3-ppo [options]`` (a thin wrapper
-over :func:`mjmarl.runs.script_main`).
+over :func:`mjmarl.tools.runs.script_main`).
 """
 
 from __future__ import annotations
 
 import sys
 
-from mjmarl.runs import script_main
+from mjmarl.tools.runs import script_main
 
 if __name__ == "__main__":
     sys.exit(script_main("sb3-ppo", sys.argv[1:], "train_sb3_ppo.py"))

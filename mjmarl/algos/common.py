@@ -22,7 +22,7 @@ def versions(*packages: str) -> dict[str, str]:
     import jax
     import mujoco
 
-    from .. import __version__
+    from mjmarl import __version__
 
     out = {"mjmarl": __version__, "mujoco": mujoco.__version__, "jax": jax.__version__}
     for name in packages:

@@ -8,11 +8,11 @@ trainer does, its outputs, resume, devices and seeds: ``docs/training.md``.
 
 from __future__ import annotations
 
-from .options import field_docs
-from .ppo.args import SESSION_FIELDS, Args, args_from_dict, parse_args
-from .ppo.learn import learn
-from .ppo.rollout import EnvCarry, Runner, mjx_update
-from .ppo.state import (
+from mjmarl.algos.options import field_docs
+from mjmarl.algos.ppo.args import SESSION_FIELDS, Args, args_from_dict, parse_args
+from mjmarl.algos.ppo.learn import learn
+from mjmarl.algos.ppo.rollout import EnvCarry, Runner, mjx_update
+from mjmarl.algos.ppo.state import (
     GreedyPolicy,
     Setup,
     TrainState,
@@ -23,7 +23,7 @@ from .ppo.state import (
     init_train_states,
     seed_keys,
 )
-from .ppo.train import TrainResult, default_out_dir, resolve_resume, train
+from mjmarl.algos.ppo.train import TrainResult, default_out_dir, resolve_resume, train
 
 __all__ = [
     "SESSION_FIELDS",

@@ -70,8 +70,8 @@ def preset_defaults(cls, preset: str, table: str) -> dict[str, Any]:
     """The ``[train.<table>]`` table of ``preset``'s TOML as field values of ``cls``.
 
     An unknown key raises ValueError naming the preset file and the valid keys."""
-    from ..config import suggest
-    from ..registry import get_preset
+    from mjmarl.config import suggest
+    from mjmarl.engine.registry import get_preset
 
     p = get_preset(preset)
     values = dict(p.train.get(table, {}))
@@ -158,7 +158,7 @@ def parse(
     except argparse.ArgumentError as e:
         raise ValueError(f"{prog}: {e}") from None
     if unknown:
-        from ..config import suggest
+        from mjmarl.config import suggest
 
         flags = [o for a in parser._actions for o in a.option_strings]
         bad = unknown[0].split("=", 1)[0]

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from ..wrappers.sb3 import require_sb3
-from . import common
+from mjmarl.algos import common
+from mjmarl.wrappers.sb3 import require_sb3
 
 FORMAT = "mjmarl-sb3-checkpoint/1"
 META_NAME = "mjmarl.json"
@@ -151,7 +151,7 @@ def default_config(preset: str) -> SB3PPOConfig:
     """:class:`SB3PPOConfig` with the preset's ``[train.sb3]`` table applied.
 
     An unknown key in that table raises ValueError naming the preset file."""
-    from .options import preset_defaults
+    from mjmarl.algos.options import preset_defaults
 
     return SB3PPOConfig(**preset_defaults(SB3PPOConfig, preset, "sb3"))
 
@@ -289,7 +289,7 @@ def save_checkpoint(model, path, meta: dict[str, Any]) -> Path:
     The zip is complete before it replaces ``path``; an error leaves an older
     file at ``path`` untouched.  Returns the sidecar's path.
     """
-    from ..atomic import atomic_path, write_text
+    from mjmarl.util.atomic import atomic_path, write_text
 
     path = Path(path)
     if path.suffix != ".zip":
@@ -380,8 +380,8 @@ def check_compatible(
             "(action_mode or speed limits differ)"
         )
     if strict:
-        from ..config import shaping_fields
-        from ..tasks import TASKS
+        from mjmarl.config import shaping_fields
+        from mjmarl.tasks import TASKS
 
         cfg, mine = meta["config"], sig["config"]
         tolerated = set(TOLERATED_CONFIG_FIELDS) | set(shaping_fields(TASKS[sig["task"]].Config))
@@ -497,9 +497,9 @@ def train(
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from ..config import parse_overrides
-    from ..engine import make_batch
-    from ..wrappers.sb3 import MjMarlVecEnv
+    from mjmarl.config import parse_overrides
+    from mjmarl.engine import make_batch
+    from mjmarl.wrappers.sb3 import MjMarlVecEnv
 
     say = log or (lambda s: None)
     report = progress_fn or (lambda step, values: None)

@@ -5,9 +5,9 @@ A backend is a :class:`~mjmarl.backends.base.Backend` subclass in a module of it
 own; adding one is that module and an entry in :data:`BACKENDS`.
 """
 
-from .base import CAPABILITIES, Backend
-from .cpu import CpuBackend, CpuPhysics
-from .mjx import MjxBackend
+from mjmarl.backends.base import CAPABILITIES, Backend
+from mjmarl.backends.cpu import CpuBackend, CpuPhysics
+from mjmarl.backends.mjx import MjxBackend
 
 #: backend classes by the name ``make_batch(..., backend=NAME)`` takes
 BACKENDS: dict[str, type[Backend]] = {"cpu": CpuBackend, "mjx": MjxBackend}

@@ -11,7 +11,7 @@ give the same result whatever was stepped before.
 
 Around the physics (:class:`CpuBackend`): the task's act runs on the host under
 NumPy; the post-physics task logic is one jitted call that takes the previous
-step's packed outputs and returns packed ones (:mod:`mjmarl.packing`), which the
+step's packed outputs and returns packed ones (:mod:`mjmarl.backends.packing`), which the
 host reads as NumPy views; a state the last step returned is recognised by
 identity, so its packed form is reused as is.
 """
@@ -27,9 +27,9 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
-from ..arrays import traced_for
-from ..packing import Packer
-from .base import Backend
+from mjmarl.backends.base import Backend
+from mjmarl.backends.packing import Packer
+from mjmarl.util.arrays import traced_for
 
 #: XLA options of the jitted task logic: XLA:CPU's memory-optimised schedule
 #: chains the small kernels of a few envs' task logic on one thread instead of
@@ -38,7 +38,7 @@ CPU_COMPILER_OPTIONS = {"xla_cpu_scheduler_type": "CPU_SCHEDULER_TYPE_MEMORY_OPT
 
 #: a post-physics output with at least this many elements over the batch (e.g. the
 #: observations at large B) is a blob of its own rather than concatenated into its
-#: dtype's shared blob (:class:`~mjmarl.packing.Packer`): past it the copy costs more
+#: dtype's shared blob (:class:`~mjmarl.backends.packing.Packer`): past it the copy costs more
 #: than the extra output.
 OWN_BLOB_ELEMENTS = 4096
 
@@ -215,7 +215,7 @@ class CpuBackend(Backend):
 
         def batched(fn):
             """``fn`` vmapped, traced for this batch size (see
-            :func:`mjmarl.arrays.take`) and jitted for the CPU."""
+            :func:`mjmarl.util.arrays.take`) and jitted for the CPU."""
             return cpu_jit(jax.vmap(traced_for(num_envs, fn)))
 
         # a leaf of >= OWN_BLOB_ELEMENTS elements over the batch is a blob of its own

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from .base import Backend
+from mjmarl.backends.base import Backend
 
 IMPLS = ("jax", "warp")
 

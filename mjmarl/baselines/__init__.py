@@ -45,8 +45,8 @@ from __future__ import annotations
 import inspect
 from pathlib import Path
 
-from ..registry import load_object
-from .base import ScriptedPolicy
+from mjmarl.baselines.base import ScriptedPolicy
+from mjmarl.engine.registry import load_object
 
 __all__ = ["ScriptedPolicy", "scripted_policy"]
 

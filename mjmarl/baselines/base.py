@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .allocation import METHODS, Allocation, solve
+from mjmarl.baselines.allocation import METHODS, Allocation, solve
 
 __all__ = ["ScriptedPolicy"]
 

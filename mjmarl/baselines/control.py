@@ -35,7 +35,7 @@ Ground robots (differential drive)
 
 :func:`ground_actions` maps ``(v, w)`` plus the task flag (pick / load) to the
 action of every ``action_mode``: ``"unicycle"`` as is; ``"wheels"`` through the
-inverse of :func:`mjmarl.robots.motion_to_twist` (both wheel speeds scaled down
+inverse of :func:`mjmarl.scene.robots.motion_to_twist` (both wheel speeds scaled down
 together when one exceeds ``max_wheel_speed``, which keeps the path's curvature);
 ``"discrete"`` by choosing from :data:`mjmarl.tasks.base.GROUND_DISCRETE`: ``task``
 when the flag is set (it stands still), a rotation while the heading error exceeds
@@ -66,7 +66,7 @@ import dataclasses
 
 import numpy as np
 
-from ..robots import ROBOT_RADIUS
+from mjmarl.scene.robots import ROBOT_RADIUS
 
 __all__ = [
     "GroundController",

@@ -44,8 +44,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import ScriptedPolicy
-from .control import drone_actions, drone_velocity
+from mjmarl.baselines.base import ScriptedPolicy
+from mjmarl.baselines.control import drone_actions, drone_velocity
 
 _RING = 12  # candidate goal points around a target
 

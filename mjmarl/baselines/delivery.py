@@ -57,8 +57,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import ScriptedPolicy
-from .control import GroundController, ground_actions, ground_pose
+from mjmarl.baselines.base import ScriptedPolicy
+from mjmarl.baselines.control import GroundController, ground_actions, ground_pose
 
 INF = np.inf
 #: moves (d col, d row) in the order of :attr:`Grid.nb`: north, south, west, east

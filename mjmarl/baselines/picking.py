@@ -34,8 +34,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import ScriptedPolicy
-from .control import GroundController, ground_actions, ground_pose, wrap_angle
+from mjmarl.baselines.base import ScriptedPolicy
+from mjmarl.baselines.control import GroundController, ground_actions, ground_pose, wrap_angle
 
 ITEM_RADIUS = 0.1  # the item ball (assets/item.xml)
 _ARC_SAMPLES = 48  # slot angles tested around an item

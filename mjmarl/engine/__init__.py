@@ -47,7 +47,7 @@ box are clipped.  ``step_unchecked`` is the fast path: it assumes a finite
 float32 array of shape (B, N, A) and performs no checks.
 """
 
-from .batch import (
+from mjmarl.engine.batch import (
     BatchEnv,
     UnsupportedError,
     check_n_steps,
@@ -55,7 +55,7 @@ from .batch import (
     make_batch,
     seed_key,
 )
-from .core import EnvState, scan_rollout, task_controls
+from mjmarl.engine.core import EnvState, scan_rollout, task_controls
 
 __all__ = [
     "BatchEnv",

@@ -12,11 +12,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..backends import BACKENDS, supporting
-from ..config import suggest
-from ..registry import make_task
-from ..tasks import Task
-from .core import EnvState, TaskCore
+from mjmarl.backends import BACKENDS, supporting
+from mjmarl.config import suggest
+from mjmarl.engine.core import EnvState, TaskCore
+from mjmarl.engine.registry import make_task
+from mjmarl.tasks import Task
 
 
 class UnsupportedError(ValueError, NotImplementedError):
@@ -195,7 +195,7 @@ class BatchEnv:
 
         ``keys`` is a (B', 2) array of env keys (env ``i`` equals the env that
         :meth:`reset` draws from ``keys[i]``); ``sim = env.sim``.  For use inside
-        your own ``jit`` / ``shard_map`` (see :mod:`mjmarl.multidevice`)."""
+        your own ``jit`` / ``shard_map`` (see :mod:`mjmarl.engine.multidevice`)."""
         self.require("pure", "pure_reset")
         return self.backend.pure_reset(sim, keys)
 

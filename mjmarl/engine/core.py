@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..arrays import all_along, array_namespace
-from ..tasks import Phys, Task
+from mjmarl.tasks import Phys, Task
+from mjmarl.util.arrays import all_along, array_namespace
 
 
 class EnvState(NamedTuple):
@@ -34,7 +34,7 @@ class EnvState(NamedTuple):
 
 def task_controls(task: Task, ts, action):
     """Controls of one env's actions (traced), or of a NumPy batch's (``task.act``
-    runs under NumPy and JAX alike, see :mod:`mjmarl.arrays`)."""
+    runs under NumPy and JAX alike, see :mod:`mjmarl.util.arrays`)."""
     return task.act(ts, continuous(task, action))
 
 
@@ -117,7 +117,7 @@ def scan_rollout(step_fn: Callable, sim, state, obs, policy, n_steps: int, key):
     """``n_steps`` steps of ``step_fn(sim, state, actions)`` under ``policy(obs, key)``
     as one ``lax.scan``: a pure JAX function (see :meth:`BatchEnv.rollout` for the
     outputs), for use inside ``jit`` with a pure step (``BatchEnv.pure_step`` or the
-    sharded one of :mod:`mjmarl.multidevice`)."""
+    sharded one of :mod:`mjmarl.engine.multidevice`)."""
 
     def body(carry, k):
         st, ob = carry

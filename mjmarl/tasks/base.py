@@ -9,7 +9,7 @@ backends call them unchanged:
   Unlike the others it must also run under NumPy, batched: the CPU engine
   calls it on the host with NumPy arrays of shape (B, N, A) and the (B, ...)
   task state (a jitted call cost more than the few array ops it runs, see
-  :func:`mjmarl.arrays.array_namespace`), and the MJX backend traces it per env.
+  :func:`mjmarl.util.arrays.array_namespace`), and the MJX backend traces it per env.
 - ``update(task_state, action, phys) -> Update``: events, rewards and
   termination after the physics substeps, and where mocap bodies go next.
 - ``observe(task_state, phys) -> (obs (N, D), global_state (S,))``.
@@ -37,11 +37,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..arrays import any_along, array_namespace, min_along, sum_along
-from ..config import field
-from ..robots import ROBOT_RADIUS, DriveLimits, motion_bounds
-from ..scene import SOLVERS
-from .visual import Visual
+from mjmarl.config import field
+from mjmarl.scene.arena import SOLVERS
+from mjmarl.scene.robots import ROBOT_RADIUS, DriveLimits, motion_bounds
+from mjmarl.tasks.visual import Visual
+from mjmarl.util.arrays import any_along, array_namespace, min_along, sum_along
 
 
 def zero_ctrl(model: mujoco.MjModel, action):
@@ -278,7 +278,7 @@ class Task:
 
 def scene_spec(cfg: CommonConfig, size, **kw) -> mujoco.MjSpec:
     """The arena MjSpec of a task: walls around ``size``, solver options from ``cfg``."""
-    from ..scene import arena_spec
+    from mjmarl.scene.arena import arena_spec
 
     spec = arena_spec(
         size,

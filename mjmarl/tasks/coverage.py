@@ -68,11 +68,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..arrays import any_along, array_namespace, clip, set_last, sum_along
-from ..config import field
-from ..robots import DRONE_PARK_Z, DroneIds, drone_spec
-from ..scene import PARK_Z, attach, load_part
-from .base import (
+from mjmarl.config import field
+from mjmarl.scene.arena import PARK_Z, attach, load_part
+from mjmarl.scene.robots import DRONE_PARK_Z, DroneIds, drone_spec
+from mjmarl.tasks.base import (
     ArenaConfig,
     CommonConfig,
     Phys,
@@ -88,7 +87,8 @@ from .base import (
     sq_dist,
     zero_ctrl,
 )
-from .visual import Visual, disc
+from mjmarl.tasks.visual import Visual, disc
+from mjmarl.util.arrays import any_along, array_namespace, clip, set_last, sum_along
 
 _DRONE_COLOURS = [
     (0.20, 0.50, 0.95, 0.6),

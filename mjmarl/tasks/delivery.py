@@ -12,7 +12,7 @@ shelves** through MuJoCo contacts (no grid check), so loaded robots must use
 the aisles.  A carried shelf rides above its robot.
 
 **Actions** (``Box(3)``): ``[motion0, motion1, load]`` (motion as in
-:mod:`mjmarl.robots`); or ``Discrete(6)`` with ``action_mode="discrete"`` (the
+:mod:`mjmarl.scene.robots`); or ``Discrete(6)`` with ``action_mode="discrete"`` (the
 task action is load/unload).  ``load > 0`` means:
 
 - not carrying: **load** the stored shelf whose centre is within
@@ -46,7 +46,7 @@ the state before the step and both distances use it, so moving back and forth
 earns nothing; a step gains at most ``w * max_speed * dt`` (``dt`` the control
 step).  It changes the objective, so it is for training only: every preset has
 it off, and the trainers' evaluations and recordings reset it to 0
-(:func:`mjmarl.registry.evaluation_overrides`).
+(:func:`mjmarl.engine.registry.evaluation_overrides`).
 
 **Observations** (per robot, float32, in order):
 
@@ -81,11 +81,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..arrays import any_along, min_along, set_last, sum_along
-from ..config import field
-from ..robots import make_robot
-from ..scene import PARK_Z, attach, load_part
-from .base import (
+from mjmarl.config import field
+from mjmarl.scene.arena import PARK_Z, attach, load_part
+from mjmarl.scene.robots import make_robot
+from mjmarl.tasks.base import (
     GroundConfig,
     Phys,
     Progress,
@@ -102,7 +101,8 @@ from .base import (
     step_uniform,
     zero_ctrl,
 )
-from .visual import Visual
+from mjmarl.tasks.visual import Visual
+from mjmarl.util.arrays import any_along, min_along, set_last, sum_along
 
 #: lift plate height when carrying (m), and how high a carried shelf rides
 LIFT_UP = 0.30

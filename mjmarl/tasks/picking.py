@@ -9,7 +9,7 @@ parked below the floor).
 
 **Actions** (per agent, ``Box(3)``, float32): ``[motion0, motion1, pick]``.
 Motion is (v [m/s], w [rad/s]) in ``unicycle`` mode or (left, right) wheel
-speeds [rad/s] in ``wheels`` mode (see :mod:`mjmarl.robots`); ``pick > 0``
+speeds [rad/s] in ``wheels`` mode (see :mod:`mjmarl.scene.robots`); ``pick > 0``
 means "try to pick".  Values outside the box are clipped.
 
 **Observations** (per agent, float32, layout in order):
@@ -58,11 +58,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..arrays import any_along, sum_along
-from ..config import field
-from ..robots import ITEM_BIT, make_robot
-from ..scene import PARK_Z, attach, load_part
-from .base import (
+from mjmarl.config import field
+from mjmarl.scene.arena import PARK_Z, attach, load_part
+from mjmarl.scene.robots import ITEM_BIT, make_robot
+from mjmarl.tasks.base import (
     ArenaConfig,
     GroundConfig,
     Phys,
@@ -79,7 +78,8 @@ from .base import (
     sq_dist,
     zero_ctrl,
 )
-from .visual import Visual, disc, level_rgba
+from mjmarl.tasks.visual import Visual, disc, level_rgba
+from mjmarl.util.arrays import any_along, sum_along
 
 ITEM_Z = 0.0
 

@@ -1,6 +1,6 @@
 """The data a task gives renderers: colours and markers of its state, as plain arrays.
 
-Video (:mod:`mjmarl.render`) and Rerun (:mod:`mjmarl.rerun_rec`) read it; a task
+Video (:mod:`mjmarl.viz.render`) and Rerun (:mod:`mjmarl.viz.rerun_rec`) read it; a task
 imports this module, never a renderer.  MJX cannot change the model per env, so
 task state that the physics does not show by itself (item levels, requested
 shelves, dead drones ...) is drawn at review time from one env's task state, on

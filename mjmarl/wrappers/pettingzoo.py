@@ -20,7 +20,7 @@ from collections.abc import Mapping
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from ..engine import check_seed, make_batch, seed_key
+from mjmarl.engine import check_seed, make_batch, seed_key
 
 
 class MjMarlParallelEnv(ParallelEnv):
@@ -194,7 +194,7 @@ class MjMarlParallelEnv(ParallelEnv):
         if self._state is None:
             raise ValueError("render() called before reset()")
         if self._renderer is None:
-            from ..render import FrameRenderer
+            from mjmarl.viz.render import FrameRenderer
 
             w, h = self.render_size
             self._renderer = FrameRenderer(self.core, width=w, height=h)

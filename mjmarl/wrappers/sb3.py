@@ -75,7 +75,7 @@ names above.  :meth:`env_is_wrapped` is ``False`` for every slot: there is no
 per-slot ``gymnasium`` env to wrap.
 
 **Rendering.**  :meth:`render` (``"rgb_array"``) tiles one frame per batched
-env (not per slot) drawn by :class:`mjmarl.render.FrameRenderer`;
+env (not per slot) drawn by :class:`mjmarl.viz.render.FrameRenderer`;
 :meth:`get_images` returns one frame per slot (the slots of an env share
 theirs).  With ``render_mode=None`` they still render on request.
 
@@ -97,7 +97,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ..engine import BatchEnv, EnvState, check_seed, make_batch, seed_key
+from mjmarl.engine import BatchEnv, EnvState, check_seed, make_batch, seed_key
 
 # MjMarlVecEnv is defined on first access (module __getattr__, below)
 __all__ = ["MjMarlVecEnv", "sb3_vec_env"]  # noqa: F822
@@ -396,7 +396,7 @@ class _SlotVecEnv:
         frame = self._frames.get(env_index)
         if frame is None:
             if self._renderer is None:
-                from ..render import FrameRenderer
+                from mjmarl.viz.render import FrameRenderer
 
                 w, h = self.render_size
                 self._renderer = FrameRenderer(self.core, width=w, height=h)

@@ -1,7 +1,7 @@
 """Record (or check) golden trajectories: every preset, both backends, 200 steps.
 
 ``python -m tests.golden.record`` rewrites ``tests/golden/*.npz`` from the code
-as it is; ``tests/test_golden.py`` checks the code against them.  Recorded at
+as it is; ``tests/engine/test_golden.py`` checks the code against them.  Recorded at
 commit 205c7ec, before the redesign of issue 33, so the redesign provably keeps
 behaviour: the CPU backend bit for bit, MJX within float32 tolerance.
 

@@ -1,12 +1,12 @@
 """Rendezvous: ground robots are rewarded for meeting at a random point.
 
 A task written outside the package, as a user would (docs/adding-a-task.md walks
-through it; tests/test_plugin_task.py runs it through every tool).  Each episode
+through it; tests/tasks/test_plugin_task.py runs it through every tool).  Each episode
 draws a meeting point; the team is rewarded for approaching it, and every robot
 gets ``meet_bonus`` on the step all of them are within ``meet_radius`` of it,
 which ends the episode.
 
-Actions: ``Box(2)`` motion (``unicycle`` or ``wheels``, see mjmarl.robots).
+Actions: ``Box(2)`` motion (``unicycle`` or ``wheels``, see mjmarl.scene.robots).
 Observations: own x, y, cos, sin, forward speed, yaw rate; the point in the
 robot's frame; the nearest teammates in the robot's frame (x, y, mask); an
 optional one-hot id.  Reward terms: ``approach`` (the fraction of the robot's
@@ -24,8 +24,8 @@ import mujoco
 import numpy as np
 
 from mjmarl.config import field
-from mjmarl.robots import make_robot
-from mjmarl.scene import PARK_Z, attach, load_part
+from mjmarl.scene.arena import PARK_Z, attach, load_part
+from mjmarl.scene.robots import make_robot
 from mjmarl.tasks import Phys, Progress, Task
 from mjmarl.tasks.base import (
     ArenaConfig,

@@ -5,10 +5,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from ... import multidevice as md
-from ...engine import check_seed
-from ..options import flag as _flag
-from ..options import from_dict, parse
+from mjmarl.algos.options import flag as _flag
+from mjmarl.algos.options import from_dict, parse
+from mjmarl.engine import check_seed
+from mjmarl.engine import multidevice as md
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,7 +138,7 @@ class Args:
 
 #: options that may differ between a run and its ``--resume``: they change where
 #: and how the run reports, never what it computes (``devices`` changes where:
-#: the same update up to float rounding, see :mod:`mjmarl.multidevice`)
+#: the same update up to float rounding, see :mod:`mjmarl.engine.multidevice`)
 SESSION_FIELDS = frozenset(
     {"resume", "out_dir", "checkpoint_every", "stop_after", "time_limit"}
     | {"eval_episodes", "video", "rerun", "progress", "threads", "devices"}

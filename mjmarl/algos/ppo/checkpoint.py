@@ -7,7 +7,7 @@ format and its version, the algorithm, the preset and overrides, every
 :class:`~.args.Args` field, the shapes, the update counter, env steps, wall time
 and versions; ``train`` the leaves of the K-seed train state and ``env`` those
 of the rollout carry, so a resumed run continues exactly where it stopped.  The
-file is written atomically (:mod:`mjmarl.atomic`); a truncated, corrupted or
+file is written atomically (:mod:`mjmarl.util.atomic`); a truncated, corrupted or
 foreign file raises :class:`CheckpointError` (a ``ValueError``) saying which.
 """
 
@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import common
+from mjmarl.algos import common
 
 MAGIC = b"MJMARL-JAX-CKPT\n"
 FORMAT = "mjmarl-jax-ppo"
@@ -55,7 +55,7 @@ def write(path, meta: dict, train_leaves: list, env_leaves: list) -> None:
     """Write a checkpoint file atomically (see the module docs)."""
     from flax import serialization
 
-    from ...atomic import atomic_path
+    from mjmarl.util.atomic import atomic_path
 
     tree = {
         "meta": json.dumps(meta),
@@ -197,7 +197,7 @@ def save(path, runner, ts, carry, wall_time: float) -> None:
     on the number of devices).  Multi-host: every process must call this (the
     env states are gathered from all of them); process 0 writes the file.
     """
-    from ...multidevice import is_primary, to_host
+    from mjmarl.engine.multidevice import is_primary, to_host
 
     train_leaves, env_leaves = to_host((jax.tree.leaves(ts), jax.tree.leaves(carry)))
     if is_primary():
@@ -231,9 +231,9 @@ def load_policy(path, env, seed_index: int = 0):
     """
     p = checkpoint_file(path)
     meta, train, _ = read(p)
-    from .args import args_from_dict
-    from .networks import Policy
-    from .state import GreedyPolicy, Setup, init_train_state
+    from mjmarl.algos.ppo.args import args_from_dict
+    from mjmarl.algos.ppo.networks import Policy
+    from mjmarl.algos.ppo.state import GreedyPolicy, Setup, init_train_state
 
     act = meta["action"]
     if bool(env.discrete) != bool(act["discrete"]):

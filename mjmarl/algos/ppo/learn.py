@@ -9,11 +9,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from ... import multidevice as md
-from . import normalize as norm
-from .gae import gae
-from .losses import Minibatch, ppo_loss
-from .state import Setup, TrainState, Transition, critic_input, normalized_inputs
+from mjmarl.algos.ppo import normalize as norm
+from mjmarl.algos.ppo.gae import gae
+from mjmarl.algos.ppo.losses import Minibatch, ppo_loss
+from mjmarl.algos.ppo.state import Setup, TrainState, Transition, critic_input, normalized_inputs
+from mjmarl.engine import multidevice as md
 
 
 def _masked_var(x, mask):

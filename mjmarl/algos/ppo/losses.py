@@ -34,7 +34,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .networks import Critic, Policy
+from mjmarl.algos.ppo.networks import Critic, Policy
 
 
 class Minibatch(NamedTuple):

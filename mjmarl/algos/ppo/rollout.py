@@ -1,7 +1,7 @@
 """Rollouts of the PPO family: a Python loop over the MuJoCo C backend with jitted
 inference (``backend="cpu"``), or rollout and learn fused in one jitted
 ``lax.scan`` over the MJX step (``backend="mjx"``, Anakin style), split over
-several devices with :mod:`mjmarl.multidevice`; :class:`Runner` holds the env and
+several devices with :mod:`mjmarl.engine.multidevice`; :class:`Runner` holds the env and
 the jitted functions of a run."""
 
 from __future__ import annotations
@@ -13,10 +13,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ... import multidevice as md
-from .args import Args
-from .learn import learn
-from .state import (
+from mjmarl.algos.ppo.args import Args
+from mjmarl.algos.ppo.learn import learn
+from mjmarl.algos.ppo.state import (
     GreedyPolicy,
     Setup,
     TrainState,
@@ -25,6 +24,7 @@ from .state import (
     init_train_states,
     seed_keys,
 )
+from mjmarl.engine import multidevice as md
 
 
 class EnvCarry(NamedTuple):
@@ -51,7 +51,7 @@ def mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
     """Rollout (``lax.scan`` over ``env_step``) and learn of one seed, all in JAX.
 
     ``env_step(sim, state, actions)`` is the env's ``pure_step`` (or, on several
-    devices, :func:`mjmarl.multidevice.sharded_step` of it)."""
+    devices, :func:`mjmarl.engine.multidevice.sharded_step` of it)."""
 
     def step(c, _):
         ts, state, obs, dead, task_ret = c
@@ -83,13 +83,13 @@ class Runner:
     """The env and the jitted functions of a run; :meth:`update` performs one update.
 
     With ``backend="mjx"`` and ``devices`` resolving to N > 1 devices, each seed's
-    envs are split over a mesh of N devices (:mod:`mjmarl.multidevice`):
+    envs are split over a mesh of N devices (:mod:`mjmarl.engine.multidevice`):
     ``mesh`` is that mesh (else None), the env carry is split along its env
     axis (axis 1 of the (K, B, ...) arrays) and the train state is replicated.
     """
 
     def __init__(self, preset: str, args: Args, overrides: dict):
-        from ...engine import make_batch
+        from mjmarl.engine import make_batch
 
         self.args, self.preset, self.overrides = args, preset, overrides
         k, b = args.num_seeds, args.num_envs

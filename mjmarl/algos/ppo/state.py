@@ -12,11 +12,11 @@ import numpy as np
 import optax
 from jax.sharding import Mesh
 
-from ...engine import seed_key
-from . import normalize as norm
-from .args import Args
-from .losses import LossConfig
-from .networks import Critic, Policy
+from mjmarl.algos.ppo import normalize as norm
+from mjmarl.algos.ppo.args import Args
+from mjmarl.algos.ppo.losses import LossConfig
+from mjmarl.algos.ppo.networks import Critic, Policy
+from mjmarl.engine import seed_key
 
 OBS_CLIP = 10.0  # normalised inputs are clipped to +-OBS_CLIP
 
@@ -52,7 +52,7 @@ class Setup:
     ) -> Setup:
         """The setup of ``args`` for ``n`` agents with the given policy and input sizes.
 
-        ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.multidevice`."""
+        ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.engine.multidevice`."""
         samples = args.num_envs * args.num_steps * n
         if samples % args.num_minibatches:
             raise ValueError(

@@ -3,7 +3,7 @@
 The loop knows nothing of metrics files, evaluation or recording: it reports
 each update to ``progress_fn(step, metrics)`` and writes its own checkpoint
 (``<out_dir>/checkpoint.msgpack``, atomically) every ``checkpoint_every``
-updates and at the end.  :mod:`mjmarl.runs` builds the run folder around it.
+updates and at the end.  :mod:`mjmarl.tools.runs` builds the run folder around it.
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ... import multidevice as md
-from ...config import parse_overrides
-from . import checkpoint as ckpt
-from .args import SESSION_FIELDS, Args, args_from_dict
-from .rollout import EnvCarry, Runner
-from .state import GreedyPolicy, TrainState
+from mjmarl.algos.ppo import checkpoint as ckpt
+from mjmarl.algos.ppo.args import SESSION_FIELDS, Args, args_from_dict
+from mjmarl.algos.ppo.rollout import EnvCarry, Runner
+from mjmarl.algos.ppo.state import GreedyPolicy, TrainState
+from mjmarl.config import parse_overrides
+from mjmarl.engine import multidevice as md
 
 ProgressFn = Callable[[int, dict], None]
 
@@ -106,7 +106,7 @@ def train(
     ``backend="mjx"`` under a multi-process launcher ``jax.distributed`` is
     initialised first; every process runs the same updates, process 0 writes.
     """
-    from ...registry import make_task
+    from mjmarl.engine.registry import make_task
 
     if args.backend == "mjx":
         md.maybe_init_distributed()

@@ -1,0 +1,473 @@
+"""Throughput benchmarks: ``mjmarl bench``.
+
+Every figure is **agent-steps per second** with uniformly random actions
+(agent-steps = env control steps x agents).  For the batched paths the same
+scene's *raw physics* is measured too: ``mujoco.rollout`` with the same thread
+count and substeps, the controls random actions give through the task's action
+mapping, no task logic, state carried from call to call like the env's;
+``ratio`` = ours / raw.  The two are measured in alternating turns (about
+0.1 s or one call each, ``--min-seconds`` and ``--steps`` for each in all), so
+that the speed drift of a shared machine between minutes touches both alike.
+The ``pettingzoo`` row is the ``parallel_env`` path at B = 1 (its raw figure:
+one thread, B = 1).
+
+Peer simulators (LBF, RWARE, MPE2, VMAS) are not part of the package:
+``python benchmarks/peers.py`` runs this module's benchmark with them (see
+:func:`run`'s ``peers``).
+
+``--backend mjx`` measures our step as a ``lax.scan`` rollout of ``--steps``
+control steps per jitted call (random actions drawn on the device), against
+the same scene's raw ``vmap(mjx.step)`` x substeps rollout at the same B; rows
+also carry the first call's compile time, the device's peak memory so far in
+the run (B values are measured in increasing order) and the device name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from dataclasses import asdict, dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from mjmarl.engine import make_batch, task_controls
+from mjmarl.engine.multidevice import device_kind
+
+
+@dataclass
+class Row:
+    preset: str
+    backend: str
+    path: str
+    num_envs: int
+    agent_steps_per_s: float
+    raw_agent_steps_per_s: float | None = None
+    ratio: float | None = None
+    compile_s: float | None = None  # MJX: first-call compile time of the step
+    peak_gpu_mem_mb: float | None = None  # MJX: device peak memory so far in this run
+    device: str | None = None  # MJX / VMAS: the device that ran it
+    compiles: int | None = (
+        None  # MJX: compiled versions of the rollout after the run (1 = no recompile)
+    )
+    peer_ratios: dict | None = None  # pettingzoo rows with --peers: ours / peer, same turns
+    n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        del d["n_agents"]
+        return {k: v for k, v in d.items() if v is not None or k in _ALWAYS}
+
+
+_ALWAYS = ("raw_agent_steps_per_s", "ratio")
+
+
+def timed(step, n_steps: int, min_seconds: float) -> float:
+    """Steps per second of ``step()`` over at least n_steps calls and min_seconds."""
+    n = 0
+    t0 = time.perf_counter()
+    while True:
+        step()
+        n += 1
+        dt = time.perf_counter() - t0
+        if n >= n_steps and dt >= min_seconds:
+            return n / dt
+
+
+def timed_turns(steps: dict, n_steps: int, min_seconds: float, turn_seconds: float = 0.1):
+    """Units/s of each ``steps[name]()`` (which returns the units, e.g.
+    agent-steps, it took), measured in turns: each turn calls one function for
+    ``turn_seconds`` (at least once), in the order A B B A A B ...; it ends once
+    every function has had ``n_steps`` calls and ``min_seconds`` in all."""
+    names = list(steps)
+    calls = dict.fromkeys(names, 0)
+    units = dict.fromkeys(names, 0)
+    spent = dict.fromkeys(names, 0.0)
+    turn = 0
+    while any(calls[k] < n_steps or spent[k] < min_seconds for k in names):
+        order = names if turn % 2 == 0 else names[::-1]
+        for k in order:
+            t0 = time.perf_counter()
+            while True:
+                units[k] += steps[k]()
+                calls[k] += 1
+                dt = time.perf_counter() - t0
+                if dt >= turn_seconds:
+                    break
+            spent[k] += dt
+        turn += 1
+    return {k: units[k] / spent[k] for k in names}
+
+
+@contextlib.contextmanager
+def raw_physics_loop(env, threads: int):
+    """``step()`` of ``mujoco.rollout`` on the env's scene, same B and substeps,
+    returning the agent-steps it took (B x agents).
+
+    The controls are, as in :func:`raw_mjx`, what random actions give through the
+    task's action mapping at the first state, held for the substeps of a control
+    step as the env holds them.  (Uniform controls over every ctrlrange, used up
+    to 3bcfb08, sent the drones of the coverage scenes to random altitudes down to
+    their below-the-floor parking depth, where they stop colliding: coverage-64ag
+    at B = 1024 stepped in 83-85 ms there against 95-109 ms with the drones at
+    cruise altitude, as in every episode.)"""
+    model = env.task.model
+    B, sub = env.num_envs, env.task.substeps
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    state0, _ = env.reset(jax.random.PRNGKey(0))
+    data = mujoco.MjData(model)
+    rows = np.empty((B, mujoco.mj_stateSize(model, spec)))
+    for b in range(B):
+        env.physics.to_mjdata(state0.phys, b, data)
+        mujoco.mj_getState(model, data, rows[b], spec)
+    controls = raw_controls(env, state0)
+    nthread = min(threads, B)
+    datas = [mujoco.MjData(model) for _ in range(nthread)]
+    holder = {"state": rows, "i": 0}
+    units = B * env.n_agents
+    with mj_rollout.Rollout(nthread=nthread if nthread > 1 else 0) as ro:
+
+        def step() -> int:
+            st, _ = ro.rollout(model, datas, holder["state"], controls[holder["i"] % 8], nstep=sub)
+            holder["state"] = st[:, -1]
+            holder["i"] += 1
+            return units
+
+        yield step
+
+
+def raw_controls(env, state, n: int = 8, seed: int = 0) -> list[np.ndarray]:
+    """``n`` (B, substeps, nu) float64 control sequences for :func:`raw_physics_loop`:
+    the env's controls for random actions at ``state`` (``BatchEnv.controls``),
+    each held for the substeps of one control step."""
+    sub = env.task.substeps
+    rng = np.random.default_rng(seed)
+    return [
+        np.repeat(np.asarray(env.controls(state, a), np.float64)[:, None, :], sub, axis=1)
+        for a in _random_actions(env.action_space, env.action_shape, rng, n=n)
+    ]
+
+
+def _random_actions(space, shape, rng, n=16):
+    lo = np.broadcast_to(space.low, shape)
+    hi = np.broadcast_to(space.high, shape)
+    return [rng.uniform(lo, hi).astype(np.float32) for _ in range(n)]
+
+
+def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides) -> Row:
+    env = make_batch(preset, num_envs, threads=threads, **overrides).warmup()
+    rng = np.random.default_rng(0)
+    acts = _random_actions(env.action_space, env.action_shape, rng)
+    holder = {"s": env.reset(jax.random.PRNGKey(1))[0], "i": 0}
+
+    units = num_envs * env.n_agents
+
+    def step() -> int:
+        holder["s"] = env.step(holder["s"], acts[holder["i"] % len(acts)])[0]
+        holder["i"] += 1
+        return units
+
+    with raw_physics_loop(env, threads) as raw_step:
+        for _ in range(3):
+            step()
+        raw_step()
+        rate = timed_turns({"ours": step, "raw": raw_step}, steps, min_seconds)
+    ours, raw = rate["ours"], rate["raw"]
+    return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw, n_agents=env.n_agents)
+
+
+def pettingzoo_stepper(env):
+    """``step()`` of ``mjmarl bench``'s PettingZoo loop on ``env`` (a reset
+    ``parallel_env``): one step with the next of a fixed pool of random actions
+    (a reset at each episode end); returns the agent-steps it took."""
+    space = env.action_space(env.possible_agents[0])
+    pool = _random_actions(
+        space, (len(env.possible_agents),) + space.shape, np.random.default_rng(0)
+    )
+    holder = {"i": 0}
+
+    def step() -> int:
+        a = pool[holder["i"] % len(pool)]
+        holder["i"] += 1
+        n = len(env.agents)
+        env.step({ag: a[j] for j, ag in enumerate(env.agents)})
+        if not env.agents:
+            env.reset()
+        return n
+
+    return step
+
+
+def bench_pettingzoo(preset, steps, min_seconds=1.0, peers=None, **overrides) -> Row:
+    """The ``pettingzoo`` row of ``preset``; ``peers`` ({name: step} of
+    :func:`gym_peer_stepper`) take the same turns and give ``peer_ratios``."""
+    from mjmarl import parallel_env
+
+    env = parallel_env(preset, **overrides)
+    env.core.warmup()
+    env.reset(seed=0)
+    step = pettingzoo_stepper(env)
+    peers = dict(peers or {})
+    with raw_physics_loop(env.core, 1) as raw_step:
+        for _ in range(10):
+            step()
+        raw_step()
+        rate = timed_turns({"ours": step, "raw": raw_step, **peers}, steps, min_seconds)
+    ours, raw = rate["ours"], rate["raw"]
+    ratios = {name: ours / rate[name] for name in peers} or None
+    return Row(
+        preset,
+        "cpu",
+        "pettingzoo",
+        1,
+        ours,
+        raw,
+        ours / raw,
+        peer_ratios=ratios,
+        n_agents=env.core.n_agents,
+    )
+
+
+# ------------------------------------------------------------------ MJX
+
+
+def run_meta(**extra) -> dict:
+    """The card(s), the date and the versions of a benchmark run (plus ``extra``)."""
+    import datetime
+    import platform
+
+    from mjmarl import __version__
+
+    kinds = [device_kind(d) for d in jax.devices()]
+    return {
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "device": kinds[0],
+        "devices": kinds,
+        "platform": jax.devices()[0].platform,
+        "device_count": jax.device_count(),
+        "process_count": jax.process_count(),
+        "jax": jax.__version__,
+        "mujoco": mujoco.__version__,
+        "mjmarl": __version__,
+        "python": platform.python_version(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        **extra,
+    }
+
+
+def finish_doc(doc: dict, path: str, t0: float) -> int:
+    """End a benchmark script's run: record its wall time, write ``doc``, say so."""
+    from mjmarl.util.atomic import write_json
+
+    doc["wall_s"] = time.perf_counter() - t0
+    write_json(path, doc)
+    print(f"# done in {doc['wall_s']:.0f} s; skipped: {doc['skipped']}", flush=True)
+    return 0
+
+
+def _device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}:{device_kind(d)}"
+
+
+def peak_mb() -> float | None:
+    stats = jax.devices()[0].memory_stats() or {}
+    peak = stats.get("peak_bytes_in_use")
+    return None if peak is None else peak / 2**20
+
+
+def timed_calls(call, min_seconds: float) -> float:
+    """Calls per second of a jitted ``call()`` (blocked until ready), >= min_seconds."""
+    jax.block_until_ready(call())
+    n, t0 = 0, time.perf_counter()
+    while True:
+        jax.block_until_ready(call())
+        n += 1
+        dt = time.perf_counter() - t0
+        if dt >= min_seconds and n >= 2:
+            return n / dt
+
+
+def jax_random_policy(env):
+    if env.discrete:
+        k = env.action_space.n
+        return lambda obs, key: jax.random.randint(key, env.action_shape, 0, k, jnp.int32)
+    lo = jnp.asarray(np.broadcast_to(env.action_space.low, env.action_shape))
+    hi = jnp.asarray(np.broadcast_to(env.action_space.high, env.action_shape))
+    return lambda obs, key: jax.random.uniform(key, env.action_shape, jnp.float32, lo, hi)
+
+
+def raw_mjx(env, chunk: int, min_seconds: float) -> float:
+    """Agent-steps/s of the same scene under plain ``vmap(mjx.step)`` x substeps, same B.
+
+    No task logic, ``chunk`` control steps per jitted ``lax.scan`` call, the MJX
+    model passed as an argument, as :func:`bench_mjx` does for ours.  The controls
+    are what random actions give through the task's action mapping at the first
+    state (not uniform over every ctrlrange: random lift commands in delivery would
+    press every lift plate into the shelves and make the solver work harder than
+    in any episode).
+    """
+    call, _ = raw_mjx_call(env, chunk)
+    return timed_calls(call, min_seconds) * chunk * env.num_envs * env.n_agents
+
+
+def raw_mjx_call(env, chunk: int, model=None, substeps: int | None = None):
+    """``(call, run)`` of :func:`raw_mjx`: ``call()`` advances the batch ``chunk``
+    control steps; ``run(m, d, task_state, key)`` is the jitted rollout.
+
+    ``model`` (a ``mujoco.MjModel`` of the same scene, e.g. with other options;
+    default: the env's) and ``substeps`` (default: the env's) let
+    ``benchmarks/gpu_profile.py`` time variants of the physics.
+    """
+    phys = env.physics
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    d0 = state.phys
+    m = phys.mjx_model
+    if model is not None:  # fresh data of that model (its constraint buffers may differ)
+        m = phys.mjx.put_model(model, device=phys.device, impl=phys.impl)
+        data0 = phys.mjx.make_data(m, device=phys.device, impl=phys.impl)
+        d0 = phys.reset_batch(data0, d0.qpos, d0.mocap_pos)
+    policy = jax_random_policy(env)
+    act = jax.vmap(partial(task_controls, env.task))
+
+    @jax.jit
+    def run(m, d, ts, key):
+        def body(d, key):
+            ctrl = act(ts, policy(None, key))
+            return jax.vmap(lambda x, c: phys.step_one(m, x, c, substeps))(d, ctrl), None
+
+        d, _ = jax.lax.scan(body, d, jax.random.split(key, chunk))
+        return d
+
+    holder = {"d": d0, "k": jax.random.PRNGKey(1), "run": run}
+
+    def call():
+        holder["k"], sub = jax.random.split(holder["k"])
+        holder["d"] = holder["run"](m, holder["d"], state.task, sub)
+        return holder["d"]
+
+    call.args = lambda: (m, holder["d"], state.task, holder["k"])
+    call.holder = holder  # holder["run"] may be swapped for run's compiled executable
+    return call, run
+
+
+def timed_rollouts(sim, policy, steps: int, min_seconds: float) -> tuple[float, float]:
+    """``(rollout calls/s, compile s)`` of ``sim.rollout`` (a BatchEnv or a sharded one).
+
+    The first call (compile + one run) is timed apart; the rest chain each
+    rollout's state into the next for at least ``min_seconds``."""
+    state, obs = sim.reset(jax.random.PRNGKey(1))
+    t0 = time.perf_counter()
+    jax.block_until_ready(sim.rollout(state, obs, policy, steps, jax.random.PRNGKey(2)))
+    first = time.perf_counter() - t0
+    holder = {"s": state, "o": obs, "k": jax.random.PRNGKey(3)}
+
+    def call():
+        holder["k"], sub = jax.random.split(holder["k"])
+        holder["s"], holder["o"], _ = sim.rollout(holder["s"], holder["o"], policy, steps, sub)
+        return holder["o"]
+
+    rate = timed_calls(call, min_seconds)
+    return rate, max(first - 1.0 / rate, 0.0)
+
+
+def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
+    """Our MJX step (rollout of ``steps`` steps per call, random actions) vs raw MJX."""
+    env = make_batch(preset, num_envs, backend="mjx", **overrides)
+    rate, compile_s = timed_rollouts(env, jax_random_policy(env), steps, min_seconds)
+    ours = rate * steps * num_envs * env.n_agents
+    raw = raw_mjx(env, steps, min_seconds)
+    return Row(
+        preset,
+        "mjx",
+        "rollout",
+        num_envs,
+        ours,
+        raw,
+        ours / raw,
+        compile_s=compile_s,
+        peak_gpu_mem_mb=peak_mb(),
+        device=_device_name(),
+        compiles=env.compile_counts()["rollout"],
+        n_agents=env.n_agents,
+    )
+
+
+def run(
+    presets,
+    num_envs_list,
+    steps,
+    threads=None,
+    peers=None,
+    min_seconds=1.0,
+    log=print,
+    backend="cpu",
+    **overrides,
+) -> list[Row]:
+    """All rows of one ``mjmarl bench`` invocation.
+
+    ``peers`` (optional) adds peer simulators, as ``benchmarks/peers.py`` does:
+    ``peers.companions(n_agents, log)`` gives ``{name: step}`` loops measured in
+    the same turns as each preset's PettingZoo row (its ``peer_ratios``), and
+    ``peers.rows(n_agents, num_envs_list, steps, min_seconds, log)`` (CPU) or
+    ``peers.gpu_rows(num_envs_list, steps, min_seconds, log)`` (MJX) the peer rows
+    at the end."""
+    threads = int(threads or os.cpu_count() or 1)
+    rows: list[Row] = []
+    if backend == "mjx":
+        for preset in presets:
+            for B in num_envs_list:
+                try:
+                    rows.append(bench_mjx(preset, B, steps, min_seconds, **overrides))
+                except Exception as e:  # out of device memory at a large B
+                    log(f"# {preset} mjx B={B}: {type(e).__name__}: {str(e)[:300]}")
+                    continue
+                log(format_row(rows[-1]))
+        if peers is not None:
+            rows += peers.gpu_rows(num_envs_list, 50, min_seconds, log)
+        return rows
+    agent_counts: set[int] = set()  # of the presets as run (--set n_agents=... included)
+    for preset in presets:
+        log(f"# {preset}: building and compiling ...")
+        companions = None
+        if peers is not None:
+            n_agents = make_batch(preset, 1, **overrides).n_agents
+            agent_counts.add(n_agents)
+            companions = peers.companions(n_agents, log)
+        rows.append(bench_pettingzoo(preset, steps, min_seconds, companions, **overrides))
+        log(format_row(rows[-1]))
+        if rows[-1].peer_ratios:
+            same = ", ".join(f"{v:.2f}x {k}" for k, v in rows[-1].peer_ratios.items())
+            log(f"# {preset} pettingzoo, in the same turns: {same}")
+        for B in num_envs_list:
+            rows.append(bench_batched(preset, B, steps, threads, min_seconds, **overrides))
+            log(format_row(rows[-1]))
+    if peers is not None:
+        for n in sorted(agent_counts):
+            for row in peers.rows(n, num_envs_list, steps, min_seconds, log):
+                rows.append(row)
+                log(format_row(row))
+    return rows
+
+
+HEADER = (
+    f"{'preset':<28} {'backend':<10} {'path':<10} {'B':>6} {'env-steps/s':>12} "
+    f"{'agent-steps/s':>14} {'raw agent-st/s':>14} {'ratio':>6} {'compile s':>9} {'peak MiB':>9}"
+)
+
+
+def format_row(r: Row) -> str:
+    raw = f"{r.raw_agent_steps_per_s:14.0f}" if r.raw_agent_steps_per_s else f"{'-':>14}"
+    ratio = f"{r.ratio:6.2f}" if r.ratio else f"{'-':>6}"
+    env_rate = f"{r.agent_steps_per_s / r.n_agents:12.0f}" if r.n_agents else f"{'-':>12}"
+    comp = f"{r.compile_s:9.1f}" if r.compile_s is not None else f"{'-':>9}"
+    mem = f"{r.peak_gpu_mem_mb:9.0f}" if r.peak_gpu_mem_mb is not None else f"{'-':>9}"
+    return (
+        f"{r.preset:<28} {r.backend:<10} {r.path:<10} {r.num_envs:>6} {env_rate} "
+        f"{r.agent_steps_per_s:14.0f} {raw} {ratio} {comp} {mem}"
+    )

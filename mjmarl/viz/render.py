@@ -1,0 +1,116 @@
+"""Offscreen rendering of one env of a batched state with ``mujoco.Renderer``.
+
+With no display, :mod:`mjmarl` selects ``MUJOCO_GL=egl`` when it is imported,
+before MuJoCo's GL is initialised (unless you set ``MUJOCO_GL`` yourself, e.g.
+``osmesa`` or ``glfw``), so rendering works headless; on Debian it needs
+``libegl1 libegl-mesa0 libgl1-mesa-dri``.
+
+Cameras: ``"overview"`` looks straight down and fits the whole arena;
+``"track"`` follows agent ``track_agent`` from behind and above.  Task state the
+physics does not show by itself (levels, requested shelves, dead drones) is
+drawn from the task's :meth:`~mjmarl.tasks.Task.visual` (see :mod:`mjmarl.tasks.visual`).
+Works for both backends: the env's physics copies one env into an ``MjData``.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from mjmarl.tasks.visual import Visual, env_slice
+
+CAMERAS = ("overview", "track")
+_SHAPES = {
+    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+    "box": mujoco.mjtGeom.mjGEOM_BOX,
+    "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+}
+
+
+class FrameRenderer:
+    """Renders env ``i`` of a :class:`~mjmarl.engine.BatchEnv` state to RGB arrays.
+
+    ``width``/``height`` set the frame size in pixels; ``camera`` is one of
+    :data:`CAMERAS`; ``track_agent`` the agent the tracking camera follows.
+    """
+
+    def __init__(
+        self,
+        env,
+        width: int = 480,
+        height: int = 480,
+        camera: str = "overview",
+        track_agent: int = 0,
+    ):
+        if camera not in CAMERAS:
+            raise ValueError(f"camera must be one of {CAMERAS}, got {camera!r}")
+        for name, v in (("width", width), ("height", height)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or not 16 <= v <= 4096:
+                raise ValueError(f"{name} must be an int in 16..4096 pixels, got {v!r}")
+        n = env.task.n_agents
+        if not isinstance(track_agent, (int, np.integer)) or not 0 <= track_agent < n:
+            raise ValueError(f"track_agent must be an agent index in 0..{n - 1}, got {track_agent}")
+        model = env.task.model
+        model.vis.global_.offwidth = max(int(width), model.vis.global_.offwidth)
+        model.vis.global_.offheight = max(int(height), model.vis.global_.offheight)
+        self.env = env
+        self.model = model
+        self.shape = (int(height), int(width), 3)
+        self.data = mujoco.MjData(model)
+        if camera == "overview":
+            self.camera: str | mujoco.MjvCamera = "overview"
+        else:
+            cam = mujoco.MjvCamera()
+            cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+            cam.trackbodyid = int(env.task.agent_bodies[track_agent])
+            cam.distance = 3.0
+            cam.elevation = -50.0
+            cam.azimuth = 90.0
+            self.camera = cam
+        try:
+            self.renderer = mujoco.Renderer(model, height=int(height), width=int(width))
+        except Exception as e:  # GL context creation failed
+            raise RuntimeError(
+                f"offscreen rendering failed ({e}); on a headless Linux machine install "
+                "libegl1 libegl-mesa0 libgl1-mesa-dri and use MUJOCO_GL=egl"
+            ) from e
+
+    def visual(self, state, env_index: int = 0) -> Visual:
+        """The task's :class:`~mjmarl.tasks.visual.Visual` of env ``env_index`` (after a render)."""
+        return self.env.task.visual(env_slice(state.task, env_index), self.data.qpos)
+
+    def render(self, state, env_index: int = 0) -> np.ndarray:
+        """(height, width, 3) uint8 frame of env ``env_index``."""
+        if not 0 <= env_index < self.env.num_envs:
+            raise ValueError(f"env_index {env_index} outside 0..{self.env.num_envs - 1}")
+        self.env.physics.to_mjdata(state.phys, env_index, self.data)
+        self.renderer.update_scene(self.data, camera=self.camera)
+        self._decorate(self.visual(state, env_index))
+        return self.renderer.render().copy()
+
+    def _decorate(self, vis: Visual) -> None:
+        """Recolour geoms the task recoloured and append its markers to the scene."""
+        scene = self.renderer.scene
+        changed = np.any(vis.geom_rgba != self.model.geom_rgba, axis=1)
+        if changed.any():
+            for k in range(scene.ngeom):
+                g = scene.geoms[k]
+                if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and changed[g.objid]:
+                    g.rgba[:] = vis.geom_rgba[g.objid]
+        eye = np.eye(3).ravel()
+        for m in vis.markers:
+            if m.rgba[3] <= 0 or scene.ngeom >= scene.maxgeom:
+                continue
+            mujoco.mjv_initGeom(
+                scene.geoms[scene.ngeom], _SHAPES[m.shape], m.size, m.pos, eye, m.rgba
+            )
+            scene.ngeom += 1
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def __enter__(self) -> FrameRenderer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

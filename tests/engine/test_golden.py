@@ -1,0 +1,54 @@
+"""Golden trajectories: the code still produces what it produced at 205c7ec.
+
+``tests/golden/record.py`` recorded, for every preset and both backends, 200
+steps of fixed random actions (see its docstring).  Flags, events and the
+PettingZoo wrapper's episode restarts must match exactly; rewards, observations,
+global states and checksums within ``ATOL`` (the CPU backend's physics is MuJoCo
+C in float64 and matches bit for bit in practice; the tolerance absorbs XLA
+rounding a float32 result of the task logic differently).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mjmarl
+
+from ..golden.record import batch_trajectory, mjx_presets, path, pettingzoo_trajectory
+
+#: absolute tolerance of float results (per element; checksums relative, RTOL)
+ATOL = 1e-4
+RTOL = 1e-5
+
+
+def _load(preset, backend):
+    p = path(preset, backend)
+    if not p.exists():
+        pytest.fail(f"no golden file {p.name}: run python -m tests.golden.record")
+    with np.load(p) as d:
+        return {k: d[k] for k in d.files}
+
+
+def _compare(got, want):
+    assert sorted(got) == sorted(want), "the recorded arrays differ in name"
+    for k in sorted(want):
+        if want[k].dtype.kind in "biu":  # flags, events, restarts
+            np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+        elif k.endswith("sum") or k.endswith("sums"):
+            np.testing.assert_allclose(got[k], want[k], rtol=RTOL, err_msg=k)
+        else:
+            np.testing.assert_allclose(got[k], want[k], atol=ATOL, rtol=0, err_msg=k)
+
+
+@pytest.mark.parametrize("preset", mjmarl.list_tasks())
+def test_cpu_backend_matches_golden(preset):
+    got = batch_trajectory(preset, "cpu")
+    got.update(pettingzoo_trajectory(preset))
+    _compare(got, _load(preset, "cpu"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", mjx_presets())
+def test_mjx_backend_matches_golden(preset):
+    _compare(batch_trajectory(preset, "mjx"), _load(preset, "mjx"))
