@@ -175,8 +175,7 @@ class GroundConfig(CommonConfig):
 
     @functools.cached_property
     def limits(self) -> DriveLimits:
-        """The drive limits of these fields (made once: the host act reads them
-        every step, and a new DriveLimits and its hash cost ~2 us there)."""
+        """The drive limits of these fields, made once (the host act reads them every step)."""
         return DriveLimits(self.max_speed, self.max_yaw_rate, self.wheel_radius, self.track_width)
 
 
@@ -384,9 +383,8 @@ def sq_dist(a, b):
     """(N, M) squared distances from points ``a`` (N, 2) to points ``b`` (M, 2).
 
     Computed per coordinate, never through an (N, M, 2) array of differences:
-    XLA:CPU sums a size-2 minor axis poorly, and for 64 drones at B = 1024
-    ``jnp.sum(d * d, -1)`` of that array took 32 ms against 0.4 ms this way, with
-    the same values bit for bit (``0 + dx**2 + dy**2`` either way).
+    XLA:CPU sums a size-2 minor axis poorly (same values bit for bit either way;
+    docs/performance.md).
     """
     dx, dy = _offsets(a, b)
     return dx * dx + dy * dy
@@ -434,23 +432,20 @@ def nearest_scored(dist, visible, k: int):
       distance, for non-negative floats) with the entity index in the lowest
       ceil(log2 M) bits, so one minimum gives both the nearest entity and its
       index; the entity axis is moved first so that XLA:CPU reduces contiguous
-      rows (2-4x faster than reducing each short row).  Distances that agree in
+      rows.  Distances that agree in
       all but those lowest mantissa bits (relative difference < M * 2**-23,
       7.6e-6 at M = 64) rank as ties.
 
-    Both run several times faster than ``top_k`` on XLA:CPU.  Measured for 16
-    agents at B = 1024: M = 16, k = 4 1.6 ms by ranks, 0.7 ms by rounds; M = 8,
-    k = 3 1.4 vs 0.4 ms; at B = 1 the two are within a few microseconds, except
-    that ranks win at M = 8, k = 6 (delivery's slots).  The choice depends on M
-    and k alone, never on B, so a batch and a single env pick the same way.
+    Both run several times faster than ``top_k`` on XLA:CPU (docs/performance.md).
+    The choice depends on M and k alone, never on B, so a batch and a single env
+    pick the same way.
     """
     return _nearest(dist, visible, k, True)
 
 
 def _nearest(dist, visible, k: int, scores: bool):
-    """:func:`nearest_scored`, or without the scores :func:`nearest_index` (whose
-    graph is then the one it had before the scores existed: at B = 1 the scores'
-    variant of it cost picking and delivery 2-3 us per step)."""
+    """:func:`nearest_scored`, or without the scores :func:`nearest_index` (a
+    smaller graph: the scores cost picking and delivery a few us per step)."""
     m = dist.shape[-1]
     shape = dist.shape[:-1]
     if k == 0:
@@ -507,8 +502,7 @@ def clipped_concat(parts, low, high, mask=None):
 
     Same values; XLA:CPU then writes the concatenation part by part instead of
     computing every element of a clipped concatenation through a chain of
-    per-part branches.  coverage-64ag's (1024 x 7104) observations at B = 1024:
-    the kernel that builds them 14.8 -> 8.4 ms."""
+    per-part branches (docs/performance.md)."""
     out, at = [], 0
     for part in parts:
         w = part.shape[-1]

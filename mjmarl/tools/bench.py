@@ -111,11 +111,9 @@ def raw_physics_loop(env, threads: int):
 
     The controls are, as in :func:`raw_mjx`, what random actions give through the
     task's action mapping at the first state, held for the substeps of a control
-    step as the env holds them.  (Uniform controls over every ctrlrange, used up
-    to 3bcfb08, sent the drones of the coverage scenes to random altitudes down to
-    their below-the-floor parking depth, where they stop colliding: coverage-64ag
-    at B = 1024 stepped in 83-85 ms there against 95-109 ms with the drones at
-    cruise altitude, as in every episode.)"""
+    step as the env holds them (uniform controls over every ctrlrange would send
+    coverage's drones below the floor, where they stop colliding and step faster
+    than in any episode)."""
     model = env.task.model
     B, sub = env.num_envs, env.task.substeps
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS

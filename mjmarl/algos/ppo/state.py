@@ -125,7 +125,7 @@ def init_train_states(setup: Setup, keys) -> TrainState:
 
     ``lax.map``, not ``vmap``: a vmapped orthogonal init is one batched QR, whose
     LAPACK kernel on the CPU now and then never returns (XLA's thread pool; see
-    docs/performance-notes-trainers.md).  One QR per seed gives the same parameters."""
+    docs/performance.md).  One QR per seed gives the same parameters."""
     return jax.lax.map(partial(init_train_state, setup), keys)
 
 
