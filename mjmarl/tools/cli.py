@@ -197,6 +197,8 @@ def _add_preset_and_policy(s: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from mjmarl.backends import BACKENDS
+
     p = argparse.ArgumentParser(prog="mjmarl", description="Multi-robot MARL in MuJoCo.")
     sub = p.add_subparsers(dest="cmd", required=True)
 
@@ -216,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("presets", nargs="*", help="preset names (default: picking-4ag)")
     s.add_argument(
-        "--backend", choices=["cpu", "mjx"], default="cpu", help="physics backend (mjx: GPU)"
+        "--backend", choices=list(BACKENDS), default="cpu", help="physics backend (mjx: GPU)"
     )
     s.add_argument(
         "--num-envs",

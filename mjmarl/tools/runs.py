@@ -22,6 +22,7 @@ import numpy as np
 
 from mjmarl.algos import options
 from mjmarl.algos.common import eval_seed
+from mjmarl.backends import supporting
 from mjmarl.engine import multidevice as md
 from mjmarl.evaluate import RandomPolicy, evaluate
 
@@ -101,7 +102,7 @@ def _ppo_prepare(preset, args, given):
     from mjmarl.config import parse_overrides
     from mjmarl.engine.registry import make_task
 
-    if args.backend == "mjx":
+    if args.backend in supporting("pure"):  # a device backend: maybe several hosts
         md.maybe_init_distributed()
     resume_step = None
     if args.resume is not None:

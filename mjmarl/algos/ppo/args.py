@@ -7,6 +7,7 @@ from typing import Literal
 
 from mjmarl.algos.options import flag as _flag
 from mjmarl.algos.options import from_dict, parse
+from mjmarl.backends import supporting
 from mjmarl.engine import check_seed
 from mjmarl.engine import multidevice as md
 
@@ -118,7 +119,7 @@ class Args:
             raise ValueError(f"--seed: {e} (num_seeds={self.num_seeds})") from None
         if self.devices < 0:
             raise ValueError(f"--devices must be >= 0 (0: all devices), got {self.devices}")
-        if self.devices != 1 and self.backend != "mjx":
+        if self.devices != 1 and self.backend not in supporting("pure"):
             raise ValueError(
                 f"--devices {self.devices} needs --backend mjx: the cpu backend steps MuJoCo C "
                 "on this host's CPU cores (set those with --threads)"

@@ -94,16 +94,19 @@ class Runner:
         self.args, self.preset, self.overrides = args, preset, overrides
         k, b = args.num_seeds, args.num_envs
         self.mesh = None
-        if args.backend == "mjx" and md.resolve_devices(args.devices) > 1:
+        if md.resolve_devices(args.devices) > 1:  # Args allows it on device backends only
             self.mesh = md.make_mesh(args.devices)
             md.check_divisible(b, self.mesh.size, "--num-envs")
-        extra = {"threads": args.threads} if args.backend == "cpu" else {}
-        self.env = make_batch(preset, k * b, backend=args.backend, **extra, **overrides)
+        self.env = make_batch(
+            preset, k * b, backend=args.backend, threads=args.threads, **overrides
+        )
+        #: the whole update on the device (a backend with pure_step) or a host rollout loop
+        self.on_device = self.env.supports("pure")
         self.setup = Setup.make(args, self.env, self.mesh)
         self.k, self.b = k, b
         if self.mesh is not None:
             self._init_sharded()
-        elif args.backend == "mjx":
+        elif self.on_device:
             self.sim = self.env.sim
             fn = jax.vmap(partial(mjx_update, self.setup, self.env.pure_step), in_axes=(None, 0, 0))
             self._update = jax.jit(fn, donate_argnums=(1, 2))
@@ -140,7 +143,7 @@ class Runner:
             state, obs = self._reset_sharded(self.sim, md.put(keys, self._envs))
             return self.commit(ts, EnvCarry(state, obs, dead, task_ret))
         state, obs = self.env.reset(keys.reshape(-1, 2))
-        if self.args.backend == "mjx":
+        if self.on_device:
             state = jax.tree.map(self._split, state)
         carry = EnvCarry(state, self._split(obs), dead, task_ret)
         return self.commit(ts, carry)
@@ -151,7 +154,7 @@ class Runner:
         devices: the train state replicated, the carry split along its env axis."""
         if self.mesh is not None:
             return md.put(ts, self._replicated), md.put(carry, self._envs)
-        if self.args.backend == "mjx":
+        if self.on_device:
             return jax.device_put((ts, carry), self.env.physics.device)
         return ts, carry
 
@@ -173,7 +176,7 @@ class Runner:
     # ----------------------------------------------------------- one update
     def update(self, ts: TrainState, carry: EnvCarry):
         """One update of every seed: ``(ts, carry, metrics (K,) arrays)``."""
-        if self.args.backend == "mjx":
+        if self.on_device:
             return self._update(self.sim, ts, carry)
         ts, carry, traj = self._rollout_cpu(ts, carry)
         ts, metrics = self._learn(ts, traj)

@@ -20,6 +20,7 @@ from mjmarl.algos.ppo import checkpoint as ckpt
 from mjmarl.algos.ppo.args import SESSION_FIELDS, Args, args_from_dict
 from mjmarl.algos.ppo.rollout import EnvCarry, Runner
 from mjmarl.algos.ppo.state import GreedyPolicy, TrainState
+from mjmarl.backends import supporting
 from mjmarl.config import parse_overrides
 from mjmarl.engine import multidevice as md
 
@@ -108,7 +109,7 @@ def train(
     """
     from mjmarl.engine.registry import make_task
 
-    if args.backend == "mjx":
+    if args.backend in supporting("pure"):  # a device backend: maybe several hosts
         md.maybe_init_distributed()
     primary = md.is_primary()
     if args.resume is not None:
