@@ -60,7 +60,21 @@ def presets():
     return mjmarl.list_tasks()
 
 
-@pytest.fixture(params=presets())
+#: the presets of the fast loop (``pytest -m "not slow"``): one per task, deaths
+#: included; tests over every preset run the others as ``slow`` (CI runs all)
+FAST_PRESETS = ("picking-4ag", "delivery-tiny-2ag", "coverage-16ag-hazards")
+
+
+def preset_params(names=None):
+    """``names`` (default: every preset) as pytest params, those outside
+    :data:`FAST_PRESETS` marked slow."""
+    return [
+        pytest.param(n, marks=() if n in FAST_PRESETS else pytest.mark.slow)
+        for n in (presets() if names is None else names)
+    ]
+
+
+@pytest.fixture(params=preset_params())
 def preset(request):
     return request.param
 

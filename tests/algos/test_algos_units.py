@@ -129,6 +129,7 @@ def test_value_normalisation_round_trip_and_running_stats():
 
 
 @pytest.mark.parametrize("discrete", [False, True])
+@pytest.mark.slow
 def test_dead_agents_have_no_gradient_in_the_loss(discrete):
     m, d, c, a = 12, 5, 7, 3
     rng = np.random.default_rng(2)
@@ -181,6 +182,7 @@ def test_dead_agents_have_no_gradient_in_the_loss(discrete):
         np.testing.assert_allclose(x, y, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_rollout_death_mask_follows_terminations():
     """Coverage drones killed by hazards are masked from the step after death to the reset."""
     args = Args(num_envs=8, num_steps=48, total_timesteps=8 * 48, init_log_std=1.0)
@@ -214,6 +216,7 @@ def tiny_run(tmp_path_factory):
     return train(PRESET, Args(out_dir=str(out), **TINY))
 
 
+@pytest.mark.slow
 def test_checkpoint_load_gives_identical_actions(tiny_run):
     env = make_batch(PRESET, 4, max_steps=12)
     state, obs = env.reset(jax.random.PRNGKey(3))
@@ -235,6 +238,7 @@ def test_checkpoint_load_gives_identical_actions(tiny_run):
     np.testing.assert_array_equal(pol(state, obs), direct(state, obs))
 
 
+@pytest.mark.slow
 def test_checkpoint_bad_files_are_clear_errors(tiny_run, tmp_path):
     env = make_batch(PRESET, 1, max_steps=12)
     data = tiny_run.checkpoint.read_bytes()
@@ -312,6 +316,7 @@ def test_a_time_limited_run_stops_early_and_is_still_evaluated(tmp_path):
     assert set(summary["versions"]) == {"mjmarl", "mujoco", "jax", "flax", "optax"}
 
 
+@pytest.mark.slow
 def test_training_with_reward_shaping_is_evaluated_without_it(tmp_path):
     """A run trained with delivery's ``shaping`` reports the task's own return."""
     from mjmarl.algos.common import eval_seed
@@ -332,6 +337,7 @@ def test_training_with_reward_shaping_is_evaluated_without_it(tmp_path):
     assert any("charts/task_return" in x for x in lines)
 
 
+@pytest.mark.slow
 def test_task_return_of_a_shaped_rollout_is_the_unshaped_return():
     """Shaping changes rewards, not observations: with the same keys a shaped and an
     unshaped rollout take the same actions, and the shaped run's task return equals
@@ -384,6 +390,7 @@ def test_resume_reproduces_an_uninterrupted_run(tiny_run, tmp_path):
     assert (tmp_path / CHECKPOINT_NAME).is_file()
 
 
+@pytest.mark.slow
 def test_discrete_actions_train_with_a_categorical_policy(tmp_path):
     args = Args(out_dir=str(tmp_path), **{**TINY, "set": ("max_steps=12", "action_mode=discrete")})
     r = train(PRESET, args)

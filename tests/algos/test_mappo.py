@@ -26,6 +26,7 @@ from ..helpers import run_optimised
 PRESET = "picking-2ag-easy"
 
 
+@pytest.mark.slow
 def test_mappo_learns_picking_2ag_easy(tmp_path):
     """Two seeds of MAPPO on picking-2ag-easy (2 robots, 2 level-1 items, 100 steps).
 
@@ -61,6 +62,7 @@ def test_mappo_learns_picking_2ag_easy(tmp_path):
     assert summary["eval_team_return_per_seed"] == pytest.approx(trained.tolist())
 
 
+@pytest.mark.slow
 def test_cli_train_writes_checkpoint_metrics_video_and_recording(tmp_path, capsys):
     out = tmp_path / "run"
     argv = [

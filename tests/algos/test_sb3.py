@@ -408,6 +408,7 @@ def test_bad_checkpoints_raise_clear_errors(trained, tmp_path):
 
 
 # --------------------------------------------------------------- the trainer
+@pytest.mark.slow
 def test_main_writes_metrics_checkpoints_and_recordings(tmp_path):
     out = tmp_path / "run"
     argv = [
@@ -440,6 +441,7 @@ def test_main_writes_metrics_checkpoints_and_recordings(tmp_path):
     assert cli.main([*rec, "--rerun", str(tmp_path / "r.rrd")]) == 0
 
 
+@pytest.mark.slow
 def test_shaped_training_is_evaluated_and_loaded_without_shaping(tmp_path):
     out = tmp_path / "run"
     argv = [

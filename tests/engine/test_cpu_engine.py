@@ -15,7 +15,7 @@ import mjmarl
 from mjmarl import engine
 from mjmarl.backends import cpu as cpu_backend
 
-from ..conftest import key
+from ..conftest import key, preset_params
 
 
 def _jit_options(monkeypatch, **env):
@@ -34,12 +34,14 @@ def _jit_options(monkeypatch, **env):
     return seen
 
 
+@pytest.mark.slow
 def test_task_logic_compiles_with_the_memory_optimised_schedule(monkeypatch):
     seen = _jit_options(monkeypatch)
     # reset, post-physics, auto-reset and divergence masking (act runs on the host)
     assert seen.count(cpu_backend.CPU_COMPILER_OPTIONS) == 4
 
 
+@pytest.mark.slow
 def test_a_scheduler_in_xla_flags_wins(monkeypatch):
     flags = "--xla_cpu_scheduler_type=CPU_SCHEDULER_TYPE_DEFAULT"
     seen = _jit_options(monkeypatch, XLA_FLAGS=flags)
@@ -62,6 +64,7 @@ def _settings_after(code: str, **env) -> tuple[bool, str]:
 EIGEN_OFF = "--xla_cpu_multi_thread_eigen=false"
 
 
+@pytest.mark.slow
 def test_importing_mjmarl_before_jax_starts_sets_its_cpu_defaults():
     # before or after importing jax: importing it does not start it
     for code in ("import mjmarl, jax", "import jax, mjmarl"):
@@ -112,7 +115,7 @@ def test_unstable_flag_matches_the_numpy_check():
     np.testing.assert_array_equal(expect, [False, True, True, True])
 
 
-_ACT_CASES = [(p, {}) for p in mjmarl.list_tasks()] + [
+_ACT_CASES = [pytest.param(p.values[0], {}, marks=p.marks) for p in preset_params()] + [
     ("picking-2ag-easy", {"action_mode": "wheels"}),
     ("picking-2ag-easy", {"action_mode": "discrete"}),
     ("delivery-tiny-2ag", {"robot": "wheeled"}),
@@ -171,6 +174,7 @@ def _trajectory(env, state, acts, before_step):
 
 
 @pytest.mark.parametrize("own_blob_elements", [cpu_backend.OWN_BLOB_ELEMENTS, 1])
+@pytest.mark.slow
 def test_state_blobs_fast_path_equals_the_packed_state(monkeypatch, own_blob_elements):
     """A state the last step returned (auto-reset or not) reuses that step's
     output blobs; a copy of it (or any other state) is packed on the host.  Both
@@ -253,6 +257,7 @@ def test_packer_round_trips_every_leaf_shape_and_dtype(own_blob):
             np.testing.assert_array_equal(x.view(np.uint8), y.view(np.uint8))
 
 
+@pytest.mark.slow
 def test_blob_layout_changes_no_step(monkeypatch):
     """Shared blobs and a blob per output give the same trajectories bit for bit
     (coverage-8ag-k2, whose episodes end early when all targets are covered)."""

@@ -15,6 +15,7 @@ MAX_STEPS = 25
 
 
 @pytest.mark.parametrize("name", ["picking-4ag", "coverage-16ag-hazards", "delivery-tiny-2ag"])
+@pytest.mark.slow
 def test_pettingzoo_equals_batched_core(name):
     """Also: what the env returned stays as it was over later steps (its core
     writes each step's outputs into two reused buffers, see

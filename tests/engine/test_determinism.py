@@ -61,6 +61,7 @@ def test_different_seeds_different_spawns(preset):
     assert len(spawns) == 5
 
 
+@pytest.mark.slow
 def test_batch_env_i_equals_single_env_with_same_key():
     keys = jax.random.split(key(42), 8)
     batch = mjmarl.make_batch("picking-4ag", 8)
@@ -81,6 +82,7 @@ def test_batch_env_i_equals_single_env_with_same_key():
 
 
 @pytest.mark.parametrize("preset", ["coverage-8ag-k2", "delivery-small-4ag"])
+@pytest.mark.slow
 def test_sliced_and_gathered_robot_reads_agree(preset):
     """A batch of SLICE_FROM_ENVS envs reads the robots' qpos by slicing, a single
     env by gathering (see mjmarl.util.arrays.take): env i steps the same either way."""

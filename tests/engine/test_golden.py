@@ -13,8 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import mjmarl
-
+from ..conftest import preset_params
 from ..golden.record import batch_trajectory, mjx_presets, path, pettingzoo_trajectory
 
 #: absolute tolerance of float results (per element; checksums relative, RTOL)
@@ -41,7 +40,7 @@ def _compare(got, want):
             np.testing.assert_allclose(got[k], want[k], atol=ATOL, rtol=0, err_msg=k)
 
 
-@pytest.mark.parametrize("preset", mjmarl.list_tasks())
+@pytest.mark.parametrize("preset", preset_params())
 def test_cpu_backend_matches_golden(preset):
     got = batch_trajectory(preset, "cpu")
     got.update(pettingzoo_trajectory(preset))

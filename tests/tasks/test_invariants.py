@@ -1023,18 +1023,21 @@ def exercised(stats, names):
     assert not missing, f"the rollouts never produced {missing} (stats {dict(stats)})"
 
 
+@pytest.mark.slow
 def test_picking_invariants():
     stats = Counter()
     property_test("picking-4ag", picking_configs(), stats)
     exercised(stats, ["collected", "episode ends", "out-of-box actions"])
 
 
+@pytest.mark.slow
 def test_delivery_invariants():
     stats = Counter()
     property_test("delivery-tiny-2ag", delivery_configs(), stats)
     exercised(stats, ["loaded", "delivered", "unloaded", "episode ends", "out-of-box actions"])
 
 
+@pytest.mark.slow
 def test_coverage_invariants():
     stats = Counter()
     property_test("coverage-4ag", coverage_configs(), stats)

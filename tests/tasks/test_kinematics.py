@@ -99,6 +99,7 @@ def test_out_of_range_actions_are_clipped():
 
 
 @pytest.mark.parametrize("solver", ["newton", "cg"])
+@pytest.mark.slow
 def test_no_overlap_after_1000_random_steps(solver):
     env = cached_batch("picking-4ag", 8, solver=solver)
     assert env.task.model.opt.solver == {"newton": 2, "cg": 1}[solver]  # mjtSolver

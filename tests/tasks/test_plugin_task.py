@@ -232,6 +232,7 @@ def test_a_task_that_declares_nothing_gets_the_defaults(monkeypatch):
         scripted_policy(env)
 
 
+@pytest.mark.slow
 def test_cli_eval():
     rnd = json.loads(cli("eval", TOML, "--policy", "random", "--episodes", "4", "--json"))
     assert rnd["episodes"] == 4 and rnd["max_return"] == 6.0
@@ -242,6 +243,7 @@ def test_cli_eval():
     assert scripted["completion_rate"] == 1.0 and scripted["mean_return"] > 3.0
 
 
+@pytest.mark.slow
 def test_cli_record_writes_video_and_events_as_text(tmp_path):
     pytest.importorskip("rerun")
     from rerun.chunk import RrdReader

@@ -57,6 +57,7 @@ def test_wheeled_drives_straight_turns_and_stops():
     assert np.linalg.norm(xy_t - xy_stop) < 0.06  # ... without wandering off
 
 
+@pytest.mark.slow
 def test_wheeled_stable_at_max_speed_in_collisions():
     env = cached_batch("picking-4ag", 4, robot="wheeled")
     state, _ = env.reset(key(5))

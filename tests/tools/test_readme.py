@@ -29,7 +29,13 @@ def test_readme_has_snippets_and_commands():
 
 
 @pytest.mark.parametrize(
-    "i", range(len(SNIPPETS)), ids=[f"{p}-{i}" for i, (p, _) in enumerate(SNIPPETS)]
+    "i",
+    [
+        # snippets on the MJX backend compile it on the CPU: slow
+        pytest.param(i, marks=pytest.mark.slow) if 'backend="mjx"' in code else i
+        for i, (_, code) in enumerate(SNIPPETS)
+    ],
+    ids=[f"{p}-{i}" for i, (p, _) in enumerate(SNIPPETS)],
 )
 def test_readme_snippet_runs(i, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # snippets may write files (videos, recordings)

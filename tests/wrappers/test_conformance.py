@@ -108,6 +108,7 @@ def test_pettingzoo_episode_protocol(name):
     env.close()
 
 
+@pytest.mark.slow
 def test_jitted_episode_is_finite_and_x64_does_not_change_dtypes():
     """chex-style checks of the JAX path: a jitted episode is finite; dtypes are the
     same whether or not jax_enable_x64 is on."""
