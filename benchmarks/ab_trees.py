@@ -35,7 +35,10 @@ def bench_once(tree: Path, bench_args: list[str], peers: bool) -> list[dict]:
         cmd = [sys.executable, str(tree / "benchmarks" / "peers.py"), *bench_args, "--json"]
     else:
         extra = ["--peers"] if peers else []
-        cmd = [sys.executable, "-m", "mjmarl.tools.cli", "bench", *bench_args, *extra, "--json"]
+        # the CLI's module in that tree (mjmarl/cli.py before the redesign of issue 33)
+        new_layout = (tree / "mjmarl" / "tools" / "cli.py").exists()
+        cli = "mjmarl.tools.cli" if new_layout else "mjmarl.cli"
+        cmd = [sys.executable, "-m", cli, "bench", *bench_args, *extra, "--json"]
     env = {**os.environ, "PYTHONPATH": str(tree)}
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd=tree)
     return json.loads(out.stdout)
