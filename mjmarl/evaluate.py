@@ -41,7 +41,7 @@ import numpy as np
 
 from mjmarl.engine import BatchEnv, make_batch, seed_key
 
-__all__ = ["EvalResult", "RandomPolicy", "evaluate"]
+__all__ = ["EvalResult", "RandomPolicy", "as_policy", "evaluate"]
 
 SUMMARY_KEYS = (
     "preset",
@@ -183,6 +183,21 @@ class RandomPolicy:
         return self.rng.uniform(lo, hi, env.action_shape).astype(np.float32)
 
 
+def as_policy(policy, env, seed: int = 0):
+    """``policy`` as a callable ``policy(state, obs) -> actions`` for ``env``:
+    ``"random"`` is :class:`RandomPolicy` seeded by ``seed``, a callable is itself;
+    anything else raises ValueError (:func:`mjmarl.policies.make_policy` resolves
+    other names, run folders and checkpoints)."""
+    if isinstance(policy, str) and policy == "random":
+        return RandomPolicy(env, seed)
+    if callable(policy):
+        return policy
+    raise ValueError(
+        f"policy must be a callable policy(state, obs) -> actions or 'random', got "
+        f"{policy!r} (mjmarl.policies.make_policy resolves names and checkpoints)"
+    )
+
+
 def evaluate(
     preset_or_env: str | BatchEnv,
     policy: Callable | str = "random",
@@ -219,15 +234,7 @@ def evaluate(
         b = episodes if num_envs is None else min(num_envs, episodes)
         env = make_batch(preset, b, **overrides)
     b = env.num_envs
-    if isinstance(policy, str) and policy == "random":
-        act = RandomPolicy(env, seed)
-    elif callable(policy):
-        act = policy
-    else:
-        raise ValueError(
-            f"policy must be a callable policy(state, obs) -> actions or 'random', got "
-            f"{policy!r} (mjmarl.policies.make_policy resolves names and checkpoints)"
-        )
+    act = as_policy(policy, env, seed)
     name = name or getattr(act, "__name__", type(act).__name__)
     alloc_name = getattr(act, "allocator", None)
     solve0 = float(getattr(act, "solve_time_s", 0.0))

@@ -18,7 +18,7 @@ import os
 import numpy as np
 
 from mjmarl.engine import BatchEnv, make_batch, seed_key
-from mjmarl.evaluate import RandomPolicy
+from mjmarl.evaluate import as_policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,15 +63,7 @@ def record(
         raise ValueError("config overrides need a preset name, not a BatchEnv")
     if env.num_envs != 1:
         raise ValueError(f"record needs an env with num_envs=1, got {env.num_envs}")
-    if isinstance(policy, str) and policy == "random":
-        act = RandomPolicy(env, seed)
-    elif callable(policy):
-        act = policy
-    else:
-        raise ValueError(
-            f"policy must be a callable policy(state, obs) -> actions or 'random', got "
-            f"{policy!r} (mjmarl.policies.make_policy resolves names and checkpoints)"
-        )
+    act = as_policy(policy, env, seed)
 
     from mjmarl.viz.render import FrameRenderer
 
