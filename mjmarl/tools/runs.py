@@ -22,7 +22,6 @@ import numpy as np
 
 from mjmarl.algos import options
 from mjmarl.algos.common import eval_seed
-from mjmarl.backends import supporting
 from mjmarl.engine import multidevice as md
 from mjmarl.evaluate import RandomPolicy, evaluate
 
@@ -98,24 +97,12 @@ def _ppo_options():
 
 def _ppo_prepare(preset, args, given):
     from mjmarl.algos.ppo import checkpoint as ckpt
-    from mjmarl.algos.ppo.train import out_dir, resolve_resume
-    from mjmarl.config import parse_overrides
-    from mjmarl.engine.registry import make_task
+    from mjmarl.algos.ppo.train import prepare
 
-    if args.backend in supporting("pure"):  # a device backend: maybe several hosts
-        md.maybe_init_distributed()
+    args, overrides, out = prepare(preset, args, given)
     resume_step = None
     if args.resume is not None:
-        args = resolve_resume(preset, args, given)
         resume_step = int(ckpt.read_meta(ckpt.checkpoint_file(args.resume))["env_steps"])
-    overrides = parse_overrides(args.set)
-    make_task(preset, **overrides)  # clear errors before anything is written
-    out = out_dir(preset, args)
-    if args.resume is None and (out / ckpt.CHECKPOINT_NAME).exists():
-        raise ValueError(
-            f"{out / ckpt.CHECKPOINT_NAME} exists: continue that run with --resume {out}, or "
-            "choose another --out-dir"
-        )
     session = Session(
         out, args.seed, overrides, args.eval_episodes, 1, args.video, args.rerun,
         args.progress, args.threads, resume_step,

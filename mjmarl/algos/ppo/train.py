@@ -92,6 +92,30 @@ def out_dir(preset: str, args: Args) -> Path:
     return Path(args.out_dir) if args.out_dir is not None else default_out_dir(preset, args)
 
 
+def prepare(preset: str, args: Args, given: set[str] | None = None):
+    """``(args, overrides, out_dir)`` of a run, checked before anything is built or
+    written: ``jax.distributed`` initialised on a device backend under a
+    multi-process launcher, a resumed run's options taken from its checkpoint
+    (:func:`resolve_resume`), the preset and overrides validated, and a fresh run
+    refused where a checkpoint already exists."""
+    from mjmarl.engine.registry import make_task
+
+    if args.backend in supporting("pure"):  # a device backend: maybe several hosts
+        md.maybe_init_distributed()
+    if args.resume is not None:
+        args = resolve_resume(preset, args, given)
+    overrides = parse_overrides(args.set)
+    make_task(preset, **overrides)  # clear errors before anything is built or written
+    out = out_dir(preset, args)
+    ckpt_path = out / ckpt.CHECKPOINT_NAME
+    if args.resume is None and ckpt_path.exists():
+        raise ValueError(
+            f"{ckpt_path} exists: continue that run with --resume {out}, or choose "
+            "another --out-dir"
+        )
+    return args, overrides, out
+
+
 def train(
     preset: str,
     args: Args,
@@ -107,22 +131,9 @@ def train(
     ``backend="mjx"`` under a multi-process launcher ``jax.distributed`` is
     initialised first; every process runs the same updates, process 0 writes.
     """
-    from mjmarl.engine.registry import make_task
-
-    if args.backend in supporting("pure"):  # a device backend: maybe several hosts
-        md.maybe_init_distributed()
+    args, overrides, out = prepare(preset, args, given)
     primary = md.is_primary()
-    if args.resume is not None:
-        args = resolve_resume(preset, args, given)
-    overrides = parse_overrides(args.set)
-    make_task(preset, **overrides)  # clear errors before anything is built or written
-    out = out_dir(preset, args)
     ckpt_path = out / ckpt.CHECKPOINT_NAME
-    if args.resume is None and ckpt_path.exists():
-        raise ValueError(
-            f"{ckpt_path} exists: continue that run with --resume {out}, or choose "
-            "another --out-dir"
-        )
     if primary:
         out.mkdir(parents=True, exist_ok=True)
     report = progress_fn if (progress_fn is not None and primary) else (lambda step, m: None)
@@ -196,4 +207,4 @@ def update_metrics(m: dict, sps: float, wall: float, k: int) -> dict[str, float]
     return values
 
 
-__all__ = ["EnvCarry", "TrainResult", "default_out_dir", "resolve_resume", "train"]
+__all__ = ["EnvCarry", "TrainResult", "default_out_dir", "prepare", "resolve_resume", "train"]
