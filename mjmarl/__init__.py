@@ -23,19 +23,10 @@ if (
 # set wins.
 
 
-def _jax_started() -> bool:
-    """Whether JAX has created its backends, which is when it reads ``XLA_FLAGS``
-    and the CPU client's settings.  Importing JAX alone does not start it, so
-    ``import jax`` before ``import mjmarl`` (the order isort gives) still gets the
-    settings below."""
-    if "jax" not in _sys.modules:
-        return False
-    try:
-        from jax._src.xla_bridge import backends_are_initialized
-    except ImportError:  # a JAX without it: assume it started, leave its settings alone
-        return True
-    return backends_are_initialized()
-
+# JAX reads XLA_FLAGS and its CPU client's settings when it creates its backends;
+# importing JAX alone does not, so ``import jax`` before ``import mjmarl`` (the
+# order isort gives) still gets the settings below
+from mjmarl.util.forking import jax_started as _jax_started  # noqa: E402
 
 _flags = _os.environ.get("XLA_FLAGS", "")
 _started = _jax_started()
@@ -60,6 +51,14 @@ def parallel_env(name: str, render_mode: str | None = None, **overrides):
     return MjMarlParallelEnv(name, render_mode=render_mode, **overrides)
 
 
+def gym_env(name: str, render_mode: str | None = None, **overrides):
+    """The whole team of one env of preset ``name`` as a single-agent
+    ``gymnasium.Env`` (joint observation and action; see :mod:`mjmarl.wrappers.gym`)."""
+    from mjmarl.wrappers.gym import TeamEnv
+
+    return TeamEnv(name, render_mode=render_mode, **overrides)
+
+
 def sb3_vec_env(name: str, num_envs: int = 1, seed: int = 0, **kwargs):
     """Stable-Baselines3 ``VecEnv`` of preset ``name``: one slot per agent of each env.
 
@@ -77,6 +76,7 @@ __all__ = [
     "EnvState",
     "make_batch",
     "parallel_env",
+    "gym_env",
     "sb3_vec_env",
     "list_tasks",
     "get_preset",

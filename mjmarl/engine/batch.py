@@ -7,6 +7,8 @@ it never branches on the backend's name.  See :mod:`mjmarl.engine` for the API.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium
 import jax
 import jax.numpy as jnp
@@ -17,6 +19,7 @@ from mjmarl.config import suggest
 from mjmarl.engine.core import EnvState, TaskCore
 from mjmarl.engine.registry import make_task
 from mjmarl.tasks import Task
+from mjmarl.util.forking import check_not_forked
 
 
 class UnsupportedError(ValueError, NotImplementedError):
@@ -81,6 +84,7 @@ class BatchEnv:
         autoreset: bool = True,
         reuse_outputs: bool = False,
     ):
+        check_not_forked()
         if (
             not isinstance(num_envs, (int, np.integer))
             or isinstance(num_envs, bool)
@@ -96,6 +100,11 @@ class BatchEnv:
         self.task = task
         self.num_envs = int(num_envs)
         self.backend_name = backend
+        self.threads = threads
+        #: what rebuilds this env on unpickling (see :meth:`__reduce__`); make_batch
+        #: replaces it with the preset name and overrides
+        self.recipe: tuple = ("task", type(task), task.cfg)
+        self._treedef = None
         self.n_agents = task.n_agents
         wanted = {"no_autoreset": not autoreset, "reuse_outputs": bool(reuse_outputs)}
         for cap, what in (
@@ -132,6 +141,46 @@ class BatchEnv:
         self.global_state_space = gymnasium.spaces.Box(
             task.state_low, task.state_high, dtype=np.float32
         )
+
+    # ------------------------------------------------------------ pickling
+    def __reduce__(self):
+        """Pickle (and ``copy.deepcopy``) as the recipe that builds this env: the
+        preset name and config overrides (or the Task's class and Config when the
+        env was built from a Task), backend, ``num_envs``, ``threads``,
+        ``autoreset`` and ``reuse_outputs``.  Unpickling builds a fresh env (a new
+        MuJoCo batch or MJX model; jitted code compiles again).  A BatchEnv holds
+        no episode: states are separate values (see :meth:`state_to_host`)."""
+        return (
+            _rebuild,
+            (
+                self.recipe,
+                self.num_envs,
+                self.backend_name,
+                self.threads,
+                self.autoreset,
+                self.reuse_outputs,
+            ),
+        )
+
+    def state_to_host(self, state: EnvState) -> list[np.ndarray]:
+        """``state``'s leaves as NumPy copies, for pickling: no task classes inside
+        (a task of a ``.py`` file is importable only once its preset is loaded),
+        and no view of buffers a later step overwrites (``reuse_outputs``).
+        :meth:`state_from_host` makes the state again."""
+        return [np.array(leaf) for leaf in jax.tree.leaves(state)]
+
+    def state_from_host(self, leaves) -> EnvState:
+        """The state :meth:`state_to_host` flattened (structure from a reset of this
+        env; ValueError if ``leaves`` do not fit it)."""
+        if self._treedef is None:
+            state, _ = self.backend.reset(self.env_keys(np.zeros((self.num_envs, 2), np.uint32)))
+            self._treedef = jax.tree.structure(state)
+            self._leaf_shapes = [np.shape(x) for x in jax.tree.leaves(state)]
+        leaves = list(leaves)
+        if [np.shape(x) for x in leaves] != self._leaf_shapes:
+            raise ValueError("the saved state does not fit this env (another preset or num_envs?)")
+        xp = self._xp
+        return jax.tree.unflatten(self._treedef, [xp.asarray(x) for x in leaves])
 
     # ------------------------------------------------------------------ API
     def reset(self, key) -> tuple[EnvState, jax.Array]:
@@ -333,7 +382,24 @@ def make_batch(
     ``overrides`` replace fields of the preset's Config (validated); ``threads``,
     ``autoreset`` and ``reuse_outputs`` are :class:`BatchEnv`'s options.
     """
+    check_not_forked()
     task = make_task(name, **overrides)
-    return BatchEnv(
+    env = BatchEnv(
         task, num_envs, backend, threads, autoreset=autoreset, reuse_outputs=reuse_outputs
     )
+    # a relative .toml path is made absolute so that an unpickling process in
+    # another working directory finds the same file
+    ref = str(Path(name).resolve()) if str(name).endswith(".toml") else name
+    env.recipe = ("preset", ref, dict(overrides))
+    return env
+
+
+def _rebuild(recipe, num_envs, backend, threads, autoreset, reuse_outputs) -> BatchEnv:
+    """A BatchEnv from :meth:`BatchEnv.__reduce__`'s recipe."""
+    kind, *args = recipe
+    opts = {"threads": threads, "autoreset": autoreset, "reuse_outputs": reuse_outputs}
+    if kind == "preset":
+        name, overrides = args
+        return make_batch(name, num_envs, backend, **opts, **overrides)
+    cls, cfg = args
+    return BatchEnv(cls(cfg), num_envs, backend, **opts)

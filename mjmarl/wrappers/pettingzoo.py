@@ -1,9 +1,20 @@
 """PettingZoo ``ParallelEnv`` over the batched core with B = 1.
 
-Agents are named ``robot_0 ... robot_{N-1}``.  ``step(actions)`` takes a dict
-with one action per live agent; a missing, unknown or finished agent, a wrong
-shape or a non-finite value raises ``ValueError`` naming the agent.  Actions
-outside the action box are clipped (see the task's docs).
+Agents are named ``robot_0 ... robot_{N-1}`` (``drone_i`` on coverage).
+``step(actions)`` takes a dict with one action per live agent (every name in
+``env.agents``).  A missing live agent, an unknown name, a wrong shape or a
+non-finite value raises ``ValueError`` naming the agent.  Actions outside the
+action box are clipped (see the task's docs).
+
+**Actions for finished agents.**  PettingZoo's convention is that an agent which
+has left ``agents`` (terminated, e.g. a coverage drone lost over a hazard) takes
+no action, but many clients (TorchRL's ``PettingZooWrapper``, padded vector
+wrappers) send one for every agent of a group.  By default such an action is
+ignored after the same checks as a live agent's (shape, dtype, finite values):
+the step's ``infos[agent]["ignored_actions"]`` (for every agent returned) lists
+the finished agents whose actions were dropped, :attr:`ignored_actions` counts
+them over the env's life, and a ``FinishedAgentActionWarning`` is issued once
+per env.  ``strict_actions=True`` raises ``ValueError`` instead.
 
 When an episode ends, the returned observations are the terminal ones and
 ``agents`` becomes empty; ``state()`` and ``render()`` then show that last step
@@ -11,10 +22,23 @@ until ``reset()`` starts the next episode.  ``reset(seed=s)``
 reproduces an episode exactly; ``reset()`` without a seed draws the next seed
 from a generator owned by the env (seeded by the last seed given, never from
 global state).
+
+**Pickling and copies.**  ``pickle`` and ``copy.deepcopy`` carry the preset
+name, config overrides, ``render_mode``, ``render_size``, ``strict_actions``,
+the current episode (physics and task state, live agents), the seed generator
+and the ignored-action count; the copy rebuilds its simulator from the preset,
+so it steps on exactly as the original would (the same actions give the same
+observations and rewards) while the two stay independent.  One exception: an
+env that was never reset with a seed draws its episodes from fresh entropy, and
+so does each copy of it, so copies made to fill a vector env do not replay one
+another's episodes (once seeded, copies replay the seeded sequence).  The renderer is
+not carried (it opens again on the next ``render()``).  SuperSuit's vector
+wrappers and SB3's ``SubprocVecEnv`` rely on this.
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 
 import numpy as np
@@ -23,13 +47,27 @@ from pettingzoo import ParallelEnv
 from mjmarl.engine import check_seed, make_batch, seed_key
 
 
+class FinishedAgentActionWarning(UserWarning):
+    """An action for an agent that has left ``agents`` was ignored (once per env)."""
+
+
 class MjMarlParallelEnv(ParallelEnv):
-    """One env of an mjmarl preset as a PettingZoo ParallelEnv."""
+    """One env of an mjmarl preset as a PettingZoo ParallelEnv (see the module docs).
+
+    ``strict_actions=True`` refuses actions for finished agents instead of
+    ignoring them; ``overrides`` replace fields of the preset's Config.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "name": "mjmarl", "is_parallelizable": True}
 
     def __init__(
-        self, name: str, render_mode: str | None = None, *, render_size=(480, 480), **overrides
+        self,
+        name: str,
+        render_mode: str | None = None,
+        *,
+        render_size=(480, 480),
+        strict_actions: bool = False,
+        **overrides,
     ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -39,6 +77,12 @@ class MjMarlParallelEnv(ParallelEnv):
         self.core = make_batch(name, 1, threads=1, autoreset=False, reuse_outputs=True, **overrides)
         task = self.core.task
         self.preset = name
+        self.overrides = dict(overrides)
+        self.strict_actions = bool(strict_actions)
+        #: actions for finished agents ignored so far (see the module docs)
+        self.ignored_actions = 0
+        self._ignored_now: list[str] = []
+        self._warned_ignored = False
         self.render_mode = render_mode
         self.render_size = tuple(render_size)
         self.metadata = {
@@ -56,6 +100,7 @@ class MjMarlParallelEnv(ParallelEnv):
         self._act_shape = self._act_space.shape
         self._state = None
         self._rng = np.random.default_rng()
+        self._seeded = False  # whether reset(seed=...) was ever called (see __setstate__)
         self._renderer = None
         self._actions = np.zeros(self.core.action_shape, self.core.action_dtype)
 
@@ -79,6 +124,7 @@ class MjMarlParallelEnv(ParallelEnv):
         if seed is not None:
             seed = check_seed(seed)  # a clear error before NumPy's for a bad seed
             self._rng = np.random.default_rng(seed)
+            self._seeded = True
         else:
             seed = int(self._rng.integers(0, 2**31 - 1))
         self._state, obs = self.core.reset(seed_key(seed)[None])
@@ -100,8 +146,10 @@ class MjMarlParallelEnv(ParallelEnv):
                 f"actions must be a dict {{agent: action}}, got {type(actions).__name__}"
             )
         agents = self.agents
+        if self._ignored_now:
+            self._ignored_now = []
         if len(actions) != len(agents) or any(a not in actions for a in agents):
-            self._bad_keys(actions)
+            actions = self._live_actions(actions)
         try:
             stacked = np.asarray([actions[a] for a in agents])
         except (ValueError, TypeError):  # ragged shapes
@@ -123,19 +171,45 @@ class MjMarlParallelEnv(ParallelEnv):
         arr[0, self._alive_idx] = stacked
         return arr
 
-    def _bad_keys(self, actions):
+    def _live_actions(self, actions) -> dict:
+        """The live agents' actions, or ValueError for an unknown name, a missing
+        live agent or (``strict_actions``) a finished agent's action; finished
+        agents' actions are checked, then ignored (see the module docs)."""
         for agent in actions:
             if agent not in self._index:
                 raise ValueError(
                     f"unknown agent {agent!r} in actions; live agents: {', '.join(self.agents)}"
                 )
-        dead = [a for a in actions if a not in self.agents]
-        if dead:
-            raise ValueError(f"agent(s) {', '.join(dead)} are done and take no action")
+        live = set(self.agents)
         missing = [a for a in self.agents if a not in actions]
-        raise ValueError(f"no action for agent(s) {', '.join(missing)}")
+        if missing:
+            raise ValueError(f"no action for agent(s) {', '.join(missing)}")
+        finished = [a for a in actions if a not in live]
+        if self.strict_actions:
+            raise ValueError(
+                f"agent(s) {', '.join(finished)} are done and take no action "
+                "(strict_actions=True; without it such actions are ignored)"
+            )
+        self._check_values({a: actions[a] for a in finished})
+        self._ignored_now = finished
+        self.ignored_actions += len(finished)
+        if not self._warned_ignored:
+            self._warned_ignored = True
+            warnings.warn(
+                f"ignored the action(s) of finished agent(s) {', '.join(finished)}: they left "
+                "env.agents and take no action (counted in infos['ignored_actions'] and "
+                "env.ignored_actions; strict_actions=True raises instead; warned once per env)",
+                FinishedAgentActionWarning,
+                stacklevel=4,
+            )
+        return {a: actions[a] for a in self.agents}
 
     def _bad_values(self, actions):
+        self._check_values(actions)
+        raise AssertionError("unreachable: actions were checked")  # pragma: no cover
+
+    def _check_values(self, actions) -> None:
+        """ValueError naming the first agent whose action is malformed."""
         for agent, act in actions.items():
             a = np.asarray(act)
             if self.core.discrete:
@@ -153,7 +227,6 @@ class MjMarlParallelEnv(ParallelEnv):
                 raise ValueError(f"action for {agent!r} must be numeric, got dtype {a.dtype}")
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"action for {agent!r} contains NaN or inf: {a}")
-        raise AssertionError("unreachable: actions were checked")  # pragma: no cover
 
     def step(self, actions):
         arr = self._action_array(actions)
@@ -172,6 +245,10 @@ class MjMarlParallelEnv(ParallelEnv):
         infos = {
             a: {"reward_terms": {k: float(v[idx[a]]) for k, v in terms.items()}} for a in agents
         }
+        if self._ignored_now:
+            ignored = list(self._ignored_now)
+            for a in agents:
+                infos[a]["ignored_actions"] = ignored
         if done:
             ret = np.asarray(info["episode_return"])[0]
             for a in agents:
@@ -199,6 +276,24 @@ class MjMarlParallelEnv(ParallelEnv):
             w, h = self.render_size
             self._renderer = FrameRenderer(self.core, width=w, height=h)
         return self._renderer.render(self._state, 0)
+
+    # ------------------------------------------------------------ pickling
+    def __getstate__(self):
+        d = self.__dict__.copy()
+        d["_renderer"] = None
+        if self._state is not None:
+            d["_state"] = self.core.state_to_host(self._state)
+        return d
+
+    def __setstate__(self, d):
+        self.__dict__.update(d)  # core: rebuilt by BatchEnv's own pickling
+        if d["_state"] is not None:
+            self._state = self.core.state_from_host(d["_state"])
+        if not self._seeded:
+            # a never-seeded env draws its episodes from fresh entropy, and so do
+            # its copies: copies made to fill a vector env (SuperSuit) would
+            # otherwise replay each other's unseeded episodes
+            self._rng = np.random.default_rng()
 
     def close(self):
         if self._renderer is not None:

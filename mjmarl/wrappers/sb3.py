@@ -84,6 +84,13 @@ dtype, a non-finite value or an out-of-range discrete action, naming the slot
 with its env and agent.  Continuous values outside the action box are clipped
 by the core.
 
+**Pickling.**  ``pickle`` and ``copy.deepcopy`` carry the preset (or the
+BatchEnv's own recipe), overrides, seeds and seed generator, the current states
+of all envs, the dead-agent mask, render settings and attributes set on slots;
+the copy rebuilds its simulator and steps on exactly as the original would.  So
+the env can be sent to SB3's ``SubprocVecEnv`` workers or saved with a model's
+training state.
+
 The env works under ``VecMonitor`` and ``VecNormalize``.  Stable-Baselines3
 (``pip install stable-baselines3``) is imported when :class:`MjMarlVecEnv` is
 first used, not when this module (or :mod:`mjmarl`) is imported.
@@ -215,9 +222,35 @@ class _SlotVecEnv:
         self._actions: np.ndarray | None = None
         self._renderer = None
         self._frames: dict[int, np.ndarray] = {}
-        b, n = np.divmod(np.arange(self.num_batch_envs * self.n_agents), self.n_agents)
-        self._slots = [_Slot(self, int(i), int(j)) for i, j in zip(b, n, strict=True)]
+        self._slots = self._make_slots()
         super().__init__(len(self._slots), core.observation_space, core.action_space)
+
+    # -------------------------------------------------------------- pickling
+    _SLOT_FIELDS = ("_vec", "env_index", "agent_index", "agent")
+
+    def __getstate__(self):
+        d = self.__dict__.copy()
+        d["_renderer"], d["_frames"] = None, {}
+        d["_slots"] = [
+            {k: v for k, v in vars(s).items() if k not in self._SLOT_FIELDS} for s in self._slots
+        ]
+        if self.state is not None:
+            d["state"] = self.core.state_to_host(self.state)
+        return d
+
+    def __setstate__(self, d):
+        extras = d["_slots"]
+        self.__dict__.update(d)  # core: rebuilt by BatchEnv's own pickling
+        self._slots = self._make_slots()
+        for slot, attrs in zip(self._slots, extras, strict=True):
+            for k, v in attrs.items():
+                object.__setattr__(slot, k, v)
+        if d["state"] is not None:
+            self.state = self.core.state_from_host(d["state"])
+
+    def _make_slots(self) -> list[_Slot]:
+        b, n = np.divmod(np.arange(self.num_batch_envs * self.n_agents), self.n_agents)
+        return [_Slot(self, int(i), int(j)) for i, j in zip(b, n, strict=True)]
 
     # ---------------------------------------------------------------- layout
     def slot(self, env_index: int, agent_index: int) -> int:

@@ -1,0 +1,104 @@
+"""A whole team as one ``gymnasium.Env``: the centralised single-agent view.
+
+:class:`TeamEnv` (also ``mjmarl.gym_env(name)``) shows one env of a preset as a
+single agent that controls every robot, so any single-agent library runs on it
+(SB3's ``DummyVecEnv`` / ``SubprocVecEnv``, gymnasium's vector envs, wrappers):
+
+- **Observation** ``Box((N * D,), float32)``: the agents' observations
+  concatenated in agent order; a finished (dead) agent's block is zeros.
+- **Action** ``Box((N * A,), float32)`` for continuous tasks (agent ``i``'s
+  command is ``action[i * A:(i + 1) * A]``), ``MultiDiscrete([k] * N)`` for
+  ``action_mode="discrete"`` presets.  Finished agents' parts are ignored.
+- **Reward**: the team reward, the sum of the live agents' rewards of the step.
+- **Episode end**: ``terminated`` when the episode ended with every agent
+  terminated (the task's own end, e.g. all items collected), ``truncated`` when
+  it hit ``max_steps``; ``info`` holds ``agent_rewards`` (N,), ``alive`` (N,)
+  and, at the end, ``episode_return`` (N,: each agent's return, deaths included).
+- **Seeding** and **pickling** as :class:`~mjmarl.wrappers.pettingzoo.MjMarlParallelEnv`,
+  which it wraps (``env.parallel``): a pickled or deep-copied TeamEnv carries
+  its episode and steps on exactly as the original would.
+
+This view trains one policy over the joint action (a centralised baseline); for
+parameter-shared per-agent policies use :func:`mjmarl.sb3_vec_env` instead.
+"""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+
+from mjmarl.wrappers.pettingzoo import MjMarlParallelEnv
+
+
+class TeamEnv(gymnasium.Env):
+    """One env of preset ``name`` as a single-agent ``gymnasium.Env`` (module docs).
+
+    ``render_mode`` is None or ``"rgb_array"``; ``overrides`` replace fields of
+    the preset's Config."""
+
+    def __init__(self, name: str, render_mode: str | None = None, **overrides):
+        self.parallel = MjMarlParallelEnv(name, render_mode=render_mode, **overrides)
+        par = self.parallel
+        self.metadata = par.metadata
+        self.render_mode = par.render_mode
+        self.agents = list(par.possible_agents)
+        n = len(self.agents)
+        obs = par.observation_space(self.agents[0])
+        act = par.action_space(self.agents[0])
+        self._obs_dim = int(np.prod(obs.shape))
+        self.observation_space = gymnasium.spaces.Box(
+            np.tile(obs.low.reshape(-1), n), np.tile(obs.high.reshape(-1), n), dtype=np.float32
+        )
+        if isinstance(act, gymnasium.spaces.Discrete):
+            self.action_space = gymnasium.spaces.MultiDiscrete([int(act.n)] * n)
+            self._act_shape: tuple[int, ...] = (n,)
+        else:
+            self.action_space = gymnasium.spaces.Box(
+                np.tile(act.low, n), np.tile(act.high, n), dtype=np.float32
+            )
+            self._act_shape = (n,) + act.shape
+
+    def _joint(self, obs: dict) -> np.ndarray:
+        out = np.zeros((len(self.agents), self._obs_dim), np.float32)
+        for i, a in enumerate(self.agents):
+            if a in obs:
+                out[i] = obs[a]
+        return out.reshape(-1)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        obs, _ = self.parallel.reset(seed=seed, options=options)
+        self._return = np.zeros(len(self.agents), np.float32)
+        return self._joint(obs), {"alive": np.ones(len(self.agents), bool)}
+
+    def step(self, action):
+        a = np.asarray(action)
+        flat = int(np.prod(self._act_shape))
+        if a.size != flat or (a.shape != self._act_shape and a.shape != (flat,)):
+            raise ValueError(
+                f"the team action must have shape {self.action_space.shape} "
+                f"({len(self.agents)} agents), got {a.shape}"
+            )
+        a = a.reshape(self._act_shape)
+        live = self.parallel.agents
+        index = {name: i for i, name in enumerate(self.agents)}
+        obs, rew, _, trunc, _ = self.parallel.step({x: a[index[x]] for x in live})
+        agent_rewards = np.zeros(len(self.agents), np.float32)
+        for x, r in rew.items():
+            agent_rewards[index[x]] = r
+        self._return += agent_rewards
+        ended = not self.parallel.agents
+        alive = np.array([x in self.parallel.agents for x in self.agents])
+        info = {"agent_rewards": agent_rewards, "alive": alive}
+        terminated = truncated = False
+        if ended:
+            truncated = any(trunc.values())
+            terminated = not truncated
+            info["episode_return"] = self._return.copy()
+        return self._joint(obs), float(agent_rewards.sum()), terminated, truncated, info
+
+    def render(self):
+        return self.parallel.render()
+
+    def close(self):
+        self.parallel.close()
