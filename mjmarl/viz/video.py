@@ -3,6 +3,7 @@
 :class:`VideoWriter` writes H.264 frames to a temporary file and renames it onto
 the target only when :meth:`VideoWriter.close` succeeds, so a failed or
 interrupted recording never leaves a partial video (or clobbers an old one).
+Errors name the target path, never the temporary file.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import warnings
 
 import numpy as np
 
-from mjmarl.util.atomic import commit, discard, temp_path
+from mjmarl.util.atomic import commit, discard, temp_path, user_error
 
 
 class VideoWriter:
@@ -47,6 +48,9 @@ class VideoWriter:
                     pixelformat="yuv420p",
                     macro_block_size=2,
                 )
+        except OSError as e:
+            discard(self._tmp)
+            raise user_error(e, self._tmp, self.path) from e
         except BaseException:
             discard(self._tmp)
             raise
@@ -59,8 +63,11 @@ class VideoWriter:
             self._shape = frame.shape
         elif frame.shape != self._shape:
             raise ValueError(f"frame of shape {frame.shape} after frames of {self._shape}")
-        with _quiet_fork():
-            self._writer.append_data(frame)
+        try:
+            with _quiet_fork():
+                self._writer.append_data(frame)
+        except OSError as e:  # ffmpeg could not write (disk full, ...)
+            raise user_error(e, self._tmp, self.path) from e
         self.frames += 1
 
     def close(self, ok: bool = True) -> None:
@@ -71,6 +78,9 @@ class VideoWriter:
         try:
             with _quiet_fork():
                 writer.close()
+        except OSError as e:
+            discard(self._tmp)
+            raise user_error(e, self._tmp, self.path) from e
         except BaseException:
             discard(self._tmp)
             raise
