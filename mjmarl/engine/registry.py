@@ -123,10 +123,21 @@ def load_preset_file(path: Path) -> Preset:
     """Parse one preset file; malformed files raise ValueError naming the file."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        raw = path.read_bytes()
     except FileNotFoundError:
         raise ValueError(f"preset file {path} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+    except OSError as e:  # a directory, no permission, ...
+        raise ValueError(f"preset file {path} cannot be read: {e.strerror or e}") from None
+    try:
+        text = raw.decode("utf-8")  # TOML is UTF-8 by definition
+    except UnicodeDecodeError as e:
+        raise ValueError(
+            f"preset file {path} is not a TOML text file: byte {raw[e.start]:#04x} at "
+            f"offset {e.start} is not UTF-8"
+        ) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
         raise ValueError(f"preset file {path} is not valid TOML: {e}") from None
     allowed = {"task", "description", "config", "train"}
     extra = set(data) - allowed
