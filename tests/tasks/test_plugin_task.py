@@ -245,18 +245,13 @@ def test_cli_eval():
 
 @pytest.mark.slow
 def test_cli_record_writes_video_and_events_as_text(tmp_path):
-    pytest.importorskip("rerun")
-    from rerun.chunk import RrdReader
+    from mjmarl.viz.rrd import read_rrd, rows
 
     video, rrd = tmp_path / "r.mp4", tmp_path / "r.rrd"
     out = cli("record", TOML, "--policy", "scripted", "--video", str(video), "--rerun",
               str(rrd), "--width", "96", "--height", "96", "--quiet")  # fmt: skip
     assert "1 episode(s)" in out and video.stat().st_size > 0
-    lines = []
-    for chunk in RrdReader(rrd).stream().to_chunks():
-        if chunk.entity_path == "/events":
-            rb = chunk.to_record_batch()
-            lines += [v[0] for v in rb.column("TextLog:text").to_pylist() if v]
+    lines = [v[0] for v in rows(read_rrd(rrd)["/events"], "TextLog:text")[1] if v]
     for agent in ("robot_0", "robot_1", "robot_2"):
         assert f"{agent} reached the meeting point" in lines, lines
     assert "all robots met at the meeting point" in lines

@@ -2,7 +2,7 @@
 
 ``mjmarl.viz.record.record(..., rerun=path)`` logs every step's actions
 (``agents/<agent>/action/<k>``) and rewards (``agents/<agent>/reward``) on the ``step``
-timeline.  Read back with Rerun's own reader (``rerun.chunk.RrdReader``), the actions
+timeline.  Read back with :func:`mjmarl.viz.rrd.read_rrd` (over Rerun's own reader), the actions
 fed to a fresh env reset with the recording's seed must give the same rewards, step
 for step, across the auto-reset between episodes, and the same episode returns as
 ``record`` reported.  The recording must also say which mujoco and mjmarl made it
@@ -20,9 +20,7 @@ import pytest
 
 import mjmarl
 from mjmarl.viz.record import record
-
-rr = pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
+from mjmarl.viz.rrd import read_rrd, rows
 
 CASES = {
     # a wide pick radius and a small step penalty: random robots do collect items, and
@@ -35,39 +33,25 @@ EPISODES = 2
 SEED = 7
 
 
-def read(path) -> dict:
-    """Entity path -> the record batches of all its chunks."""
-    out: dict[str, list] = {}
-    for chunk in RrdReader(path).stream().to_chunks():
-        out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
-    return out
-
-
 def scalars(rec: dict, entity: str) -> dict[int, float]:
     """``step`` -> value of the ``Scalars`` logged at ``entity``."""
     assert entity in rec, f"{entity} is not in the recording (entities: {sorted(rec)[:20]}...)"
+    table = rec[entity]
+    if "Scalars:scalars" not in table.column_names:
+        return {}
+    assert "step" in table.column_names, f"{entity}: scalars logged without a step index"
     out: dict[int, float] = {}
-    for rb in rec[entity]:
-        if "Scalars:scalars" not in rb.schema.names:
-            continue
-        assert "step" in rb.schema.names, f"{entity}: scalars logged without a step index"
-        steps = rb.column("step").to_pylist()
-        vals = rb.column("Scalars:scalars").to_pylist()
-        for s, v in zip(steps, vals, strict=True):
-            if v is not None:
-                assert s not in out, f"{entity}: two values at step {s}"
-                out[s] = v[0]
+    for s, v in zip(*rows(table, "Scalars:scalars"), strict=True):
+        assert s is not None, f"{entity}: scalars logged without a step index"
+        assert s not in out, f"{entity}: two values at step {s}"
+        out[s] = v[0]
     return out
 
 
 def texts(rec: dict, entity: str, component: str) -> list[str]:
     """Every string logged as ``component`` at ``entity``."""
-    out = []
-    for rb in rec.get(entity, []):
-        if component in rb.schema.names:
-            vals = rb.column(component).to_pylist()
-            out += [v[0] if isinstance(v, list) else v for v in vals if v is not None]
-    return out
+    vals = rows(rec.get(entity), component)[1]
+    return [v[0] if isinstance(v, list) else v for v in vals]
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))
@@ -75,7 +59,7 @@ def recording(request, tmp_path_factory):
     preset = request.param
     path = tmp_path_factory.mktemp("replay") / f"{preset}.rrd"
     res = record(preset, "random", EPISODES, rerun=path, seed=SEED, progress=False, **CASES[preset])
-    return preset, res, read(path)
+    return preset, res, read_rrd(path)
 
 
 def test_replaying_the_recorded_actions_reproduces_the_rewards(recording):

@@ -1,7 +1,5 @@
-"""Rerun recordings and training metrics, read back with Rerun's own reader.
-
-Rerun 0.41 has no ``rr.dataframe``; its reader of ``.rrd`` files is
-``rerun.chunk.RrdReader``, whose chunks convert to pyarrow record batches.
+"""Rerun recordings and training metrics, read back with :func:`mjmarl.viz.rrd.read_rrd`
+(over Rerun's own reader, ``rerun.chunk.RrdReader``: rerun-sdk 0.47 has no ``rr.dataframe``).
 """
 
 from __future__ import annotations
@@ -13,17 +11,16 @@ import sys
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-import pyarrow as pa
 import pytest
+import rerun as rr
+from rerun.chunk import RrdReader
 
-rr = pytest.importorskip("rerun")
-from rerun.chunk import RrdReader  # noqa: E402
-
-from mjmarl.scene.arena import PARK_Z  # noqa: E402
-from mjmarl.tasks import Coverage, Picking, Task  # noqa: E402
-from mjmarl.tasks.visual import Marker, Visual, env_slice  # noqa: E402
-from mjmarl.viz.metrics import MetricsLogger  # noqa: E402
-from mjmarl.viz.rerun_rec import (  # noqa: E402
+from mjmarl.scene.arena import PARK_Z
+from mjmarl.tasks import Coverage, Picking, Task
+from mjmarl.tasks.visual import Marker, Visual, env_slice
+from mjmarl.viz import rrd
+from mjmarl.viz.metrics import MetricsLogger
+from mjmarl.viz.rerun_rec import (
     RerunSink,
     body_entity_paths,
     event_lines,
@@ -31,8 +28,8 @@ from mjmarl.viz.rerun_rec import (  # noqa: E402
     log_model_geometry,
 )
 
-from ..conftest import cached_batch, key, random_actions  # noqa: E402
-from ..helpers import place  # noqa: E402
+from ..conftest import cached_batch, key, random_actions
+from ..helpers import place
 
 T = 30  # steps of the main recording
 MAX_STEPS = 12  # episodes end at steps 12 and 24
@@ -40,34 +37,13 @@ MAX_STEPS = 12  # episodes end at steps 12 and 24
 
 # ------------------------------------------------------------------ reading
 
-
-def read(path) -> dict:
-    """Entity path -> the record batches of all its chunks."""
-    out: dict[str, list] = {}
-    for c in RrdReader(path).stream().to_chunks():
-        out.setdefault(c.entity_path, []).append(c.to_record_batch())
-    return out
+read = rrd.read_rrd  # entity path -> one pyarrow table of its rows
 
 
 def rows(rec: dict, entity: str, component: str, index: str = "step"):
-    """(index values, values) of the rows of ``entity`` holding ``component``, in log order.
-
-    Static rows have the index None and come first.
-    """
-    found = []
-    for rb in rec.get(entity, []):
-        names = rb.schema.names
-        if component not in names:
-            continue
-        col = rb.column(component)
-        if pa.types.is_duration(col.type):  # as int64 nanoseconds
-            col = col.cast(pa.int64())
-        vals = col.to_pylist()
-        idx = rb.column(index).to_pylist() if index in names else [None] * len(vals)
-        ids = rb.column("rerun.controls.RowId").to_pylist()
-        found += [(i, r, v) for i, r, v in zip(idx, ids, vals, strict=True) if v is not None]
-    found.sort(key=lambda x: (-1 if x[0] is None else x[0], x[1]))
-    return [f[0] for f in found], [f[2] for f in found]
+    """(index values, values) of the rows of ``entity`` holding ``component``, in
+    ``index`` order (static rows, index None, first; log order within a step)."""
+    return rrd.rows(rec.get(entity), component, index)
 
 
 def scalars(rec, entity):
