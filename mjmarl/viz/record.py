@@ -2,12 +2,17 @@
 
 :func:`record` runs ``episodes`` episodes of one env (B = 1) under a policy
 (a callable ``policy(state, obs) -> actions``, or ``"random"``;
-:func:`mjmarl.policies.make_policy` resolves other names) and writes, for every
-control step, one video frame of the state the step reached (the terminal state on an episode's
-last step, before the auto-reset) and one row of the Rerun recording.  A video
-of ``episodes`` episodes of ``max_steps`` steps has exactly
-``episodes * max_steps`` frames (fewer steps when episodes terminate early).
-Both files are written under temporary names and renamed when complete.
+:func:`mjmarl.policies.make_policy` resolves other names).  The video starts
+with the reset state (frame 0) and then has one frame per control step, of the
+state the step reached (the terminal state on an episode's last step, before
+the auto-reset), so an event of step 1 is seen; video frame k is the Rerun
+recording's ``step`` k (step 0: the reset).  A video of ``episodes`` episodes
+of ``max_steps`` steps has ``1 + episodes * max_steps`` frames (fewer steps
+when episodes terminate early).  A later episode's start (the state the
+auto-reset began) is not a frame of its own: as in the Rerun recording, the
+frame after an episode's last is its first step.  ``overlay=True`` draws the
+episode's step and the agent ids on the frames.  Both files are written under
+temporary names and renamed when complete.
 """
 
 from __future__ import annotations
@@ -25,7 +30,8 @@ from mjmarl.evaluate import as_policy
 class RecordResult:
     """What :func:`record` wrote and saw."""
 
-    steps: int  # control steps recorded (= video frames)
+    steps: int  # control steps recorded
+    frames: int  # frames rendered (video, rerun_video): 1 (the reset) + steps; else 0
     episode_returns: np.ndarray  # (episodes, N) return of each agent in each episode
     video: str | None
     rerun: str | None
@@ -45,6 +51,7 @@ def record(
     track_agent: int = 0,
     rerun_video: bool = False,
     progress: bool = True,
+    overlay: bool = False,
     **overrides,
 ) -> RecordResult:
     """Run and record ``episodes`` episodes (see the module docs).
@@ -52,7 +59,9 @@ def record(
     ``preset`` is a preset name (``overrides`` replace its config fields) or a
     BatchEnv with ``num_envs=1``; ``camera``/``track_agent``/``width``/
     ``height`` set the video view; ``rerun_video`` also stores the frames in
-    the Rerun recording.
+    the Rerun recording; ``overlay`` draws the step and the agent ids on the
+    frames; ``progress`` shows a bar of the steps (it ends at the last
+    episode's real end).
     """
     if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
@@ -69,7 +78,11 @@ def record(
 
     sinks = []
     need_frames = video is not None or rerun_video
-    renderer = FrameRenderer(env, width, height, camera, track_agent) if need_frames else None
+    renderer = (
+        FrameRenderer(env, width, height, camera, track_agent, overlay=overlay)
+        if need_frames
+        else None
+    )
     try:
         if video is not None:
             from mjmarl.viz.video import VideoWriter
@@ -92,6 +105,7 @@ def record(
     steps = int(sum(r[1] for r in returns))
     return RecordResult(
         steps=steps,
+        frames=steps + 1 if need_frames else 0,
         episode_returns=np.stack([r[0] for r in returns]),
         video=None if video is None else os.fspath(video),
         rerun=None if rerun is None else os.fspath(rerun),
@@ -101,28 +115,42 @@ def record(
 def _run(env, act, episodes, seed, renderer, sinks, progress):
     from mjmarl.viz.video import VideoWriter
 
-    bar = _progress(episodes * env.task.max_steps, progress)
-    state, obs = env.reset(seed_key(seed))
-    for s in sinks:
-        if not isinstance(s, VideoWriter):
-            s.reset(state)
+    max_steps = env.task.max_steps
+    bar = _progress(episodes * max_steps, progress)
     returns = []
-    steps = 0
-    while len(returns) < episodes:
-        actions = act(state, obs)
-        state, obs, reward, _, _, info = env.step(state, actions)
-        steps += 1
-        frame = None if renderer is None else renderer.render(info["final_state"], 0)
+
+    def caption(t):
+        return f"step {t}" if episodes == 1 else f"episode {len(returns)} step {t}"
+
+    try:
+        steps = 0
+        state, obs = env.reset(seed_key(seed))
+        frame = None if renderer is None else renderer.render(state, 0, caption(0))
         for s in sinks:
             if isinstance(s, VideoWriter):
                 s.append(frame)
             else:
-                s.step(state, actions, reward, info, frame=frame)
-        bar.update(1)
-        if bool(info["done"][0]):
-            returns.append((np.asarray(info["episode_return"][0]), steps))
-            steps = 0
-    bar.close()
+                s.reset(state, frame=frame)
+        while len(returns) < episodes:
+            actions = act(state, obs)
+            state, obs, reward, _, _, info = env.step(state, actions)
+            steps += 1
+            if renderer is not None:
+                frame = renderer.render(info["final_state"], 0, caption(steps))
+            for s in sinks:
+                if isinstance(s, VideoWriter):
+                    s.append(frame)
+                else:
+                    s.step(state, actions, reward, info, frame=frame)
+            bar.update(1)
+            if bool(info["done"][0]):
+                returns.append((np.asarray(info["episode_return"][0]), steps))
+                if steps < max_steps:  # ended early: the bar's total loses the steps not run
+                    bar.total -= max_steps - steps
+                    bar.refresh()
+                steps = 0
+    finally:
+        bar.close()
     return returns
 
 

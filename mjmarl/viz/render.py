@@ -10,6 +10,10 @@ Cameras: ``"overview"`` looks straight down and fits the whole arena;
 physics does not show by itself (levels, requested shelves, dead drones) is
 drawn from the task's :meth:`~mjmarl.tasks.Task.visual` (see :mod:`mjmarl.tasks.visual`).
 Works for both backends: the env's physics copies one env into an ``MjData``.
+
+``overlay=True`` draws, onto each frame, a caption (default: the episode's
+step, ``step 12``) and every agent's id above the agent's position on screen
+(:mod:`mjmarl.viz.overlay`, numpy only).
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ class FrameRenderer:
     """Renders env ``i`` of a :class:`~mjmarl.engine.BatchEnv` state to RGB arrays.
 
     ``width``/``height`` set the frame size in pixels; ``camera`` is one of
-    :data:`CAMERAS`; ``track_agent`` the agent the tracking camera follows.
+    :data:`CAMERAS`; ``track_agent`` the agent the tracking camera follows;
+    ``overlay`` draws the step and the agent ids on every frame.
     """
 
     def __init__(
@@ -41,6 +46,7 @@ class FrameRenderer:
         height: int = 480,
         camera: str = "overview",
         track_agent: int = 0,
+        overlay: bool = False,
     ):
         if camera not in CAMERAS:
             raise ValueError(f"camera must be one of {CAMERAS}, got {camera!r}")
@@ -55,6 +61,8 @@ class FrameRenderer:
         model.vis.global_.offheight = max(int(height), model.vis.global_.offheight)
         self.env = env
         self.model = model
+        self.overlay = bool(overlay)
+        self.agent_names = [f"{env.task.agent_prefix}_{i}" for i in range(n)]
         self.shape = (int(height), int(width), 3)
         self.data = mujoco.MjData(model)
         if camera == "overview":
@@ -79,14 +87,57 @@ class FrameRenderer:
         """The task's :class:`~mjmarl.tasks.visual.Visual` of env ``env_index`` (after a render)."""
         return self.env.task.visual(env_slice(state.task, env_index), self.data.qpos)
 
-    def render(self, state, env_index: int = 0) -> np.ndarray:
-        """(height, width, 3) uint8 frame of env ``env_index``."""
+    def render(self, state, env_index: int = 0, caption: str | None = None) -> np.ndarray:
+        """(height, width, 3) uint8 frame of env ``env_index``.
+
+        With ``overlay``, ``caption`` (default ``step T``, T the episode's step
+        in ``state``) and the agent ids are drawn on it (:meth:`draw_overlay`)."""
         if not 0 <= env_index < self.env.num_envs:
             raise ValueError(f"env_index {env_index} outside 0..{self.env.num_envs - 1}")
         self.env.physics.to_mjdata(state.phys, env_index, self.data)
         self.renderer.update_scene(self.data, camera=self.camera)
         self._decorate(self.visual(state, env_index))
-        return self.renderer.render().copy()
+        frame = self.renderer.render().copy()
+        if self.overlay:
+            if caption is None:
+                caption = f"step {int(np.asarray(state.t)[env_index])}"
+            self.draw_overlay(frame, caption)
+        return frame
+
+    def agent_pixels(self) -> np.ndarray:
+        """(N, 2) float (row, col) of each agent's body origin in the last rendered
+        frame (NaN for agents behind the camera); may lie outside the frame."""
+        scene = self.renderer.scene
+        cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+        pos, fwd, up = (np.asarray(v, np.float64) for v in (cam.pos, cam.forward, cam.up))
+        right = np.cross(fwd, up)
+        d = self.data.xpos[np.asarray(self.env.task.agent_bodies)] - pos
+        x, y, z = d @ right, d @ up, d @ fwd
+        if not cam.orthographic:  # onto the near plane
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x, y = x * cam.frustum_near / z, y * cam.frustum_near / z
+            x, y = np.where(z > 0, x, np.nan), np.where(z > 0, y, np.nan)
+        H, W = self.shape[:2]
+        # MuJoCo's renderer widens the frustum to the viewport's aspect ratio
+        half = 0.5 * W / H * (cam.frustum_top - cam.frustum_bottom)
+        u = (x - (cam.frustum_center - half)) / (2 * half)
+        v = (y - cam.frustum_bottom) / (cam.frustum_top - cam.frustum_bottom)
+        return np.stack([(1 - v) * H, u * W], axis=-1)
+
+    def draw_overlay(self, frame: np.ndarray, caption: str | None) -> list:
+        """Draw ``caption`` and the agent ids (above the agents of the last rendered
+        frame, in :data:`mjmarl.viz.overlay.PALETTE` colours) onto ``frame`` in
+        place; returns the boxes drawn (``(row0, row1, col0, col1)``)."""
+        from mjmarl.viz.overlay import PALETTE, draw_overlay
+
+        labels = [
+            (name, (int(round(r)), int(round(c))), PALETTE[i % len(PALETTE)])
+            for i, (name, (r, c)) in enumerate(
+                zip(self.agent_names, self.agent_pixels(), strict=True)
+            )
+            if np.isfinite(r) and np.isfinite(c)
+        ]
+        return draw_overlay(frame, caption, labels)
 
     def _decorate(self, vis: Visual) -> None:
         """Recolour geoms the task recoloured and append its markers to the scene."""
