@@ -405,6 +405,7 @@ def run(
     min_seconds=1.0,
     log=print,
     backend="cpu",
+    progress=None,
     **overrides,
 ) -> list[Row]:
     """All rows of one ``mjmarl bench`` invocation.
@@ -414,12 +415,27 @@ def run(
     the same turns as each preset's PettingZoo row (its ``peer_ratios``), and
     ``peers.rows(n_agents, num_envs_list, steps, min_seconds, log)`` (CPU) or
     ``peers.gpu_rows(num_envs_list, steps, min_seconds, log)`` (MJX) the peer rows
-    at the end."""
+    at the end.  ``progress(line)``, if given, is called before each measurement
+    (which preset, path and B, k of n), so a long run shows where it is."""
     threads = int(threads or os.cpu_count() or 1)
     rows: list[Row] = []
+    paths = [("rollout", B) for B in num_envs_list]
+    if backend != "mjx":
+        paths = [("pettingzoo", 1)] + [("batched", B) for B in num_envs_list]
+    total = len(presets) * len(paths)
+    count = iter(range(1, total + 1))
+
+    def measuring(preset, path, B):
+        if progress is not None:
+            progress(
+                f"# [{next(count)}/{total}] {preset} {backend} {path} B={B}: "
+                f"building, warming up, measuring >= {min_seconds:g} s ..."
+            )
+
     if backend == "mjx":
         for preset in presets:
             for B in num_envs_list:
+                measuring(preset, "rollout", B)
                 try:
                     rows.append(bench_mjx(preset, B, steps, min_seconds, **overrides))
                 except Exception as e:  # out of device memory at a large B
@@ -431,7 +447,7 @@ def run(
         return rows
     agent_counts: set[int] = set()  # of the presets as run (--set n_agents=... included)
     for preset in presets:
-        log(f"# {preset}: building and compiling ...")
+        measuring(preset, "pettingzoo", 1)
         companions = None
         if peers is not None:
             n_agents = make_batch(preset, 1, **overrides).n_agents
@@ -443,6 +459,7 @@ def run(
             same = ", ".join(f"{v:.2f}x {k}" for k, v in rows[-1].peer_ratios.items())
             log(f"# {preset} pettingzoo, in the same turns: {same}")
         for B in num_envs_list:
+            measuring(preset, "batched", B)
             rows.append(bench_batched(preset, B, steps, threads, min_seconds, **overrides))
             log(format_row(rows[-1]))
     if peers is not None:

@@ -25,7 +25,7 @@ def _cmd_demo(args) -> int:
 
     from mjmarl import parallel_env
 
-    env = parallel_env(args.preset)
+    env = parallel_env(args.preset, **_parse_overrides(args.set))
     obs, _ = env.reset(seed=args.seed)
     rng = np.random.default_rng(args.seed)
     returns = dict.fromkeys(env.possible_agents, 0.0)
@@ -56,9 +56,15 @@ def run_bench(args, peers=None) -> int:
     presets = args.presets or ["picking-4ag"]
     for p in presets:
         get_preset(p)  # clear error on a typo before any measuring
-    log = (lambda s: print(s, file=sys.stderr)) if args.json else print
+
+    def log(line):  # rows of the table (stdout), or beside the JSON (stderr)
+        print(line, file=sys.stderr if args.json else sys.stdout, flush=True)
+
+    def progress(line):  # where a long run is; stdout stays the table / pure JSON
+        print(line, file=sys.stderr, flush=True)
+
     if not args.json:
-        print(bench.HEADER)
+        log(bench.HEADER)
     overrides = _parse_overrides(args.set)
     for p in presets:
         make_task(p, **overrides)  # a bad override fails before any measuring
@@ -71,6 +77,7 @@ def run_bench(args, peers=None) -> int:
         min_seconds=args.min_seconds,
         log=log,
         backend=args.backend,
+        progress=None if getattr(args, "quiet", False) else progress,
         **overrides,
     )
     if args.json:
@@ -102,15 +109,17 @@ def _cmd_record(args) -> int:
         track_agent=args.track_agent,
         rerun_video=args.rerun_video,
         progress=not args.quiet,
+        overlay=args.overlay,
     )
     team = res.episode_returns.sum(-1)
     print(
         f"{args.preset}: {len(team)} episode(s), {res.steps} steps, policy {args.policy}, "
         f"team return {team.mean():.3f} +- {team.std():.3f}"
     )
-    for kind, path in (("video", res.video), ("rerun", res.rerun)):
-        if path:
-            print(f"  {kind}: {path}")
+    if res.video:
+        print(f"  video: {res.video} ({res.frames} frames: the reset, then one per step)")
+    if res.rerun:
+        print(f"  rerun: {res.rerun}")
     return 0
 
 
@@ -169,22 +178,113 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_view(args) -> int:
+    """Open a recording in Rerun's native viewer, or (``--web``) serve its web viewer."""
     import os
-    import shutil
     import subprocess
 
     if not os.path.isfile(args.file):
         raise ValueError(f"no such recording: {args.file!r}")
+    exe = _rerun_executable()
+    if args.web:
+        return _serve_web(exe, args)
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise ValueError(
+            "no display (neither DISPLAY nor WAYLAND_DISPLAY is set) for the native Rerun "
+            f"viewer; serve the web viewer instead: mjmarl view {args.file} --web "
+            "(it prints the URL and how to forward it over ssh)"
+        )
+    return subprocess.call([exe, args.file])
+
+
+def _rerun_executable() -> str:
+    """The ``rerun`` viewer binary of the installed rerun-sdk (or the one on PATH)."""
+    import importlib.util
+    import os
+    import shutil
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        exe = os.path.join(os.path.dirname(spec.origin), "rerun")
+        if sys.platform.startswith("win"):
+            exe += ".exe"
+        if os.path.isfile(exe):
+            return exe
     exe = shutil.which("rerun")
     if exe is None:
         raise ValueError("the Rerun viewer is not installed: pip install rerun-sdk")
-    return subprocess.call([exe, args.file])
+    return exe
+
+
+def web_viewer_url(port: int, grpc_port: int, host: str = "localhost") -> str:
+    """The web viewer's address at ``port`` showing what the relay at ``grpc_port`` holds."""
+    from urllib.parse import quote
+
+    relay = f"rerun+http://{host}:{grpc_port}/relay"
+    return f"http://{host}:{port}?url={quote(relay, safe='')}"  # as `rerun` logs it
+
+
+def _serve_web(exe: str, args) -> int:
+    """``rerun --serve-web``: an HTTP server of the web viewer at ``--port`` and a gRPC
+    relay at ``--grpc-port`` holding the file; the browser talks to both."""
+    import os
+    import socket
+    import subprocess
+
+    for name, port in (("--port", args.port), ("--grpc-port", args.grpc_port)):
+        if not 1 <= port <= 65535:
+            raise ValueError(f"{name} must be a TCP port in 1..65535, got {port}")
+        with socket.socket() as sock:  # a clear error before Rerun's own
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                sock.bind((args.bind, port))
+            except OSError as e:
+                msg = f"{name} {port} on {args.bind} is not free: {e.strerror}"
+                raise ValueError(msg) from None
+    if args.port == args.grpc_port:
+        raise ValueError("--port and --grpc-port must differ")
+    url = web_viewer_url(args.port, args.grpc_port)
+    print(f"Rerun web viewer of {args.file}:\n  {url}", flush=True)
+    print(
+        "On a remote machine, forward both ports first, then open the URL locally:\n"
+        f"  ssh -L {args.port}:localhost:{args.port} -L {args.grpc_port}:localhost:"
+        f"{args.grpc_port} USER@HOST\nCtrl-C stops it.",
+        flush=True,
+    )
+    cmd = [
+        exe,
+        "--serve-web",
+        "--bind",
+        args.bind,
+        "--web-viewer-port",
+        str(args.port),
+        "--port",
+        str(args.grpc_port),
+        args.file,
+    ]
+    if os.name == "posix":  # become the server: a signal to this process reaches it
+        os.execv(exe, cmd)
+    try:  # pragma: no cover - Windows
+        return subprocess.call(cmd)
+    except KeyboardInterrupt:  # pragma: no cover
+        return 130
 
 
 def _parse_overrides(items) -> dict:
     from mjmarl.config import parse_overrides
 
     return parse_overrides(items)
+
+
+def _add_set(s: argparse.ArgumentParser, help: str = "config override, e.g. --set n_items=6"):
+    s.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help=help + " (repeatable; values parsed as JSON when possible)",
+    )
 
 
 def _add_preset_and_policy(s: argparse.ArgumentParser) -> None:
@@ -209,6 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("preset", help="preset name (see `mjmarl list`)")
     s.add_argument("--steps", type=int, default=10_000, help="stop after this many steps")
     s.add_argument("--seed", type=int, default=0, help="episode seed")
+    _add_set(s)
     s.set_defaults(func=_cmd_demo)
 
     s = sub.add_parser(
@@ -232,15 +333,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--min-seconds", type=float, default=1.0, help="minimum wall time per measurement"
     )
     s.add_argument("--threads", type=int, default=None, help="CPU threads (default: all)")
-    s.add_argument(
-        "--set",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="config override for every preset, e.g. --set robot=wheeled "
-        "(values parsed as JSON when possible)",
-    )
+    _add_set(s, "config override for every preset, e.g. --set robot=wheeled")
     s.add_argument("--json", action="store_true", help="print one JSON list of rows")
+    s.add_argument(
+        "--quiet", action="store_true", help="no progress lines on stderr (which run is measured)"
+    )
     s.set_defaults(func=run_bench)
 
     s = sub.add_parser("record", help="record episodes as an MP4 video and/or a Rerun file")
@@ -256,10 +353,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--camera", choices=["overview", "track"], default="overview", help="video camera"
     )
     s.add_argument("--track-agent", type=int, default=0, help="agent the track camera follows")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument(
-        "--set", metavar="KEY=VALUE", action="append", default=[], help="config override"
+        "--overlay", action="store_true", help="draw the step and the agent ids on the video"
     )
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_set(s)
     s.set_defaults(func=_cmd_record)
 
     s = sub.add_parser("eval", help="team return of a policy over N episodes (mean +- std)")
@@ -274,9 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--num-envs", type=int, default=None, help="envs run at once (default: all)")
     s.add_argument("--seed", type=int, default=0, help="seed of the episodes and the policy")
     s.add_argument("--json", action="store_true", help="print one JSON object")
-    s.add_argument(
-        "--set", metavar="KEY=VALUE", action="append", default=[], help="config override"
-    )
+    _add_set(s)
     s.set_defaults(func=_cmd_eval)
 
     from mjmarl.tools.runs import ALGORITHMS, algorithms_help
@@ -296,8 +392,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("rest", nargs=argparse.REMAINDER, help="options of the algorithm")
     s.set_defaults(func=_cmd_train, train_parser=s)
 
-    s = sub.add_parser("view", help="open a .rrd recording in the Rerun viewer (needs a display)")
+    s = sub.add_parser(
+        "view",
+        help="open a .rrd recording in the Rerun viewer (needs a display), or --web: "
+        "serve the web viewer (headless machines, over ssh)",
+    )
     s.add_argument("file", help="the .rrd file")
+    s.add_argument(
+        "--web",
+        action="store_true",
+        help="serve Rerun's web viewer over HTTP instead; prints the URL and the ssh forward",
+    )
+    s.add_argument("--port", type=int, default=9090, help="--web: HTTP port of the web viewer")
+    s.add_argument(
+        "--grpc-port", type=int, default=9876, help="--web: port of the relay the viewer reads"
+    )
+    s.add_argument(
+        "--bind", default="127.0.0.1", help="--web: address to listen on (0.0.0.0: every host)"
+    )
     s.set_defaults(func=_cmd_view)
     return p
 
