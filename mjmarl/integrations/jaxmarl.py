@@ -63,11 +63,12 @@ MJX data, task state, key chain, return, global state) and ``obs`` (N, D).
 (``self`` is a static argument), so ``reset`` / ``step`` close over it and the
 model's arrays become constants of the user's jitted function.  mjmarl's own
 trainers pass the model as a jit argument (closing over it once made compiles
-hang); for this adapter the two were measured on our presets and differ little
-(docs/performance.md, "JaxMARL adapter"), so the closure serves the JaxMARL
-interface.  :meth:`JaxMarlEnv.reset_sim` / :meth:`JaxMarlEnv.step_sim` take the
-model (:attr:`JaxMarlEnv.sim`) as their first argument for code that wants it
-passed in: ``jax.vmap(env.step_sim, in_axes=(None, 0, 0, 0))``.
+hang); for this adapter both were measured on small presets (B = 4, CPU): the
+closure compiled as fast and its step ran faster (docs/performance.md, "JaxMARL
+adapter"), so ``reset`` / ``step`` keep it.  :meth:`JaxMarlEnv.reset_sim` /
+:meth:`JaxMarlEnv.step_sim` take the model (:attr:`JaxMarlEnv.sim`) as their
+first argument for code that wants it passed in (large scenes, GPUs):
+``jax.vmap(env.step_sim, in_axes=(None, 0, 0, 0))``.
 """
 
 from __future__ import annotations
