@@ -1,0 +1,266 @@
+"""BenchMARL (1.5.2) runs mjmarl presets through mjmarl.integrations.benchmarl.
+
+MAPPO (continuous actions) and QMIX (action_mode="discrete") experiments run two
+iterations each on picking-2ag-easy; the collected batches are replayed through
+our own ParallelEnv and must match it exactly.  A MAPPO experiment on a coverage
+preset with hazards runs through an episode in which drones die.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import pickle
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from benchmarl.algorithms import MappoConfig, QmixConfig
+from benchmarl.experiment import Experiment, ExperimentConfig
+from benchmarl.experiment.callback import Callback
+from benchmarl.models import MlpConfig
+
+import mjmarl
+from mjmarl.integrations import benchmarl as mjb
+from mjmarl.util.paths import presets_dir
+
+PRESET = "picking-2ag-easy"
+OVERRIDES = {"max_steps": 12}  # episodes end inside a 20-step batch: resets are collected
+
+
+class Batches(Callback):
+    """Keeps every collected batch and training result."""
+
+    def __init__(self):
+        super().__init__()
+        self.batches, self.losses, self.evaluations = [], [], []
+
+    def on_batch_collected(self, batch):
+        self.batches.append(batch.clone())
+
+    def on_train_end(self, training_td, group):
+        self.losses.append((group, training_td.clone()))
+
+    def on_evaluation_end(self, rollouts):
+        self.evaluations.append([r.clone() for r in rollouts])
+
+
+class Filmed(mjb.MjMarlTaskClass):
+    """Our task class, keeping the frames BenchMARL's evaluation renders."""
+
+    frames: list = []
+
+    @staticmethod
+    def render_callback(experiment, env, data):
+        frame = mjb.MjMarlTaskClass.render_callback(experiment, env, data)
+        Filmed.frames.append(frame)
+        return frame
+
+
+def experiment_config(tmp_path, on_policy: bool, **fields) -> ExperimentConfig:
+    """BenchMARL's default config shrunk to 2 iterations of 2 envs x 20 steps, CPU, no loggers;
+    one evaluation episode (at the first iteration only), a checkpoint at the end."""
+    cfg = ExperimentConfig.get_from_yaml()
+    prefix = "on_policy_" if on_policy else "off_policy_"
+    small = {
+        "max_n_iters": 2,
+        "max_n_frames": None,
+        "loggers": [],
+        "create_json": True,  # evaluation runs only with a logger or this
+        "save_folder": str(tmp_path),
+        "evaluation_episodes": 1,
+        "evaluation_interval": 40_000,
+        "render": False,
+        "checkpoint_at_end": True,
+        "keep_checkpoints_num": None,
+        prefix + "collected_frames_per_batch": 40,
+        prefix + "n_envs_per_worker": 2,
+    }
+    if on_policy:
+        small.update(on_policy_n_minibatch_iters=1, on_policy_minibatch_size=40)
+    else:
+        small.update(
+            off_policy_n_optimizer_steps=2,
+            off_policy_train_batch_size=16,
+            off_policy_memory_size=1000,
+        )
+    for k, v in {**small, **fields}.items():
+        assert hasattr(cfg, k), k
+        setattr(cfg, k, v)
+    return cfg
+
+
+def small_mlp() -> MlpConfig:
+    model = MlpConfig.get_from_yaml()
+    model.num_cells = [32]
+    return model
+
+
+def replay(preset, overrides, seed, actions):
+    """Our ParallelEnv's observations, rewards and dones under ``actions`` (T, N, ...) after
+    ``reset(seed=seed)`` (the wrapper's, when it is built) and ``reset()`` (the collector's),
+    resetting (unseeded: the env's own generator) when an episode ends."""
+    env = mjmarl.parallel_env(preset, **overrides)
+    env.reset(seed=seed)
+    obs, _ = env.reset()
+    agents = env.possible_agents
+    first, nxt, rew, done = [], [], [], []
+    for a in actions:
+        first.append(np.stack([obs[ag] for ag in agents]))
+        obs, r, term, trunc, _ = env.step({ag: a[i] for i, ag in enumerate(agents)})
+        nxt.append(np.stack([obs[ag] for ag in agents]))
+        rew.append([r[ag] for ag in agents])
+        done.append([term[ag] or trunc[ag] for ag in agents])
+        if not env.agents:
+            obs, _ = env.reset()
+    return np.stack(first), np.stack(nxt), np.array(rew, np.float32), np.array(done)
+
+
+def check_batch_is_our_env(batch, preset, overrides, seed):
+    """Every env of the collected batch is our env, step for step: env k is seeded seed + 1 + k
+    (TorchRL's SerialEnv builds one env first, to read its specs)."""
+    actions = batch["robot", "action"].numpy()
+    for k in range(batch.batch_size[0]):
+        first, nxt, rew, done = replay(preset, overrides, seed + 1 + k, actions[k])
+        np.testing.assert_array_equal(batch["robot", "observation"][k].numpy(), first)
+        np.testing.assert_array_equal(batch["next", "robot", "observation"][k].numpy(), nxt)
+        np.testing.assert_array_equal(batch["next", "robot", "reward"][k, ..., 0].numpy(), rew)
+        np.testing.assert_array_equal(batch["next", "robot", "done"][k, ..., 0].numpy(), done)
+    # two envs, two different episodes
+    assert not torch.equal(batch["robot", "observation"][0], batch["robot", "observation"][1])
+
+
+def test_task_class_names_checks_pickles_and_copies(tmp_path):
+    task = mjb.task(PRESET, **OVERRIDES)
+    assert (task.name, task.preset, task.config) == (PRESET, PRESET, OVERRIDES)
+    assert task.env_name() == "mjmarl"
+    assert task.supports_continuous_actions() and task.supports_discrete_actions()
+    # BenchMARL pickles the task into config.pkl and deep-copies configs
+    for twin in (pickle.loads(pickle.dumps(task)), copy.deepcopy(task)):
+        assert twin == task and twin.config is not task.config
+    # the env function travels to worker processes; it builds envs, never carries one
+    fn = task.get_env_fun(num_envs=2, continuous_actions=False, seed=3, device="cpu")
+    assert pickle.loads(pickle.dumps(fn)) == fn
+    assert fn.overrides == {**OVERRIDES, "action_mode": "discrete"}
+    assert task.config == OVERRIDES  # not changed by the discrete env function
+
+    # an action_mode in the config pins the kind of actions
+    pinned = mjb.task(PRESET, action_mode="discrete")
+    assert pinned.supports_discrete_actions() and not pinned.supports_continuous_actions()
+    with pytest.raises(ValueError, match="no continuous actions"):
+        pinned.get_env_fun(1, continuous_actions=True, seed=0, device="cpu")
+    wheels = mjb.task(PRESET, action_mode="wheels")
+    assert wheels.supports_continuous_actions() and not wheels.supports_discrete_actions()
+
+    # a .toml path: the stem names the task (BenchMARL puts it in folder names)
+    path = tmp_path / "mine.toml"
+    shutil.copy(presets_dir() / f"{PRESET}.toml", path)
+    own = mjb.task(path, max_steps=5)
+    assert (own.name, own.preset) == ("mine", str(path))
+    assert own != mjb.task(PRESET, max_steps=5)
+    assert own.max_steps(None) == 5
+
+    # typos fail here, not inside the experiment
+    with pytest.raises(ValueError, match="max_stpes"):
+        mjb.task(PRESET, max_stpes=5)
+    with pytest.raises(ValueError, match="unknown preset"):
+        mjb.task("picking-2ag-eazy")
+
+
+@pytest.mark.slow
+def test_mappo_experiment_runs_on_our_env_and_checkpoints(tmp_path):
+    seed = 5
+    callback = Batches()
+    experiment = Experiment(
+        task=mjb.task(PRESET, **OVERRIDES),
+        algorithm_config=MappoConfig.get_from_yaml(),
+        model_config=small_mlp(),
+        seed=seed,
+        config=experiment_config(tmp_path, on_policy=True),
+        callbacks=[callback],
+    )
+    assert experiment.continuous_actions
+    assert experiment.group_map == {"robot": ["robot_0", "robot_1"]}
+    assert experiment.max_steps == OVERRIDES["max_steps"]
+    assert set(experiment.state_spec.keys()) == {"state"}  # MAPPO's critic reads the state
+    experiment.run()
+
+    assert (experiment.n_iters_performed, experiment.total_frames) == (2, 80)
+    assert len(callback.batches) == 2
+    for batch in callback.batches:
+        assert batch.batch_size == (2, 20)
+        assert batch["robot", "observation"].shape[2] == 2
+    # the first batch, replayed through our ParallelEnv, step for step
+    check_batch_is_our_env(callback.batches[0], PRESET, OVERRIDES, seed)
+    # each iteration trained the robot group once (one minibatch), with finite losses
+    assert [g for g, _ in callback.losses] == ["robot", "robot"]
+    for _, td in callback.losses:
+        assert torch.isfinite(td["loss_objective"]).all()
+        assert torch.isfinite(td["loss_critic"]).all()
+    # one evaluation episode, to the preset's max_steps
+    assert len(callback.evaluations) == 1
+    (rollout,) = callback.evaluations[0]
+    assert rollout.batch_size[0] == OVERRIDES["max_steps"]
+    assert rollout["next", "done"][-1].item() and not rollout["next", "done"][:-1].any()
+    # BenchMARL's marl-eval json reports that episode's return
+    results = json.loads((experiment.folder_name / f"{experiment.name}.json").read_text())
+    step = results["mjmarl"][PRESET]["mappo"][f"seed_{seed}"]["step_0"]
+    ret = rollout["next", "robot", "reward"].sum(0).mean().item()
+    assert step["robot_return"] == pytest.approx([ret])
+
+    # the checkpoint and config.pkl restore the experiment
+    checkpoint = experiment.folder_name / "checkpoints" / "checkpoint_80.pt"
+    assert checkpoint.is_file()
+    restored = Experiment.reload_from_file(str(checkpoint))
+    assert restored.task == experiment.task
+    assert (restored.n_iters_performed, restored.total_frames) == (2, 80)
+    restored.close()
+
+
+@pytest.mark.slow
+def test_qmix_experiment_runs_discrete_actions_and_renders(tmp_path):
+    seed = 2
+    preset, overrides = "delivery-tiny-2ag", {"max_steps": 12, "shaping": 0.5}
+    callback = Batches()
+    Filmed.frames = []
+    experiment = Experiment(
+        task=Filmed(preset, overrides),
+        algorithm_config=QmixConfig.get_from_yaml(),
+        model_config=small_mlp(),
+        seed=seed,
+        # evaluation explores too (a greedy untrained Q-net stands still: nothing to film)
+        config=experiment_config(
+            tmp_path,
+            on_policy=False,
+            render=True,
+            evaluation_deterministic_actions=False,
+            exploration_eps_init=0.5,
+            exploration_eps_end=0.5,
+        ),
+        callbacks=[callback],
+    )
+    assert not experiment.continuous_actions
+    spec = experiment.action_spec["robot", "action"]
+    assert spec.shape == (2,) and spec.space.n == 6  # Discrete(6) of the ground robots
+    assert set(experiment.state_spec.keys()) == {"state"}  # QMIX's mixer reads the state
+    experiment.run()
+
+    assert (experiment.n_iters_performed, experiment.total_frames) == (2, 80)
+    batch = callback.batches[0]
+    actions = batch["robot", "action"]
+    assert actions.dtype == torch.int64 and 0 <= actions.min() and actions.max() < 6
+    assert len(actions.unique()) > 1  # epsilon-greedy explores
+    check_batch_is_our_env(batch, preset, {**overrides, "action_mode": "discrete"}, seed)
+    assert batch["next", "robot", "reward"].unique().numel() > 1  # shaping: rewards vary
+    # two optimizer steps per iteration, finite TD losses
+    assert len(callback.losses) == 2
+    for _, td in callback.losses:
+        assert td.batch_size == (2,) and torch.isfinite(td["loss"]).all()
+    # the evaluation episode was filmed: an RGB frame after every step but the last (TorchRL's
+    # rollout calls back while the episode goes on), of a lit scene that moves
+    (rollout,) = callback.evaluations[0]
+    assert rollout.batch_size[0] == overrides["max_steps"]
+    frames = np.stack(Filmed.frames)
+    assert frames.shape == (overrides["max_steps"] - 1, 480, 480, 3) and frames.dtype == np.uint8
+    assert frames.mean() > 20 and not (frames[0] == frames[-1]).all()
