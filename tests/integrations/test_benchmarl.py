@@ -98,37 +98,47 @@ def small_mlp() -> MlpConfig:
 
 
 def replay(preset, overrides, seed, actions):
-    """Our ParallelEnv's observations, rewards and dones under ``actions`` (T, N, ...) after
-    ``reset(seed=seed)`` (the wrapper's, when it is built) and ``reset()`` (the collector's),
-    resetting (unseeded: the env's own generator) when an episode ends."""
+    """What our ParallelEnv gives under ``actions`` (T, N, ...), as TorchRL's wrapper lays it
+    out: observations before and after each step, rewards, dones and the mask of agents
+    still in the episode, zeros for agents that have left it (TorchRL fills them so), after
+    ``reset(seed=seed)`` (the wrapper's, when it is built) and ``reset()`` (the collector's);
+    an ended episode resets from the env's own generator.  Only live agents get actions."""
     env = mjmarl.parallel_env(preset, **overrides)
+    agents = env.possible_agents
+    zero = np.zeros(env.observation_space(agents[0]).shape, np.float32)
     env.reset(seed=seed)
     obs, _ = env.reset()
-    agents = env.possible_agents
-    first, nxt, rew, done = [], [], [], []
+    out = {k: [] for k in ("first", "next", "reward", "done", "mask")}
     for a in actions:
-        first.append(np.stack([obs[ag] for ag in agents]))
-        obs, r, term, trunc, _ = env.step({ag: a[i] for i, ag in enumerate(agents)})
-        nxt.append(np.stack([obs[ag] for ag in agents]))
-        rew.append([r[ag] for ag in agents])
-        done.append([term[ag] or trunc[ag] for ag in agents])
+        out["first"].append(np.stack([obs.get(ag, zero) for ag in agents]))
+        live = env.agents
+        obs, r, term, trunc, _ = env.step({ag: a[i] for i, ag in enumerate(agents) if ag in live})
+        out["next"].append(np.stack([obs.get(ag, zero) for ag in agents]))
+        out["reward"].append([r.get(ag, 0.0) for ag in agents])
+        out["done"].append([term.get(ag, True) or trunc.get(ag, True) for ag in agents])
+        out["mask"].append([ag in env.agents for ag in agents])
         if not env.agents:
             obs, _ = env.reset()
-    return np.stack(first), np.stack(nxt), np.array(rew, np.float32), np.array(done)
+    return {k: np.array(v, np.float32) for k, v in out.items()}
 
 
-def check_batch_is_our_env(batch, preset, overrides, seed):
+def check_batch_is_our_env(batch, group, preset, overrides, seed):
     """Every env of the collected batch is our env, step for step: env k is seeded seed + 1 + k
     (TorchRL's SerialEnv builds one env first, to read its specs)."""
-    actions = batch["robot", "action"].numpy()
+    actions = batch[group, "action"].numpy()
     for k in range(batch.batch_size[0]):
-        first, nxt, rew, done = replay(preset, overrides, seed + 1 + k, actions[k])
-        np.testing.assert_array_equal(batch["robot", "observation"][k].numpy(), first)
-        np.testing.assert_array_equal(batch["next", "robot", "observation"][k].numpy(), nxt)
-        np.testing.assert_array_equal(batch["next", "robot", "reward"][k, ..., 0].numpy(), rew)
-        np.testing.assert_array_equal(batch["next", "robot", "done"][k, ..., 0].numpy(), done)
+        ours = replay(preset, overrides, seed + 1 + k, actions[k])
+        got = {
+            "first": batch[group, "observation"][k],
+            "next": batch["next", group, "observation"][k],
+            "reward": batch["next", group, "reward"][k, ..., 0],
+            "done": batch["next", group, "done"][k, ..., 0],
+            "mask": batch["next", group, "mask"][k],
+        }
+        for key, value in got.items():
+            np.testing.assert_array_equal(value.numpy().astype(np.float32), ours[key], key)
     # two envs, two different episodes
-    assert not torch.equal(batch["robot", "observation"][0], batch["robot", "observation"][1])
+    assert not torch.equal(batch[group, "observation"][0], batch[group, "observation"][1])
 
 
 def test_task_class_names_checks_pickles_and_copies(tmp_path):
@@ -192,7 +202,7 @@ def test_mappo_experiment_runs_on_our_env_and_checkpoints(tmp_path):
         assert batch.batch_size == (2, 20)
         assert batch["robot", "observation"].shape[2] == 2
     # the first batch, replayed through our ParallelEnv, step for step
-    check_batch_is_our_env(callback.batches[0], PRESET, OVERRIDES, seed)
+    check_batch_is_our_env(callback.batches[0], "robot", PRESET, OVERRIDES, seed)
     # each iteration trained the robot group once (one minibatch), with finite losses
     assert [g for g, _ in callback.losses] == ["robot", "robot"]
     for _, td in callback.losses:
@@ -251,7 +261,7 @@ def test_qmix_experiment_runs_discrete_actions_and_renders(tmp_path):
     actions = batch["robot", "action"]
     assert actions.dtype == torch.int64 and 0 <= actions.min() and actions.max() < 6
     assert len(actions.unique()) > 1  # epsilon-greedy explores
-    check_batch_is_our_env(batch, preset, {**overrides, "action_mode": "discrete"}, seed)
+    check_batch_is_our_env(batch, "robot", preset, {**overrides, "action_mode": "discrete"}, seed)
     assert batch["next", "robot", "reward"].unique().numel() > 1  # shaping: rewards vary
     # two optimizer steps per iteration, finite TD losses
     assert len(callback.losses) == 2
@@ -264,3 +274,52 @@ def test_qmix_experiment_runs_discrete_actions_and_renders(tmp_path):
     frames = np.stack(Filmed.frames)
     assert frames.shape == (overrides["max_steps"] - 1, 480, 480, 3) and frames.dtype == np.uint8
     assert frames.mean() > 20 and not (frames[0] == frames[-1]).all()
+
+
+@pytest.mark.slow
+def test_mappo_runs_coverage_episodes_through_deaths(tmp_path):
+    """Drones that die leave the episode, which goes on to max_steps (done_on_any=False);
+    TorchRL's actions for dead drones are ignored by our env."""
+    seed, preset = 2, "coverage-16ag-hazards"
+    overrides = {"max_steps": 40, "n_hazards": 30, "n_targets": 4}  # deaths in 40 steps
+    callback = Batches()
+    experiment = Experiment(
+        task=mjb.task(preset, **overrides),
+        algorithm_config=MappoConfig.get_from_yaml(),
+        model_config=small_mlp(),
+        seed=seed,
+        config=experiment_config(
+            tmp_path,
+            on_policy=True,
+            max_n_iters=1,
+            on_policy_collected_frames_per_batch=80,  # one whole episode in each of 2 envs
+            on_policy_minibatch_size=80,
+            evaluation_interval=80_000,
+        ),
+        callbacks=[callback],
+    )
+    assert experiment.group_map == {"drone": [f"drone_{i}" for i in range(16)]}
+    experiment.run()
+
+    (batch,) = callback.batches
+    assert batch.batch_size == (2, 40)
+    done = batch["next", "drone", "done"][..., 0]
+    episode_done = batch["next", "done"][..., 0]
+    for k in range(2):
+        # drones died mid-episode, yet the episode ended only at max_steps
+        assert (done[k].any(-1) & ~episode_done[k]).any()
+        assert episode_done[k].nonzero().flatten().tolist() == [39]
+        # a dead drone stays out: no reward, no observation, masked until the end
+        for i in range(16):
+            died = done[k, :39, i].nonzero().flatten()
+            if len(died):
+                t = died[0]
+                assert (batch["next", "drone", "reward"][k, t + 1 :, i] == 0).all()
+                assert (batch["next", "drone", "observation"][k, t + 1 :, i] == 0).all()
+                assert not batch["next", "drone", "mask"][k, t:, i].any()
+    check_batch_is_our_env(batch, "drone", preset, overrides, seed)
+    ((_, losses),) = callback.losses
+    assert torch.isfinite(losses["loss_objective"]).all()
+    # the evaluation episode also runs to its end
+    ((rollout,),) = callback.evaluations
+    assert rollout.batch_size[0] == overrides["max_steps"]
