@@ -40,7 +40,8 @@ envs of a ``SerialEnv`` (BenchMARL's default collection; TorchRL builds one env
 first to read its specs, so the collecting envs get ``seed + 1``, ``seed + 2``,
 ...) run different episodes; every later episode of an env draws its seed from
 the env's own generator.  With ``parallel_collection=True`` every worker
-process gets its own copy of the function, so all workers start from ``seed``.
+process gets its own copy of the function as it stood (one env built), so all
+workers start from ``seed + 1``: their episodes differ only by their actions.
 
 **Pickling**: a task is its name, preset and config; BenchMARL pickles it into
 the experiment's ``config.pkl`` (``Experiment.reload_from_file``) and deep-copies
@@ -113,8 +114,9 @@ class MjMarlTaskClass(TaskClass):
         super().__init__(name, config)
         self.preset = name if preset is None else str(preset)
 
-    def _built(self, **extra: Any):
-        return make_task(self.preset, **{**self.config, **extra})
+    def _built(self):
+        """Our Task of this preset and config (its Config checked, its model built)."""
+        return make_task(self.preset, **self.config)
 
     def _discrete_now(self) -> bool:
         return self._built().discrete_table is not None
