@@ -9,7 +9,7 @@ import pytest
 import torch
 from tensordict.nn import TensorDictModule
 from tensordict.nn.distributions import NormalParamExtractor
-from torchrl.collectors import SyncDataCollector
+from torchrl.collectors import Collector
 from torchrl.data.replay_buffers import ReplayBuffer
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.data.replay_buffers.storages import LazyTensorStorage
@@ -47,8 +47,9 @@ def test_check_env_specs_and_groups(name):
 
 
 def test_whole_coverage_episodes_with_deaths_run_to_their_end():
-    max_steps = 60
-    env = wrap("coverage-16ag-hazards", seed=1, max_steps=max_steps)
+    torch.manual_seed(0)  # the rollout's random actions
+    max_steps = 100  # with many hazards: random drones die within the episode
+    env = wrap("coverage-16ag-hazards", seed=1, max_steps=max_steps, n_hazards=30)
     td = env.rollout(2 * max_steps + 10, break_when_any_done=False)
     nxt = td["next"]
     done = nxt["done"].squeeze(-1).numpy()
@@ -119,7 +120,7 @@ def test_mappo_tutorial_loop_runs_and_updates_the_policy():
         critic_net, in_keys=[(group, "observation")], out_keys=[(group, "state_value")]
     )
     frames, minibatch, iters = 100, 50, 3
-    collector = SyncDataCollector(env, policy, frames_per_batch=frames, total_frames=frames * iters)
+    collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames * iters)
     buffer = ReplayBuffer(
         storage=LazyTensorStorage(frames),
         sampler=SamplerWithoutReplacement(),

@@ -93,8 +93,9 @@ def test_hazard_kills_drone_which_leaves_agents_and_gets_no_reward():
     assert z < 0  # fell out of the arena
 
 
-def test_pettingzoo_dead_drone_leaves_agents():
-    env = mjmarl.parallel_env("coverage-16ag-hazards")
+@pytest.mark.parametrize("strict", [True, False])
+def test_pettingzoo_dead_drone_leaves_agents(strict):
+    env = mjmarl.parallel_env("coverage-16ag-hazards", strict_actions=strict)
     env.reset(seed=0)
     core = env.core
     hz = np.asarray(env._state.task.hazard_xy)[0, 0]
@@ -104,8 +105,14 @@ def test_pettingzoo_dead_drone_leaves_agents():
     _, rew, term, _, _ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
     assert term["drone_3"] and "drone_3" not in env.agents
     assert rew["drone_3"] == pytest.approx(-1.0)
-    with pytest.raises(ValueError, match="drone_3"):
-        env.step({a: np.zeros(2, np.float32) for a in env.possible_agents})
+    actions = {a: np.zeros(2, np.float32) for a in env.possible_agents}
+    if strict:  # a dead drone takes no action
+        with pytest.raises(ValueError, match="drone_3"):
+            env.step(actions)
+    else:  # its action is ignored (and counted)
+        with pytest.warns(UserWarning, match="drone_3"):
+            *_, infos = env.step(actions)
+        assert infos["drone_0"]["ignored_actions"] == ["drone_3"]
 
 
 @pytest.mark.parametrize("comm", ["none", "covered", "positions"])

@@ -92,13 +92,15 @@ def test_team_env_runs_whole_episodes_with_deaths():
     assert obs.shape == env.observation_space.shape and info["alive"].all()
     env.action_space.seed(0)
     total, died, ended = 0.0, False, False
+    was_alive = np.ones(len(env.agents), bool)
     for _ in range(120):
         obs, rew, term, trunc, info = env.step(env.action_space.sample())
         total += rew
         assert obs.shape == env.observation_space.shape
-        n = len(env.agents)
-        blocks = obs.reshape(n, -1)
-        assert not blocks[~info["alive"]].any(), "dead drones' blocks are zeros"
+        blocks = obs.reshape(len(env.agents), -1)
+        # a drone's block holds its final observation at its death, zeros after
+        assert not blocks[~info["alive"] & ~was_alive].any()
+        was_alive = info["alive"]
         died |= not info["alive"].all()
         if term or trunc:
             ended = True
