@@ -34,7 +34,13 @@ CHECKPOINT_NAME = "checkpoint.zip"
 BEST_NAME = "best.zip"
 #: config fields that may differ between a checkpoint and the env it drives (and
 #: every reward-shaping field, see :func:`mjmarl.config.shaping_fields`)
-TOLERATED_CONFIG_FIELDS = ("max_steps", "impl", "mjx_max_geom_pairs", "mjx_max_contacts")
+TOLERATED_CONFIG_FIELDS = (
+    "max_steps",
+    "impl",
+    "mjx_max_geom_pairs",
+    "mjx_max_contacts",
+    "warp_contacts",
+)
 _ALGOS = ("PPO", "A2C")
 
 

@@ -14,9 +14,10 @@ from typing import Any, ClassVar
 import numpy as np
 
 #: optional features: ``pure`` (``sim``, ``pure_step``, ``pure_reset`` and a
-#: jitted rollout, for use inside the user's own ``jit``), ``no_autoreset``
-#: (``autoreset=False``), ``reuse_outputs`` (``reuse_outputs=True``)
-CAPABILITIES = ("pure", "no_autoreset", "reuse_outputs")
+#: jitted rollout, for use inside the user's own ``jit``), ``sharded`` (a batch
+#: split over several devices: :mod:`mjmarl.engine.multidevice`, ``--devices``),
+#: ``no_autoreset`` (``autoreset=False``), ``reuse_outputs`` (``reuse_outputs=True``)
+CAPABILITIES = ("pure", "sharded", "no_autoreset", "reuse_outputs")
 
 
 class Backend:

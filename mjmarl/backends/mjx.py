@@ -5,8 +5,9 @@ The physics state of the batch is a batched ``mjx.Data`` (leading axis B).
 ``jax.jit(jax.vmap(...))`` step, with the MJX model as a jit *argument* (closing
 over it as a constant made compiles hang).  Nothing leaves the device per step.
 
-``impl="jax"`` (default) runs anywhere; ``impl="warp"`` needs
-``mujoco-mjx[warp]`` and a CUDA GPU (untested in mjmarl's CI, see the README).
+This module runs MJX's JAX implementation (any device); MuJoCo Warp through
+MJX's ``impl="warp"`` is ``backend="warp"`` (:mod:`mjmarl.backends.warp`), which
+reuses this step with other physics.
 
 MJX-JAX has no broadphase: every candidate geom pair is tested every step and
 the contact buffer has a fixed size, so the scene builder caps both with the
@@ -25,8 +26,6 @@ import numpy as np
 
 from mjmarl.backends.base import Backend
 
-IMPLS = ("jax", "warp")
-
 
 def _mjx():
     """``mujoco.mjx``, imported without its printed notice about a missing warp-lang."""
@@ -39,27 +38,26 @@ def _mjx():
 
 
 class MjxPhysics:
-    """``num_envs`` copies of ``model`` on one JAX device, ``substeps`` mjx.steps per step."""
+    """``num_envs`` copies of ``model`` on one JAX device, ``substeps`` mjx.steps per step.
 
-    def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int, impl: str = "jax"):
-        if impl not in IMPLS:
-            raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
-        mjx = _mjx()
-        if impl == "warp":
-            try:
-                import warp  # noqa: F401
-            except ImportError as e:
-                raise ImportError(
-                    'impl="warp" needs MuJoCo Warp: pip install "mujoco-mjx[warp]" (CUDA GPU)'
-                ) from e
-        self.mjx = mjx
+    ``mjx_model`` and ``data0`` (one env at rest) are what the jitted step takes;
+    subclasses (:class:`mjmarl.backends.warp.WarpPhysics`) put them another way
+    (:meth:`put`) and may flag physics failures (:meth:`failed`)."""
+
+    impl = "jax"
+
+    def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int):
+        self.mjx = _mjx()
         self.model = model
         self.num_envs = num_envs
         self.substeps = substeps
-        self.impl = impl
         self.device = jax.local_devices()[0]  # this process's first (multi-host: its own)
-        self.mjx_model = mjx.put_model(model, device=self.device, impl=impl)
-        self.data0 = mjx.make_data(self.mjx_model, device=self.device, impl=impl)
+        self.mjx_model, self.data0 = self.put(model)
+
+    def put(self, model: mujoco.MjModel):
+        """``(mjx_model, data0)`` of ``model`` on this physics' device."""
+        m = self.mjx.put_model(model, device=self.device, impl=self.impl)
+        return m, self.mjx.make_data(m, device=self.device, impl=self.impl)
 
     # ----------------------------------------------------- inside jit (one env)
     def reset_one(self, data0, qpos, mocap_pos):
@@ -71,6 +69,22 @@ class MjxPhysics:
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
         n = self.substeps if substeps is None else substeps
         return jax.lax.fori_loop(0, n, lambda _, x: self.mjx.step(m, x), d)
+
+    def failed(self, d):
+        """One env's physics failed in the last :meth:`step_one` beyond what
+        :func:`~mjmarl.engine.core.unstable` sees (MJX-JAX: never)."""
+        return jnp.zeros((), bool)
+
+    @staticmethod
+    def where(cond, a, b):
+        """One env's data ``a`` where ``cond``, else ``b`` (``mjx.Data.where``: MuJoCo
+        Warp's contact and constraint buffers are shared by the batch, not per env)."""
+        return b.where(cond, a)
+
+    def finish(self, d, stepped):
+        """``d``, the env's data after the step's merges, with what the physics reports
+        about the ``stepped`` data kept (MJX-JAX: nothing)."""
+        return d
 
     def reset_batch(self, data0, qpos, mocap_pos):
         """:meth:`reset_one` of B envs: ``qpos`` (B, nq), ``mocap_pos`` (B, nmocap, 3)."""
@@ -86,7 +100,7 @@ class MjxPhysics:
 
     def to_mjdata(self, data, env: int, mjdata: mujoco.MjData) -> mujoco.MjData:
         """Copy env ``env`` of batched ``data`` into ``mjdata`` and run mj_forward."""
-        one = jax.tree.map(lambda x: x[env], data)
+        one = data[env]  # mjx.Data indexing: only the per-env fields
         mujoco.mj_resetData(self.model, mjdata)
         mjdata.time = float(one.time)
         mjdata.qpos[:] = np.asarray(one.qpos)
@@ -114,12 +128,14 @@ class MjxBackend(Backend):
     one ``jit(vmap(...))`` step, also offered as pure functions (``sim``,
     ``pure_step``, ``pure_reset``) and as a rollout that is one ``lax.scan``.
 
-    MJX never checks for NaN: an env whose state turns non-finite or too fast is
-    rolled back to its state before the step and truncated (``diverged``).
+    MJX never checks for NaN: an env whose state turns non-finite or too fast (or
+    whose physics :meth:`MjxPhysics.failed`) is rolled back to its state before the
+    step and truncated (``diverged``).  Subclasses change the physics
+    (:meth:`make_physics`), not the step.
     """
 
     name = "mjx"
-    capabilities = frozenset({"pure"})
+    capabilities = frozenset({"pure", "sharded"})
     device_actions = True
     xp = jnp
 
@@ -127,31 +143,40 @@ class MjxBackend(Backend):
         task = core.task
         if getattr(task.cfg, "robot", "planar") == "wheeled":
             raise ValueError(
-                'backend="mjx" does not support robot="wheeled": its wheel and caster '
-                "contacts with the floor (32 DOFs and 24 contact slots for 4 robots vs 12 "
-                "and 16) made each MJX physics step 3x slower than the planar robot's, "
+                f'backend="{self.name}" does not support robot="wheeled": its wheel and '
+                "caster contacts with the floor (32 DOFs and 24 contact slots for 4 robots "
+                "vs 12 and 16) made each MJX physics step 3x slower than the planar robot's, "
                 'and their agreement with MuJoCo C is untested; use robot="planar" on '
                 'MJX (the wheeled robot runs on backend="cpu")'
             )
         self.core, self.task, self.num_envs = core, task, num_envs
-        self.physics = MjxPhysics(task.model, num_envs, task.substeps, task.cfg.impl)
+        self.physics = self.make_physics(task, num_envs)
         self._reset = jax.jit(jax.vmap(core.reset))
         self._controls = jax.jit(jax.vmap(core.controls))
         in_axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
         self._fused = jax.jit(jax.vmap(self._fused_one, in_axes=in_axes))
         self._rollout = jax.jit(partial(core.scan_rollout, self.pure_step), static_argnums=(3, 4))
 
+    def make_physics(self, task, num_envs: int) -> MjxPhysics:
+        """The physics of ``num_envs`` envs of ``task``."""
+        if task.cfg.impl != "jax":
+            raise ValueError(
+                f'impl="{task.cfg.impl}" on backend="mjx": MJX\'s Warp implementation is '
+                'backend="warp" (make_batch(..., backend="warp"), mjmarl train --backend warp)'
+            )
+        return MjxPhysics(task.model, num_envs, task.substeps)
+
     def _fused_one(self, m, data0, d, ts, t, key, ret, div, action):
         """One control step of one env: actions, substeps, task logic, auto-reset."""
         core, physics = self.core, self.physics
         d1 = physics.step_one(m, d, core.controls(ts, action))
-        bad = core.unstable(d1.qpos, d1.qvel)
-        d = jax.tree.map(lambda a, b: jnp.where(bad, a, b), d, d1)
+        bad = core.unstable(d1.qpos, d1.qvel) | physics.failed(d1)
+        d = physics.where(bad, d, d1)
         out = core.mask_diverged(bad, ts, ret, core.post(ts, t, ret, action, d.qpos, d.qvel))
         r = core.autoreset(out["done"], key, out)
         d_end = d.replace(mocap_pos=out["mocap_pos"])
         d_reset = physics.reset_one(data0, r["qpos_reset"], r["mocap_pos"])
-        d_new = jax.tree.map(lambda a, b: jnp.where(out["done"], a, b), d_reset, d_end)
+        d_new = physics.finish(physics.where(out["done"], d_reset, d_end), d1)
         div = (div + bad).astype(jnp.int32)
         state = core.state_from(d_new, r["key"], r, div)
         info = core.step_info(out, bad)

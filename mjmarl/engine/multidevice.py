@@ -277,7 +277,7 @@ class ShardedBatchEnv:
     """
 
     def __init__(self, env, mesh: Mesh):
-        env.require("pure", "ShardedBatchEnv")
+        env.require("sharded", "ShardedBatchEnv")
         check_divisible(env.num_envs, mesh.size)
         self.env, self.mesh = env, mesh
         self.num_envs = env.num_envs

@@ -118,8 +118,8 @@ class CommonConfig:
     )
     impl: str = field(
         "jax",
-        'MJX implementation for backend="mjx": "jax" (any device) or "warp" (needs '
-        '"mujoco-mjx[warp]" and a CUDA GPU; untested here).  Ignored by backend="cpu".',
+        'MJX implementation for backend="mjx": "jax" only; "warp" raises an error '
+        'pointing to backend="warp" (MuJoCo Warp).  Ignored by the other backends.',
         choices=("jax", "warp"),
     )
     mjx_max_geom_pairs: int = field(
@@ -134,6 +134,13 @@ class CommonConfig:
         "MJX-JAX contact buffer size: the deepest this many contacts enter the solver. "
         "0 = auto (3 per agent + 4), -1 = no cap.  MuJoCo C ignores it.",
         ge=-1,
+    )
+    warp_contacts: int = field(
+        0,
+        'backend="warp": contact slots per env; the batch shares num_envs times this '
+        "many, and each env gets the constraint rows of this many contacts.  A step "
+        "that runs out is undone and truncated (diverged).  0 = auto (3 per agent + 4).",
+        ge=0,
     )
 
 
@@ -236,6 +243,12 @@ class Task:
         return self.robots.body
 
     @property
+    def warp_contacts(self) -> int:
+        """Contact slots per env on MuJoCo Warp (config ``warp_contacts``, see
+        :func:`warp_contact_slots`)."""
+        return warp_contact_slots(self.cfg)
+
+    @property
     def control_dt(self) -> float:
         return float(self.cfg.timestep * self.cfg.substeps)
 
@@ -307,6 +320,14 @@ def mjx_contact_caps(cfg: CommonConfig) -> tuple[int, int]:
     pairs = max(3 * n, 8) if cfg.mjx_max_geom_pairs == 0 else cfg.mjx_max_geom_pairs
     contacts = 3 * n + 4 if cfg.mjx_max_contacts == 0 else cfg.mjx_max_contacts
     return pairs, contacts
+
+
+def warp_contact_slots(cfg: CommonConfig) -> int:
+    """Contact slots per env for MuJoCo Warp: ``cfg.warp_contacts``, or by default
+    MJX-JAX's contact cap (:func:`mjx_contact_caps`: 3 per agent + 4, as an agent
+    touches a few things at once).  Warp has a real broadphase and keeps every
+    contact, so this is a buffer size, not a cap: running out is an overflow."""
+    return cfg.warp_contacts if cfg.warp_contacts > 0 else 3 * cfg.n_agents + 4
 
 
 def mocap_ids(model: mujoco.MjModel, bodies) -> np.ndarray:

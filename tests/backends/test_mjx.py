@@ -43,14 +43,17 @@ def ground_controller(env, state, targets, press):
     return np.stack([v, w, press], -1).astype(np.float32)
 
 
-def run_both(preset, n_steps, controller, teleport=None, compare_obs=True, **overrides):
-    """Step a CPU and an MJX env (B = 2) with the same actions; compare every step.
+def run_both(
+    preset, n_steps, controller, teleport=None, compare_obs=True, backend="mjx", **overrides
+):
+    """Step a CPU and an MJX (or ``backend``) env (B = 2) with the same actions; compare
+    every step.
 
     ``compare_obs=False`` compares the global state instead of observations: in
     delivery, equidistant shelves fill the nearest-shelf slots in an order that
     float32 vs float64 rounding may swap."""
     cpu = mjmarl.make_batch(preset, 2, **overrides)
-    mjx = mjmarl.make_batch(preset, 2, backend="mjx", **overrides)
+    mjx = mjmarl.make_batch(preset, 2, backend=backend, **overrides)
     sc, oc = cpu.reset(jax.random.PRNGKey(SEED))
     sm, om = mjx.reset(jax.random.PRNGKey(SEED))
     np.testing.assert_allclose(np.asarray(om), oc, atol=1e-6)
@@ -77,18 +80,28 @@ def run_both(preset, n_steps, controller, teleport=None, compare_obs=True, **ove
     return events, worst
 
 
-def test_picking_agrees_and_collects():
-    def controller(env, state, t):
-        ts = state.task
-        present = np.asarray(ts.present)
-        items = np.asarray(ts.item_xy)
-        # every robot heads for the first present item and keeps pressing pick
-        first = np.argmax(present, axis=1)
-        goal = items[np.arange(len(items)), first]
-        targets = np.broadcast_to(goal[:, None, :], (env.num_envs, env.n_agents, 2))
-        return ground_controller(env, state, targets, np.ones((env.num_envs, env.n_agents)))
+def picking_controller(env, state, t):
+    """Every robot heads for the first present item and keeps pressing pick."""
+    ts = state.task
+    present = np.asarray(ts.present)
+    items = np.asarray(ts.item_xy)
+    first = np.argmax(present, axis=1)
+    goal = items[np.arange(len(items)), first]
+    targets = np.broadcast_to(goal[:, None, :], (env.num_envs, env.n_agents, 2))
+    return ground_controller(env, state, targets, np.ones((env.num_envs, env.n_agents)))
 
-    events, worst = run_both("picking-2ag-easy", 80, controller)
+
+def coverage_controller(env, state, t):
+    """Drone i flies to target i; the last drone flies into the first hazard."""
+    ts = state.task
+    xy = np.stack([env.qpos(state)[:, env.task.drones.qpos[:, k]] for k in (0, 1)], -1)
+    goals = np.asarray(ts.target_xy)[:, : env.n_agents].copy()
+    goals[:, -1] = np.asarray(ts.hazard_xy)[:, 0]
+    return np.clip(2.0 * (goals - xy), -1.0, 1.0).astype(np.float32)
+
+
+def test_picking_agrees_and_collects():
+    events, worst = run_both("picking-2ag-easy", 80, picking_controller)
     assert events["collected"] >= 2, events  # items were picked on both backends alike
 
 
@@ -96,21 +109,15 @@ COVERAGE_AGREEMENT = dict(n_hazards=1, agents_per_target=1, max_speed=1.0)
 
 
 def test_coverage_agrees_covers_and_kills():
-    def controller(env, state, t):
-        ts = state.task
-        xy = np.stack([env.qpos(state)[:, env.task.drones.qpos[:, k]] for k in (0, 1)], -1)
-        goals = np.asarray(ts.target_xy)[:, : env.n_agents].copy()
-        goals[:, -1] = np.asarray(ts.hazard_xy)[:, 0]  # the last drone flies into a hazard
-        return np.clip(2.0 * (goals - xy), -1.0, 1.0).astype(np.float32)
-
-    events, worst = run_both("coverage-4ag", 70, controller, **COVERAGE_AGREEMENT)
+    events, worst = run_both("coverage-4ag", 70, coverage_controller, **COVERAGE_AGREEMENT)
     assert events["covered"] >= 2 and events["died"] == 2, events
 
 
-def test_delivery_agrees_loads_delivers_unloads():
+def run_delivery(backend="mjx", n_steps=90):
     """Robot 0 drives under a requested shelf and loads it; at step 60 it is
     teleported (the same qpos on both backends) to the station, where it
-    delivers; at step 80 back over the shelf's free slot, where it unloads."""
+    delivers; at step 80 back over the shelf's free slot, where it unloads.
+    Returns :func:`run_both`'s event counts over ``n_steps`` steps."""
     B_, shelf = 2, {}
 
     def place(cpu, sc, mjx, sm, where):
@@ -146,8 +153,18 @@ def test_delivery_agrees_loads_delivers_unloads():
         return ground_controller(env, state, targets, press)
 
     events, worst = run_both(
-        "delivery-tiny-2ag", 90, controller, teleport=teleport, compare_obs=False
+        "delivery-tiny-2ag",
+        n_steps,
+        controller,
+        teleport=teleport,
+        compare_obs=False,
+        backend=backend,
     )
+    return events
+
+
+def test_delivery_agrees_loads_delivers_unloads():
+    events = run_delivery()
     # pressing on after step 80 unloads and reloads the shelf every other step
     assert events["loaded"] >= 2 and events["delivered"] == 2, events
     assert events["unloaded"] >= 2 and events["returned"] == 2, events

@@ -22,8 +22,10 @@ class Args:
     """Seed of the first trained seed (parameters, env episodes, action sampling)."""
     num_seeds: int = 1
     """Train this many seeds (seed, seed+1, ...) at once, vmapped over a seed axis."""
-    backend: Literal["cpu", "mjx"] = "cpu"
-    """Physics: cpu (MuJoCo C, Python rollout loop) or mjx (whole update jitted on the device)."""
+    backend: Literal["cpu", "mjx", "warp"] = "cpu"
+    """Physics: cpu (MuJoCo C, Python rollout loop), mjx (MJX-JAX) or warp (MuJoCo Warp
+    through MJX; needs the warp extra): on mjx and warp the whole update is jitted on
+    the device."""
     devices: int = 1
     """Backend mjx: split each seed's envs over this many devices (GPUs); 0: all of them
     (of every process, multi-host); num_envs must be a multiple of it."""
@@ -119,10 +121,12 @@ class Args:
             raise ValueError(f"--seed: {e} (num_seeds={self.num_seeds})") from None
         if self.devices < 0:
             raise ValueError(f"--devices must be >= 0 (0: all devices), got {self.devices}")
-        if self.devices != 1 and self.backend not in supporting("pure"):
+        if self.devices != 1 and self.backend not in supporting("sharded"):
+            names = " or ".join(supporting("sharded"))
             raise ValueError(
-                f"--devices {self.devices} needs --backend mjx: the cpu backend steps MuJoCo C "
-                "on this host's CPU cores (set those with --threads)"
+                f"--devices {self.devices} needs --backend {names}: the {self.backend} "
+                "backend runs on one device (cpu: MuJoCo C on this host's CPU cores, set "
+                "with --threads)"
             )
         if self.devices > 1:
             md.check_divisible(self.num_envs, self.devices, "--num-envs")

@@ -1,0 +1,153 @@
+"""Warp backend: MuJoCo Warp's kernels through MJX's ``impl="warp"``, fused with the
+task logic exactly as on MJX (:class:`~mjmarl.backends.mjx.MjxBackend`'s step).
+
+Same capabilities as ``backend="mjx"`` except ``sharded``: ``sim`` / ``pure_step`` /
+``pure_reset``, a rollout that is one ``lax.scan``, auto-reset and divergence
+masking.  Needs the ``warp`` extra (``mujoco-warp``, ``warp-lang``); Warp compiles
+its kernels for CUDA or, without a GPU, for the CPU (slowly: tests run there).
+
+**Buffers.**  MuJoCo Warp has a real broadphase and keeps every contact, in a
+contact buffer that the whole batch shares (``naconmax``: ``num_envs`` times the
+task's :attr:`~mjmarl.tasks.Task.warp_contacts` slots per env), and constraint rows
+per env (``njmax``: the rows of that many contacts plus every equality, limit and
+friction-loss row of the model, :func:`constraint_rows`).  Data of a batch is made
+by ``vmap`` over one env's data (the shared buffers stay unbatched) and merged
+with ``mjx.Data.where``, never ``jax.tree.map``.
+
+**Overflow.**  Warp flags a buffer overflow per env in the data's ``overflow``
+bitmask (contacts dropped, constraint rows cut); such a step is wrong, so it is
+treated as a divergence: undone, the episode truncated, ``info["diverged"]`` set
+and ``state.divergences`` counted (a shared-buffer overflow hits every env of the
+batch).  Warp also prints which buffer to grow; raise the config field
+``warp_contacts``.  :meth:`WarpPhysics.overflow` reads the last step's flags.
+Solver iteration limits (Warp flags them too) are not failures: MJX-JAX and
+MuJoCo C stop at ``iterations`` in the same way.
+
+**Graph mode.**  On CUDA, ``WARP_STAGED``: Warp captures each kernel sequence as
+a CUDA graph once, against staging buffers, and replays it whatever buffer
+addresses XLA hands in.  Training loops donate and reallocate buffers every
+update, so the default ``WARP`` mode (replay only on matching addresses) would
+re-capture, and cache, a graph per new address set.  On the CPU Warp captures no
+graphs (``JAX``, MJX's CPU default, is the mode that runs there).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjmarl.backends.mjx import MjxBackend, MjxPhysics
+
+#: constraint rows of one equality constraint, by type (a flex equality: 6 per
+#: vertex, not used by mjmarl's scenes)
+_EQ_ROWS = {
+    mujoco.mjtEq.mjEQ_CONNECT: 3,
+    mujoco.mjtEq.mjEQ_WELD: 6,
+    mujoco.mjtEq.mjEQ_JOINT: 1,
+    mujoco.mjtEq.mjEQ_TENDON: 1,
+}
+
+
+def constraint_rows(model: mujoco.MjModel, contacts: int) -> int:
+    """Constraint rows one env of ``model`` needs with ``contacts`` contacts: their
+    friction-cone rows (pyramidal: 2 (condim - 1); elliptic: condim) plus every
+    equality, joint or tendon limit and friction-loss row that can be active."""
+    condim = int(max([*model.geom_condim, *model.pair_dim], default=1))
+    if condim == 1:
+        per_contact = 1
+    elif model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC:
+        per_contact = condim
+    else:
+        per_contact = 2 * (condim - 1)
+    eq = sum(_EQ_ROWS.get(int(t), 6) for t in model.eq_type)
+    limits = int(np.sum(model.jnt_limited)) + int(np.sum(model.tendon_limited))
+    friction = int(np.sum(model.dof_frictionloss > 0)) + int(np.sum(model.tendon_frictionloss > 0))
+    return per_contact * contacts + eq + limits + friction
+
+
+def _warp():
+    """``warp``, or ImportError naming the extra that installs it."""
+    try:
+        import warp
+    except ImportError as e:
+        raise ImportError(
+            'backend="warp" needs MuJoCo Warp: pip install -e ".[warp]" '
+            "(mujoco-warp and warp-lang; runs on CUDA GPUs and, slowly, on the CPU)"
+        ) from e
+    return warp
+
+
+class WarpPhysics(MjxPhysics):
+    """``num_envs`` copies of ``model`` on MuJoCo Warp (MJX ``impl="warp"``) with
+    ``contacts`` contact slots per env (the batch shares ``num_envs * contacts``)."""
+
+    impl = "warp"
+
+    def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int, contacts: int):
+        warp = _warp()
+        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+
+        #: overflow flags that make a step wrong (all but the solver's iteration limits)
+        self.failures = int(
+            OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+        )
+        self.graph_modes = warp.JaxCallableGraphMode
+        self.contacts = int(contacts)
+        self.naconmax = num_envs * self.contacts
+        self.njmax = constraint_rows(model, self.contacts)
+        super().__init__(model, num_envs, substeps)
+
+    def graph_mode(self):
+        """The Warp graph mode of this device (see the module docs)."""
+        modes = self.graph_modes
+        return modes.JAX if self.device.platform == "cpu" else modes.WARP_STAGED
+
+    def put(self, model: mujoco.MjModel):
+        mjx = self.mjx
+        m = mjx.put_model(model, device=self.device, impl="warp", graph_mode=self.graph_mode())
+        # Warp prints a line per step for every flag it raises; keep the overflows'
+        m = m.replace(opt=m.opt.replace(_impl=m.opt._impl.replace(warn_overflow=self.failures)))
+        d0 = mjx.make_data(
+            model, device=self.device, impl="warp", naconmax=self.naconmax, njmax=self.njmax
+        )
+        return m, d0
+
+    # ----------------------------------------------------- inside jit (one env)
+    def step_one(self, m, d, ctrl, substeps: int | None = None):
+        """:meth:`MjxPhysics.step_one` with the overflow flags cleared first (Warp
+        only ever sets them), so that they tell of this step's substeps."""
+        flags = d._impl.overflow
+        d = d.replace(_impl=d._impl.replace(overflow=jnp.zeros_like(flags)))
+        return super().step_one(m, d, ctrl, substeps)
+
+    def failed(self, d):
+        """A buffer overflowed (or qacc went bad) in the env's last step."""
+        return (d._impl.overflow & self.failures) != 0
+
+    def finish(self, d, stepped):
+        """``d`` with the overflow flags of the ``stepped`` data (undone or reset envs too)."""
+        return d.replace(_impl=d._impl.replace(overflow=stepped._impl.overflow))
+
+    # ------------------------------------------------------------- host side
+    def overflow(self, data) -> np.ndarray:
+        """(B,) Warp overflow bitmask of each env's last step
+        (``mujoco_warp.OverflowType``; 0: none)."""
+        return np.asarray(data._impl.overflow)
+
+
+class WarpBackend(MjxBackend):
+    """MuJoCo Warp physics fused with the task logic: :class:`MjxBackend`'s step,
+    rollout and pure functions on :class:`WarpPhysics` (see the module docs for
+    buffers, overflow and graph mode).
+
+    The ``impl`` config field is MJX's and is ignored here.  Not ``sharded``: the
+    contact buffer is shared by the whole batch, and MJX checks its size against
+    the batch's, which a split along the env axis would break.
+    """
+
+    name = "warp"
+    capabilities = frozenset({"pure"})
+
+    def make_physics(self, task, num_envs: int) -> WarpPhysics:
+        return WarpPhysics(task.model, num_envs, task.substeps, task.warp_contacts)
