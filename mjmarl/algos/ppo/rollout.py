@@ -1,6 +1,6 @@
 """Rollouts of the PPO family: a Python loop over the MuJoCo C backend with jitted
 inference (``backend="cpu"``), or rollout and learn fused in one jitted
-``lax.scan`` over the MJX step (``backend="mjx"``, Anakin style), split over
+``lax.scan`` over the MJX step (``backend="mjx"`` or ``"warp"``, Anakin style), split over
 several devices with :mod:`mjmarl.engine.multidevice`; :class:`Runner` holds the env and
 the jitted functions of a run."""
 
@@ -142,9 +142,13 @@ class Runner:
         if self.mesh is not None:  # each device resets its own envs
             state, obs = self._reset_sharded(self.sim, md.put(keys, self._envs))
             return self.commit(ts, EnvCarry(state, obs, dead, task_ret))
+        if self.on_device:  # (K, B, ...) by a vmap over seeds, as the update maps them:
+            # the physics data may hold buffers shared by the batch (MuJoCo Warp's
+            # contacts), which only a vmap knows to leave unsplit
+            reset = jax.jit(jax.vmap(self.env.pure_reset, in_axes=(None, 0)))
+            state, obs = reset(self.sim, keys)
+            return self.commit(ts, EnvCarry(state, obs, dead, task_ret))
         state, obs = self.env.reset(keys.reshape(-1, 2))
-        if self.on_device:
-            state = jax.tree.map(self._split, state)
         carry = EnvCarry(state, self._split(obs), dead, task_ret)
         return self.commit(ts, carry)
 
