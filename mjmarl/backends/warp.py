@@ -67,15 +67,16 @@ def constraint_rows(model: mujoco.MjModel, contacts: int) -> int:
 
 
 def _warp():
-    """``warp``, or ImportError naming the extra that installs it."""
+    """``(warp, mujoco_warp)``, or ImportError naming the extra that installs them."""
     try:
+        import mujoco_warp
         import warp
     except ImportError as e:
         raise ImportError(
             'backend="warp" needs MuJoCo Warp: pip install -e ".[warp]" '
             "(mujoco-warp and warp-lang; runs on CUDA GPUs and, slowly, on the CPU)"
         ) from e
-    return warp
+    return warp, mujoco_warp
 
 
 class WarpPhysics(MjxPhysics):
@@ -85,9 +86,8 @@ class WarpPhysics(MjxPhysics):
     impl = "warp"
 
     def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int, contacts: int):
-        warp = _warp()
-        from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
-
+        warp, mjw = _warp()
+        OverflowType = mjw.OverflowType  # noqa: N806 (an enum class)
         #: overflow flags that make a step wrong (all but the solver's iteration limits)
         self.failures = int(
             OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)

@@ -191,7 +191,7 @@ def test_contact_overflow_is_a_divergence_never_a_silent_step():
     in every env (the buffer is shared), Warp's flags (and its printed warnings)
     say why, and the next
     step, the robots apart again after the reset, is clean."""
-    from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+    from mujoco_warp import OverflowType
 
     env = mjmarl.make_batch("picking-4ag", B, backend="warp", warp_contacts=1)
     assert isinstance(env.physics, WarpPhysics) and env.physics.naconmax == B
