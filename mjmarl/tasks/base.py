@@ -318,16 +318,22 @@ def mjx_contact_caps(cfg: CommonConfig) -> tuple[int, int]:
     """
     n = cfg.n_agents
     pairs = max(3 * n, 8) if cfg.mjx_max_geom_pairs == 0 else cfg.mjx_max_geom_pairs
-    contacts = 3 * n + 4 if cfg.mjx_max_contacts == 0 else cfg.mjx_max_contacts
+    contacts = auto_contacts(n) if cfg.mjx_max_contacts == 0 else cfg.mjx_max_contacts
     return pairs, contacts
+
+
+def auto_contacts(n_agents: int) -> int:
+    """Contact points one env of ``n_agents`` gets by default on MJX and Warp: 3
+    per agent + 4 (see :func:`mjx_contact_caps`)."""
+    return 3 * n_agents + 4
 
 
 def warp_contact_slots(cfg: CommonConfig) -> int:
     """Contact slots per env for MuJoCo Warp: ``cfg.warp_contacts``, or by default
-    MJX-JAX's contact cap (:func:`mjx_contact_caps`: 3 per agent + 4, as an agent
+    MJX-JAX's contact cap (:func:`auto_contacts`: 3 per agent + 4, as an agent
     touches a few things at once).  Warp has a real broadphase and keeps every
     contact, so this is a buffer size, not a cap: running out is an overflow."""
-    return cfg.warp_contacts if cfg.warp_contacts > 0 else 3 * cfg.n_agents + 4
+    return cfg.warp_contacts if cfg.warp_contacts > 0 else auto_contacts(cfg.n_agents)
 
 
 def mocap_ids(model: mujoco.MjModel, bodies) -> np.ndarray:

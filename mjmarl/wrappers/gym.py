@@ -42,6 +42,7 @@ class TeamEnv(gymnasium.Env):
         self.metadata = par.metadata
         self.render_mode = par.render_mode
         self.agents = list(par.possible_agents)
+        self._index = {name: i for i, name in enumerate(self.agents)}
         n = len(self.agents)
         obs = par.observation_space(self.agents[0])
         act = par.action_space(self.agents[0])
@@ -80,15 +81,15 @@ class TeamEnv(gymnasium.Env):
                 f"({len(self.agents)} agents), got {a.shape}"
             )
         a = a.reshape(self._act_shape)
-        live = self.parallel.agents
-        index = {name: i for i, name in enumerate(self.agents)}
-        obs, rew, _, trunc, _ = self.parallel.step({x: a[index[x]] for x in live})
+        index = self._index
+        obs, rew, _, trunc, _ = self.parallel.step({x: a[index[x]] for x in self.parallel.agents})
         agent_rewards = np.zeros(len(self.agents), np.float32)
         for x, r in rew.items():
             agent_rewards[index[x]] = r
         self._return += agent_rewards
         ended = not self.parallel.agents
-        alive = np.array([x in self.parallel.agents for x in self.agents])
+        alive = np.zeros(len(self.agents), bool)
+        alive[[index[x] for x in self.parallel.agents]] = True
         info = {"agent_rewards": agent_rewards, "alive": alive}
         terminated = truncated = False
         if ended:
