@@ -23,6 +23,11 @@ batch).  Warp also prints which buffer to grow; raise the config field
 Solver iteration limits (Warp flags them too) are not failures: MJX-JAX and
 MuJoCo C stop at ``iterations`` in the same way.
 
+**Determinism.**  Warp's GPU kernels order contacts and constraint rows by
+whichever thread gets there first and sum with atomics; the config field
+``warp_deterministic`` (default on) sets Warp's ``DeterminismType.ALL`` so a seed
+gives the same trajectory run after run (its cost is in docs/gpu.md).
+
 **Graph mode.**  On CUDA, ``WARP_STAGED``: Warp captures each kernel sequence as
 a CUDA graph once, against staging buffers, and replays it whatever buffer
 addresses XLA hands in.  Training loops donate and reallocate buffers every
@@ -85,7 +90,14 @@ class WarpPhysics(MjxPhysics):
 
     impl = "warp"
 
-    def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int, contacts: int):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        num_envs: int,
+        substeps: int,
+        contacts: int,
+        deterministic: bool = True,
+    ):
         warp, mjw = _warp()
         OverflowType = mjw.OverflowType  # noqa: N806 (an enum class)
         #: overflow flags that make a step wrong (all but the solver's iteration limits)
@@ -93,6 +105,8 @@ class WarpPhysics(MjxPhysics):
             OverflowType.ALL & ~(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
         )
         self.graph_modes = warp.JaxCallableGraphMode
+        #: Warp's determinism bitmask (DeterminismType: all of it, or none)
+        self.deterministic = int(mjw.DeterminismType.ALL if deterministic else 0)
         self.contacts = int(contacts)
         self.naconmax = num_envs * self.contacts
         self.njmax = constraint_rows(model, self.contacts)
@@ -107,7 +121,8 @@ class WarpPhysics(MjxPhysics):
         mjx = self.mjx
         m = mjx.put_model(model, device=self.device, impl="warp", graph_mode=self.graph_mode())
         # Warp prints a line per step for every flag it raises; keep the overflows'
-        m = m.replace(opt=m.opt.replace(_impl=m.opt._impl.replace(warn_overflow=self.failures)))
+        opt = m.opt._impl.replace(warn_overflow=self.failures, deterministic=self.deterministic)
+        m = m.replace(opt=m.opt.replace(_impl=opt))
         d0 = mjx.make_data(
             model, device=self.device, impl="warp", naconmax=self.naconmax, njmax=self.njmax
         )
@@ -150,4 +165,7 @@ class WarpBackend(MjxBackend):
     capabilities = frozenset({"pure"})
 
     def make_physics(self, task, num_envs: int) -> WarpPhysics:
-        return WarpPhysics(task.model, num_envs, task.substeps, task.warp_contacts)
+        cfg = task.cfg
+        return WarpPhysics(
+            task.model, num_envs, task.substeps, task.warp_contacts, cfg.warp_deterministic
+        )

@@ -142,6 +142,13 @@ class CommonConfig:
         "that runs out is undone and truncated (diverged).  0 = auto (3 per agent + 4).",
         ge=0,
     )
+    warp_deterministic: bool = field(
+        True,
+        'backend="warp": run MuJoCo Warp deterministically (stable contact order, '
+        "canonical constraint rows, invariant atomic sums), so that a seed gives the "
+        "same trajectory on a GPU run after run; false trades that for speed.  Warp on "
+        "the CPU is deterministic either way.",
+    )
 
 
 @dataclasses.dataclass(frozen=True)

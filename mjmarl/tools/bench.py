@@ -20,6 +20,10 @@ control steps per jitted call (random actions drawn on the device), against
 the same scene's raw ``vmap(mjx.step)`` x substeps rollout at the same B; rows
 also carry the first call's compile time, the device's peak memory so far in
 the run (B values are measured in increasing order) and the device name.
+``--backend warp`` measures the same fused step on MuJoCo Warp (through MJX's
+``impl="warp"``) against the same vmapped raw rollout of Warp's physics.
+``benchmarks/gpu.py --native`` adds MuJoCo Warp's own CUDA-graph loop of the
+scene (:func:`raw_warp_native`), upstream's speed without JAX.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from mjmarl.backends import supporting
 from mjmarl.engine import make_batch, task_controls
 from mjmarl.engine.multidevice import device_kind
 
@@ -56,6 +61,7 @@ class Row:
         None  # MJX: compiled versions of the rollout after the run (1 = no recompile)
     )
     peer_ratios: dict | None = None  # pettingzoo rows with --peers: ours / peer, same turns
+    raw_native_agent_steps_per_s: float | None = None  # warp: MuJoCo Warp's own graph loop
     n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
 
     def as_dict(self) -> dict:
@@ -374,15 +380,87 @@ def timed_rollouts(sim, policy, steps: int, min_seconds: float) -> tuple[float, 
     return rate, max(first - 1.0 / rate, 0.0)
 
 
-def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
-    """Our MJX step (rollout of ``steps`` steps per call, random actions) vs raw MJX."""
-    env = make_batch(preset, num_envs, backend="mjx", **overrides)
+def native_warp(env, chunk: int):
+    """``run()``: ``chunk`` control steps of the env's scene under MuJoCo Warp itself,
+    same B (set ctrl, then ``substeps`` x ``mujoco_warp.step``), without JAX, MJX's
+    FFI or any task logic; compiled (first call done) and not yet captured.
+
+    Same buffers as the env's physics (``naconmax``, ``njmax``, determinism), same
+    first state and controls as :func:`raw_physics_loop` (random actions through
+    the task's action mapping, 8 sets cycled).  ``run.device`` is Warp's device.
+    """
+    import warp as wp
+    from mujoco_warp import make_data, put_model
+    from mujoco_warp import step as mjw_step
+
+    phys = env.physics
+    state0, _ = env.reset(jax.random.PRNGKey(0))
+    device = wp.get_device("cuda:0" if phys.device.platform == "gpu" else "cpu")
+    with wp.ScopedDevice(device):
+        m = put_model(phys.model)
+        m.opt.deterministic = phys.deterministic
+        m.opt.warn_overflow = phys.failures
+        d = make_data(phys.model, nworld=env.num_envs, naconmax=phys.naconmax, njmax=phys.njmax)
+        d.qpos.assign(np.asarray(state0.phys.qpos, np.float32))
+        if phys.model.nmocap:
+            d.mocap_pos.assign(np.asarray(state0.phys.mocap_pos, np.float32))
+        ctrls = [wp.array(c[:, 0].astype(np.float32)) for c in raw_controls(env, state0)]
+    sub = env.task.substeps
+
+    def run():
+        with wp.ScopedDevice(device):
+            for i in range(chunk):
+                wp.copy(d.ctrl, ctrls[i % len(ctrls)])
+                for _ in range(sub):
+                    mjw_step(m, d)
+
+    run()  # compiles every kernel before any capture
+    wp.synchronize()
+    run.device, run.model, run.data = device, m, d
+    return run
+
+
+def raw_warp_native(env, chunk: int, min_seconds: float) -> float:
+    """Agent-steps/s of :func:`native_warp`'s loop, captured as one CUDA graph per
+    ``chunk`` steps on a GPU (as ``mjwarp-testspeed`` runs it): upstream's speed for
+    the scene.  :func:`raw_mjx` on ``backend="warp"`` is the same kernels through MJX.
+    """
+    import warp as wp
+
+    run = native_warp(env, chunk)
+    launch = run
+    if run.device.is_cuda:
+        with wp.ScopedDevice(run.device), wp.ScopedCapture() as capture:
+            run()
+        graph = capture.graph
+        launch = lambda: wp.capture_launch(graph)  # noqa: E731
+    launch()
+    wp.synchronize()
+    n, t0 = 0, time.perf_counter()
+    while True:
+        launch()
+        wp.synchronize()
+        n += 1
+        dt = time.perf_counter() - t0
+        if dt >= min_seconds and n >= 2:
+            return n / dt * chunk * env.num_envs * env.n_agents
+
+
+def bench_device(
+    preset, num_envs, steps, min_seconds=1.0, backend="mjx", native=False, **overrides
+) -> Row:
+    """Our fused step on a device backend (``mjx``, ``warp``: a rollout of ``steps``
+    steps per call, random actions) vs the same physics under plain
+    ``vmap(step)`` (:func:`raw_mjx`); ``native`` (Warp only) adds upstream's own
+    loop (:func:`raw_warp_native`) as ``raw_native_agent_steps_per_s``."""
+    env = make_batch(preset, num_envs, backend=backend, **overrides)
     rate, compile_s = timed_rollouts(env, jax_random_policy(env), steps, min_seconds)
     ours = rate * steps * num_envs * env.n_agents
     raw = raw_mjx(env, steps, min_seconds)
+    native_rate = raw_warp_native(env, steps, min_seconds) if native else None
     return Row(
         preset,
-        "mjx",
+        backend,
         "rollout",
         num_envs,
         ours,
@@ -392,8 +470,14 @@ def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
         peak_gpu_mem_mb=peak_mb(),
         device=_device_name(),
         compiles=env.compile_counts()["rollout"],
+        raw_native_agent_steps_per_s=native_rate,
         n_agents=env.n_agents,
     )
+
+
+def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
+    """Our MJX step (rollout of ``steps`` steps per call, random actions) vs raw MJX."""
+    return bench_device(preset, num_envs, steps, min_seconds, backend="mjx", **overrides)
 
 
 def run(
@@ -420,7 +504,8 @@ def run(
     threads = int(threads or os.cpu_count() or 1)
     rows: list[Row] = []
     paths = [("rollout", B) for B in num_envs_list]
-    if backend != "mjx":
+    on_device = backend in supporting("pure")  # mjx, warp: jitted rollouts
+    if not on_device:
         paths = [("pettingzoo", 1)] + [("batched", B) for B in num_envs_list]
     total = len(presets) * len(paths)
     count = iter(range(1, total + 1))
@@ -432,14 +517,14 @@ def run(
                 f"building, warming up, measuring >= {min_seconds:g} s ..."
             )
 
-    if backend == "mjx":
+    if on_device:
         for preset in presets:
             for B in num_envs_list:
                 measuring(preset, "rollout", B)
                 try:
-                    rows.append(bench_mjx(preset, B, steps, min_seconds, **overrides))
+                    rows.append(bench_device(preset, B, steps, min_seconds, backend, **overrides))
                 except Exception as e:  # out of device memory at a large B
-                    log(f"# {preset} mjx B={B}: {type(e).__name__}: {str(e)[:300]}")
+                    log(f"# {preset} {backend} B={B}: {type(e).__name__}: {str(e)[:300]}")
                     continue
                 log(format_row(rows[-1]))
         if peers is not None:

@@ -53,6 +53,18 @@ def test_trainer_accepts_warp_on_one_device_only():
     assert "sharded" not in WarpBackend.capabilities and "pure" in WarpBackend.capabilities
 
 
+def test_determinism_option_reaches_warps_model():
+    """``warp_deterministic`` (default on) sets all of Warp's determinism flags in
+    the model the fused step takes; off clears them.  No step runs (no compile)."""
+    from mujoco_warp import DeterminismType
+
+    on = mjmarl.make_batch("picking-2ag-easy", 2, backend="warp")
+    off = mjmarl.make_batch("picking-2ag-easy", 2, backend="warp", warp_deterministic=False)
+    assert int(on.physics.mjx_model.opt._impl.deterministic) == int(DeterminismType.ALL)
+    assert int(off.physics.mjx_model.opt._impl.deterministic) == 0
+    assert on.physics.naconmax == 2 * on.task.warp_contacts
+
+
 # ------------------------------------------------------------------ agreement
 @pytest.mark.slow
 def test_picking_agrees_and_collects():
