@@ -60,6 +60,15 @@ def presets():
     return mjmarl.list_tasks()
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--all-presets",
+        action="store_true",
+        help="run the per-preset MJX checks (golden trajectories) on every preset, "
+        "not only on one preset per task (each compiles MJX's step, ~1 min on 2 cores)",
+    )
+
+
 #: the presets of the fast loop (``pytest -m "not slow"``): one per task, deaths
 #: included; tests over every preset run the others as ``slow`` (CI runs all)
 FAST_PRESETS = ("picking-4ag", "delivery-tiny-2ag", "coverage-16ag-hazards")

@@ -16,6 +16,11 @@ import pytest
 from ..conftest import preset_params
 from ..golden.record import batch_trajectory, mjx_presets, path, pettingzoo_trajectory
 
+#: presets whose MJX golden trajectory is checked by default: one per task, the
+#: one with the most rules (cooperative levels, two-stage delivery, hazards and
+#: deaths); ``pytest --all-presets`` checks every preset
+MJX_GOLDEN_PRESETS = ("picking-4ag-coop", "delivery-small-4ag-twostage", "coverage-16ag-hazards")
+
 #: absolute tolerance of float results (per element; checksums relative, RTOL)
 ATOL = 1e-4
 RTOL = 1e-5
@@ -49,5 +54,7 @@ def test_cpu_backend_matches_golden(preset):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", mjx_presets())
-def test_mjx_backend_matches_golden(preset):
+def test_mjx_backend_matches_golden(preset, request):
+    if preset not in MJX_GOLDEN_PRESETS and not request.config.getoption("--all-presets"):
+        pytest.skip("MJX golden of the other presets: pytest --all-presets")
     _compare(batch_trajectory(preset, "mjx"), _load(preset, "mjx"))
