@@ -102,8 +102,8 @@ def main(argv=None) -> int:
     if args.table:
         print(table(args.table), end="")
         return 0
-    if not args.plan or not args.out:
-        p.error("a benchmark run needs --plan and --out (or print results with --table)")
+    if not (args.plan or args.vmas) or not args.out:
+        p.error("a benchmark run needs --plan and/or --vmas, and --out (or --table)")
 
     from mjmarl.config import parse_overrides
     from mjmarl.tools import bench
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
             return True
         return False
 
-    for item in args.plan:
+    for item in args.plan or []:
         preset, _, bs = item.partition(":")
         for B in [int(b) for b in bs.split(",") if b]:
             for backend in backends:

@@ -6,6 +6,8 @@
 #   bash benchmarks/gpu_warp.sh mjx     picking-4ag on mjx and warp in turns, VMAS (3
 #                                       scenarios, 4 agents), the other presets on mjx;
 #                                       TRAIN_S=N: then the training comparison in N s
+#   bash benchmarks/gpu_warp.sh all     one call's worth: VMAS, picking-4ag and two presets on
+#                                       warp and mjx, the largest scenes on warp, determinism
 #   bash benchmarks/gpu_warp.sh train   MAPPO picking-4ag, warp then mjx, same settings;
 #                                       MuJoCo Warp's event trace of two scenes
 # Every stage stops starting work at ${BUDGET_S:-560} s of the call.  XLA grows its
@@ -46,10 +48,24 @@ mjx)
         --plan ${PLAN#picking-4ag:4096,16384,65536 } 2>&1 | tee "$OUT/gpu-mjx.log"
     if [ "${TRAIN_S:-0}" -gt 0 ]; then train $(( TRAIN_S / 2 - 40 )); fi
     ;;
+all)  # one call: the core of warp + mjx + VMAS, then what the budget leaves
+    timeout 60 python3 benchmarks/gpu.py --out "$OUT/gpu-vmas.json" --vmas ${VMAS_B:-65536} \
+        --min-seconds 1 2>&1 | tee "$OUT/gpu-vmas.log"
+    timeout $(left) python3 benchmarks/gpu.py --out "$OUT/gpu-both.json" --backends warp,mjx \
+        --native --budget-s $(( $(left) - 220 )) --min-seconds 1 \
+        --plan ${BOTH_PLAN:-picking-4ag:16384,65536 coverage-16ag-hazards:16384 delivery-small-4ag:16384} \
+        2>&1 | tee "$OUT/gpu-both.log"
+    timeout $(( $(left) - 80 )) python3 benchmarks/gpu.py --out "$OUT/gpu-warp.json" \
+        --backends warp --native --budget-s $(( $(left) - 150 )) --min-seconds 1 \
+        --plan ${WARP_PLAN:-coverage-64ag:4096 delivery-medium-8ag:16384} 2>&1 | tee "$OUT/gpu-warp.log"
+    timeout $(( $(left) - 5 )) python3 benchmarks/gpu_determinism.py --out "$OUT/det.json" \
+        --num-envs ${DET_B:-4096} --steps 100 --cases picking-4ag:warp picking-4ag:warp:nondet 2>&1 \
+        | tee "$OUT/det.log"
+    ;;
 train)
-    train 75
+    train ${TRAIN_LIMIT:-75}
     timeout $(left) python3 benchmarks/gpu_warp_profile.py --out "$OUT/warp-profile.json" \
         --plan picking-4ag:16384 delivery-small-4ag:16384 --steps 10 2>&1 | tee "$OUT/prof.log"
     ;;
-*) echo "usage: gpu_warp.sh warp|mjx|train"; exit 2 ;;
+*) echo "usage: gpu_warp.sh warp|mjx|all|train"; exit 2 ;;
 esac
