@@ -50,17 +50,17 @@ mjx)
     ;;
 all)  # one call: the core of warp + mjx + VMAS, then what the budget leaves
     timeout 60 python3 benchmarks/gpu.py --out "$OUT/gpu-vmas.json" --vmas ${VMAS_B:-65536} \
-        --min-seconds 1 2>&1 | tee "$OUT/gpu-vmas.log"
+        --min-seconds 1 2>&1 | tee -a "$OUT/all.log"
     timeout $(left) python3 benchmarks/gpu.py --out "$OUT/gpu-both.json" --backends warp,mjx \
         --native --budget-s $(( $(left) - 220 )) --min-seconds 1 \
         --plan ${BOTH_PLAN:-picking-4ag:16384,65536 coverage-16ag-hazards:16384 delivery-small-4ag:16384} \
-        2>&1 | tee "$OUT/gpu-both.log"
+        2>&1 | tee -a "$OUT/all.log"
     timeout $(( $(left) - 80 )) python3 benchmarks/gpu.py --out "$OUT/gpu-warp.json" \
         --backends warp --native --budget-s $(( $(left) - 150 )) --min-seconds 1 \
-        --plan ${WARP_PLAN:-coverage-64ag:4096 delivery-medium-8ag:16384} 2>&1 | tee "$OUT/gpu-warp.log"
+        --plan ${WARP_PLAN:-coverage-64ag:4096 delivery-medium-8ag:16384} 2>&1 | tee -a "$OUT/all.log"
     timeout $(( $(left) - 5 )) python3 benchmarks/gpu_determinism.py --out "$OUT/det.json" \
         --num-envs ${DET_B:-4096} --steps 100 --cases picking-4ag:warp picking-4ag:warp:nondet 2>&1 \
-        | tee "$OUT/det.log"
+        | tee -a "$OUT/all.log"
     ;;
 train)
     train ${TRAIN_LIMIT:-75}
