@@ -4,7 +4,7 @@
     python training/train_mappo.py coverage-4ag --algo ippo --num-seeds 3 --backend mjx
     python training/train_mappo.py picking-2ag-easy -h        # every option
 
-The same as ``mjmarl train PRESET --algo mappo|ippo [options]``.
+The same as ``mjmarl train PRESET --algo mappo|ippo|cppo-cfb [options]``.
 """
 
 from __future__ import annotations

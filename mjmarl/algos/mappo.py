@@ -1,7 +1,9 @@
-"""MAPPO and IPPO in JAX (``mjmarl train PRESET --algo mappo|ippo``).
+"""MAPPO, IPPO and CPPO-CFB in JAX (``mjmarl train PRESET --algo mappo|ippo|cppo-cfb``).
 
 One shared actor drives every agent; MAPPO's critic sees the global state with
-the agent's one-hot id, IPPO's the agent's own observation.  The code lives in
+the agent's one-hot id, IPPO's the agent's own observation, CPPO-CFB's is a
+Q(s, u) of MAPPO's input and the joint action, which gives every agent a
+counterfactual baseline (:mod:`mjmarl.algos.ppo.cfb`).  The code lives in
 :mod:`mjmarl.algos.ppo`; this module gathers its public names.  What the
 trainer does, its outputs, resume, devices and seeds: ``docs/training.md``.
 """

@@ -222,6 +222,13 @@ ALGORITHMS: dict[str, Algorithm] = {
         "ippo", _ppo_options, "Train JAX IPPO (shared actor) on an mjmarl preset.",
         _ppo_prepare, _ppo_run,
     ),
+    "cppo-cfb": Algorithm(
+        "cppo-cfb", "JAX PPO, shared actor, centralised Q(s, u) critic, counterfactual baseline",
+        "cppo-cfb", _ppo_options,
+        "Train JAX CPPO-CFB (shared actor; each agent's advantage against the expectation "
+        "over its own actions, the others' fixed) on an mjmarl preset.",
+        _ppo_prepare, _ppo_run,
+    ),
     "sb3-ppo": Algorithm(
         "sb3-ppo", "Stable-Baselines3 PPO, one policy shared by every agent (torch)",
         "sb3", _sb3_options,
@@ -246,7 +253,8 @@ def algorithm(name: str) -> Algorithm:
 def algorithms_help() -> str:
     """The algorithms and how to list their flags (``mjmarl train --help``)."""
     lines = ["algorithms (--algo):"]
-    lines += [f"  {a.name:<8} {a.help}" for a in ALGORITHMS.values()]
+    w = max(len(name) for name in ALGORITHMS)
+    lines += [f"  {a.name:<{w}}  {a.help}" for a in ALGORITHMS.values()]
     lines.append("flags of one: mjmarl train PRESET --algo ALGO -h")
     return "\n".join(lines)
 

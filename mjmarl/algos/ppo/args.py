@@ -16,8 +16,10 @@ from mjmarl.engine import multidevice as md
 class Args:
     """Options of a JAX MAPPO / IPPO run (``mjmarl train PRESET --algo mappo -h``)."""
 
-    algo: Literal["mappo", "ippo"] = "mappo"
-    """mappo: centralised critic on the global state + agent id; ippo: critic on local obs."""
+    algo: Literal["mappo", "ippo", "cppo-cfb"] = "mappo"
+    """mappo: centralised critic on the global state + agent id; ippo: critic on local obs;
+    cppo-cfb: a centralised Q(s, u) critic and each agent's counterfactual advantage (its
+    own action averaged out under its policy, the others' fixed; see ppo/cfb.py)."""
     seed: int = 0
     """Seed of the first trained seed (parameters, env episodes, action sampling)."""
     num_seeds: int = 1
@@ -67,6 +69,16 @@ class Args:
     """Standardise actor and critic inputs by running statistics (clipped to +-10)."""
     hidden: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the actor and of the critic MLPs."""
+    critic_input: Literal["global", "agent-specific"] = "global"
+    """mappo / cppo-cfb critic input: global (the global state + one-hot id) or
+    agent-specific (also the agent's own observation without the columns the global
+    state already holds; see ppo/critic_state.py).  ippo: its observation only."""
+    cfb_advantage: Literal["return", "q"] = "return"
+    """cppo-cfb: the advantage subtracts the counterfactual baseline from the Q(lambda)
+    return (return) or from the critic's Q(s, u) (q, COMA's form)."""
+    cfb_samples: int = 8
+    """cppo-cfb with continuous actions: samples of the agent's policy that estimate the
+    baseline (discrete actions: the exact expectation over every action)."""
     init_log_std: float = -0.5
     """Initial log std of the Gaussian policy (normalised action units)."""
     set: tuple[str, ...] = ()
@@ -95,7 +107,7 @@ class Args:
 
     def __post_init__(self):
         positive = ("num_seeds", "total_timesteps", "num_envs", "num_steps")
-        positive += ("num_minibatches", "update_epochs", "eval_episodes")
+        positive += ("num_minibatches", "update_epochs", "eval_episodes", "cfb_samples")
         for name in positive:
             if getattr(self, name) < 1:
                 raise ValueError(f"--{_flag(name)} must be >= 1, got {getattr(self, name)}")
@@ -110,6 +122,11 @@ class Args:
                 raise ValueError(f"--{_flag(name)} must lie in [0, 1], got {getattr(self, name)}")
         if self.ent_coef < 0 or self.vf_coef < 0 or self.time_limit < 0:
             raise ValueError("--ent-coef, --vf-coef and --time-limit must be >= 0")
+        if self.algo == "ippo" and self.critic_input != "global":
+            raise ValueError(
+                f"--critic-input {self.critic_input} needs a centralised critic (--algo mappo "
+                "or cppo-cfb): ippo's critic sees the agent's own observation"
+            )
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"--hidden needs positive layer sizes, got {self.hidden}")
         if self.threads is not None and self.threads < 1:
@@ -150,7 +167,7 @@ SESSION_FIELDS = frozenset(
 )
 
 
-DESCRIPTION = "Train JAX MAPPO / IPPO (shared actor) on an mjmarl preset."
+DESCRIPTION = "Train JAX MAPPO / IPPO / CPPO-CFB (shared actor) on an mjmarl preset."
 
 
 def args_from_dict(d: dict) -> Args:

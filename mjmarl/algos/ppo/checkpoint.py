@@ -176,6 +176,7 @@ def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
         "obs_dim": setup.obs_dim,
         "state_dim": int(env.global_state_space.shape[0]),
         "critic_dim": setup.critic_dim,
+        "critic_obs_columns": list(setup.critic_obs_columns),
         "action": {
             "discrete": pol.discrete,
             "n": pol.n,
@@ -211,6 +212,12 @@ def restore(path, runner, ts_template, carry_template):
     if meta["preset"] != runner.preset:
         raise CheckpointError(
             f"{path} is a run of preset {meta['preset']!r}, not {runner.preset!r}"
+        )
+    saved_cols = tuple(meta.get("critic_obs_columns", ()))
+    if saved_cols != runner.setup.critic_obs_columns:
+        raise CheckpointError(
+            f"{path}: the agent-specific critic input keeps observation columns {saved_cols}, "
+            f"this run's env {runner.setup.critic_obs_columns} (another task version?)"
         )
     ts = _unflatten(ts_template, train, "train state", path)
     ts = jax.tree.map(jnp.asarray, ts)
@@ -258,7 +265,10 @@ def load_policy(path, env, seed_index: int = 0):
         tuple(act["low"]),
         tuple(act["high"]),
     )
-    setup = Setup.build(args, policy, meta["n_agents"], meta["obs_dim"], meta["state_dim"])
+    cols = tuple(meta.get("critic_obs_columns", ()))
+    setup = Setup.build(
+        args, policy, meta["n_agents"], meta["obs_dim"], meta["state_dim"], critic_obs_columns=cols
+    )
     k = int(meta["num_seeds"])
     if not 0 <= seed_index < k:
         raise ValueError(f"seed_index {seed_index} out of range: {p} holds {k} seed(s)")

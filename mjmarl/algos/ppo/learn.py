@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from mjmarl.algos.ppo import cfb
 from mjmarl.algos.ppo import normalize as norm
 from mjmarl.algos.ppo.gae import gae
 from mjmarl.algos.ppo.losses import Minibatch, ppo_loss
@@ -48,12 +49,21 @@ def learn(setup: Setup, ts: TrainState, traj: Transition):
     c_next = normalized_inputs(
         setup, ts.critic_stats, critic_input(setup, traj.final_obs, traj.final_global_state)
     )
-    values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_in))
-    next_values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_next))
+    key = ts.key
+    if setup.cfb:  # Q(s, u) and the counterfactual baselines (mjmarl.algos.ppo.cfb)
+        key, sub = jax.random.split(key)
+        values, base, next_values, c_in = cfb.values_and_baselines(
+            setup, ts, traj, c_in, c_next, obs_in, sub
+        )
+    else:
+        values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_in))
+        next_values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_next))
     ended = traj.terminated | traj.done[..., None]
     advantages, returns = gae(
         traj.reward, values, next_values, traj.terminated, ended, a.gamma, a.gae_lambda
     )
+    if setup.cfb:
+        advantages = (returns if a.cfb_advantage == "return" else values) - base
     old_logp, _ = setup.policy.log_prob_entropy(actor_p, obs_in, traj.raw_action)
 
     # value normalisation: targets in the units of the updated return statistics
@@ -88,7 +98,7 @@ def learn(setup: Setup, ts: TrainState, traj: Transition):
         )
         return jax.lax.scan(minibatch_step, carry, _split_samples(setup, mbs))
 
-    key, sub = jax.random.split(ts.key)
+    key, sub = jax.random.split(key)
     (params, opt_state), metrics = jax.lax.scan(
         epoch, (ts.params, ts.opt_state), jax.random.split(sub, a.update_epochs)
     )

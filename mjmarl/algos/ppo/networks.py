@@ -18,7 +18,8 @@ has ``agent_id_obs``):
 
 **Critic**: an MLP to one scalar.  MAPPO feeds it the env's global state with
 the agent's one-hot id appended (each agent gets its own value of the shared
-state); IPPO feeds it the agent's local observation.  It predicts *normalised*
+state); IPPO feeds it the agent's local observation; CPPO-CFB appends the joint
+action to MAPPO's input, so that it is a Q(s, u) (:mod:`.cfb`).  It predicts *normalised*
 values (see :mod:`mjmarl.algos.ppo.normalize`).
 
 Both are tanh MLPs with orthogonal initialisation (gain sqrt 2 in hidden

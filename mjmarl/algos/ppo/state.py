@@ -36,6 +36,19 @@ class Setup:
     mesh: Mesh | None = None  # several devices: the env mesh the samples are split over
     #: the env's reward-shaping terms (Task.shaping_terms): task returns leave them out
     shaping_terms: tuple[str, ...] = ()
+    #: --critic-input agent-specific: the observation columns the critic input keeps
+    critic_obs_columns: tuple[int, ...] = ()
+
+    @property
+    def cfb(self) -> bool:
+        """A Q(s, u) critic with the counterfactual baseline (``--algo cppo-cfb``)."""
+        return self.args.algo == "cppo-cfb"
+
+    @property
+    def critic_net_dim(self) -> int:
+        """Width of the critic network's input: the (normalised) critic input, and for
+        cppo-cfb the joint action after it (:mod:`mjmarl.algos.ppo.cfb`)."""
+        return self.critic_dim + (self.n_agents * self.policy.n if self.cfb else 0)
 
     @classmethod
     def make(cls, args: Args, env, mesh: Mesh | None = None) -> Setup:
@@ -43,16 +56,30 @@ class Setup:
         policy = Policy.for_env(env, args.hidden, args.init_log_std)
         obs_dim = int(env.observation_space.shape[0])
         state_dim = int(env.global_state_space.shape[0])
-        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh)
+        cols = ()
+        if args.algo != "ippo" and args.critic_input == "agent-specific":
+            from mjmarl.algos.ppo.critic_state import kept_columns
+
+            cols = kept_columns(env)
+        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh, cols)
         return dataclasses.replace(setup, shaping_terms=tuple(env.task.shaping_terms))
 
     @classmethod
     def build(
-        cls, args: Args, policy: Policy, n: int, obs_dim: int, state_dim: int, mesh=None
+        cls,
+        args: Args,
+        policy: Policy,
+        n: int,
+        obs_dim: int,
+        state_dim: int,
+        mesh=None,
+        critic_obs_columns: tuple[int, ...] = (),
     ) -> Setup:
         """The setup of ``args`` for ``n`` agents with the given policy and input sizes.
 
-        ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.engine.multidevice`."""
+        ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.engine.multidevice`;
+        ``critic_obs_columns``: the observation columns of an agent-specific critic input
+        (:func:`mjmarl.algos.ppo.critic_state.kept_columns`)."""
         samples = args.num_envs * args.num_steps * n
         if samples % args.num_minibatches:
             raise ValueError(
@@ -60,6 +87,9 @@ class Setup:
                 f"into --num-minibatches {args.num_minibatches} equal minibatches"
             )
         critic_dim = obs_dim if args.algo == "ippo" else state_dim + n
+        cols = tuple(int(c) for c in critic_obs_columns)
+        if args.algo != "ippo" and args.critic_input == "agent-specific":
+            critic_dim += len(cols)
         steps = args.num_updates * args.update_epochs * args.num_minibatches
         lr = args.learning_rate
         if args.anneal_lr:  # linearly to 0 over every gradient step of the run
@@ -71,7 +101,10 @@ class Setup:
             args.clip_coef, args.clip_vloss, args.vf_coef, args.ent_coef, args.norm_adv
         )
         critic = Critic(tuple(args.hidden))
-        return cls(args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh)
+        return cls(
+            args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh,
+            critic_obs_columns=cols,
+        )  # fmt: skip
 
 
 class TrainState(NamedTuple):
@@ -107,7 +140,7 @@ def init_train_state(setup: Setup, key) -> TrainState:
     k_actor, k_critic, key = jax.random.split(key, 3)
     params = {
         "actor": setup.policy.init(k_actor, setup.obs_dim),
-        "critic": setup.critic.init(k_critic, jnp.zeros((1, setup.critic_dim), jnp.float32)),
+        "critic": setup.critic.init(k_critic, jnp.zeros((1, setup.critic_net_dim), jnp.float32)),
     }
     return TrainState(
         params=params,
@@ -140,12 +173,17 @@ def seed_keys(args: Args):
 
 
 def critic_input(setup: Setup, obs, global_state):
-    """MAPPO: global state with each agent's one-hot id, per agent; IPPO: the agent's obs."""
+    """MAPPO and CPPO-CFB: global state with each agent's one-hot id, per agent (with
+    ``--critic-input agent-specific`` the kept columns of the agent's observation between
+    them); IPPO: the agent's obs."""
     if setup.args.algo == "ippo":
         return obs
     n = setup.n_agents
     gs = jnp.broadcast_to(global_state[..., None, :], obs.shape[:-1] + global_state.shape[-1:])
     ids = jnp.broadcast_to(jnp.eye(n, dtype=obs.dtype), obs.shape[:-2] + (n, n))
+    if setup.args.critic_input == "agent-specific":  # mjmarl.algos.ppo.critic_state
+        own = obs[..., np.asarray(setup.critic_obs_columns, np.int32)]
+        return jnp.concatenate([gs, own, ids], -1)
     return jnp.concatenate([gs, ids], -1)
 
 
