@@ -115,6 +115,7 @@ def _ppo_run(preset, args, given, progress_fn, eval_fn, log) -> Outcome:
 
     from mjmarl.algos.ppo import checkpoint as ckpt
     from mjmarl.algos.ppo.train import train
+    from mjmarl.config import parse_overrides
 
     r = train(preset, args, given, progress_fn=progress_fn)
     runner = r.runner
@@ -137,7 +138,16 @@ def _ppo_run(preset, args, given, progress_fn, eval_fn, log) -> Outcome:
     from mjmarl.engine.registry import evaluation_overrides
 
     same = evaluation_overrides(preset, runner.overrides) == runner.overrides
+    same = same and runner.overrides == parse_overrides(a.set)  # a curriculum ends on its target
     env = runner.env if same and runner.mesh is None else None
+    if r.curriculum is not None:
+        cur, p = r.curriculum, r.progress
+        summary["curriculum"] = {
+            "file": cur.path,
+            "stages": [s.name for s in cur.stages] + ["target"],
+            "stage_reached": cur.name(p.stage),
+            "promotion_steps": list(p.promotions),
+        }
     return Outcome(
         r.checkpoint, r.finished, evaluate_now, policies, r.env_steps_per_seed, summary, r,
         eval_env=env,

@@ -58,7 +58,7 @@ def test_agent_specific_input_on_picking_drops_the_own_pose_and_id():
     global_setup = Setup.make(Args(num_envs=4), env)
     assert global_setup.critic_dim == s + n and global_setup.critic_obs_columns == ()
     # the input: state, kept columns, id; no kept column copies a state column
-    obs, gs, alive = probe(env)
+    obs, gs, alive = probe(env.task)
     x = np.asarray(critic_input(setup, jnp.asarray(obs), jnp.asarray(gs)))
     assert x.shape == obs.shape[:2] + (setup.critic_dim,)
     np.testing.assert_array_equal(x[..., :s], np.broadcast_to(gs[:, None], (len(gs), n, s)))

@@ -81,6 +81,10 @@ class Args:
     baseline (discrete actions: the exact expectation over every action)."""
     init_log_std: float = -0.5
     """Initial log std of the Gaussian policy (normalised action units)."""
+    curriculum: str | None = None
+    """Train through the stages of this curriculum (a TOML file, or the name of one in
+    tasks/curricula/) before the preset itself: config overrides per stage, promoted by
+    task return or step budget (see ppo/curriculum.py)."""
     set: tuple[str, ...] = ()
     """Preset config override KEY=VALUE (value parsed as JSON when possible); repeatable."""
     out_dir: str | None = None

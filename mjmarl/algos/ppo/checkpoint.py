@@ -191,8 +191,9 @@ def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
     }
 
 
-def save(path, runner, ts, carry, wall_time: float) -> None:
-    """Checkpoint a run: ``runner`` (a :class:`~.rollout.Runner`), its states.
+def save(path, runner, ts, carry, wall_time: float, extra: dict | None = None) -> None:
+    """Checkpoint a run: ``runner`` (a :class:`~.rollout.Runner`), its states; ``extra``
+    joins the meta (a curriculum's progress).
 
     Arrays split over several devices are saved whole (the file does not depend
     on the number of devices).  Multi-host: every process must call this (the
@@ -202,7 +203,7 @@ def save(path, runner, ts, carry, wall_time: float) -> None:
 
     train_leaves, env_leaves = to_host((jax.tree.leaves(ts), jax.tree.leaves(carry)))
     if is_primary():
-        meta = _meta(runner, to_host(ts.update), wall_time)
+        meta = {**_meta(runner, to_host(ts.update), wall_time), **(extra or {})}
         write(path, meta, train_leaves, env_leaves)
 
 

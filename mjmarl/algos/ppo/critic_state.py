@@ -33,14 +33,13 @@ PROBE_STEPS = 48
 ATOL = 1e-5
 
 
-def probe(env, seed: int = 0):
+def probe(task, seed: int = 0):
     """``(obs (M, N, D), global state (M, S), alive (M, N))`` of a random-action rollout
-    of ``PROBE_STEPS`` steps in PROBE_ENVS CPU envs of ``env``'s task (whatever the
-    backend and number of envs of ``env``, so that every run of a task finds the same
-    columns)."""
+    of ``PROBE_STEPS`` steps in PROBE_ENVS CPU envs of ``task`` (whatever the backend
+    and number of envs of a run, so that every run of a task finds the same columns)."""
     from mjmarl.engine import BatchEnv, seed_key
 
-    env = BatchEnv(env.task, PROBE_ENVS, "cpu", threads=1)
+    env = BatchEnv(task, PROBE_ENVS, "cpu", threads=1)
     rng = np.random.default_rng(seed)
     state, obs = env.reset(seed_key(seed))
     dead = np.zeros((env.num_envs, env.n_agents), bool)
@@ -95,8 +94,8 @@ def duplicated_columns(obs, gs, alive, atol: float = ATOL) -> dict[int, str]:
     return dropped
 
 
-def kept_columns(env) -> tuple[int, ...]:
-    """The observation columns of ``env``'s task that the agent-specific critic input keeps."""
-    obs, gs, alive = probe(env)
+def kept_columns(task) -> tuple[int, ...]:
+    """The observation columns of ``task`` that the agent-specific critic input keeps."""
+    obs, gs, alive = probe(task)
     drop = duplicated_columns(obs, gs, alive)
     return tuple(c for c in range(obs.shape[-1]) if c not in drop)

@@ -88,7 +88,8 @@ class Runner:
     axis (axis 1 of the (K, B, ...) arrays) and the train state is replicated.
     """
 
-    def __init__(self, preset: str, args: Args, overrides: dict):
+    def __init__(self, preset: str, args: Args, overrides: dict, critic_task=None):
+        """``critic_task``: see :meth:`Setup.make` (a curriculum stage passes its target's)."""
         from mjmarl.engine import make_batch
 
         self.args, self.preset, self.overrides = args, preset, overrides
@@ -102,7 +103,7 @@ class Runner:
         )
         #: the whole update on the device (a backend with pure_step) or a host rollout loop
         self.on_device = self.env.supports("pure")
-        self.setup = Setup.make(args, self.env, self.mesh)
+        self.setup = Setup.make(args, self.env, self.mesh, critic_task)
         self.k, self.b = k, b
         if self.mesh is not None:
             self._init_sharded()

@@ -51,8 +51,11 @@ class Setup:
         return self.critic_dim + (self.n_agents * self.policy.n if self.cfb else 0)
 
     @classmethod
-    def make(cls, args: Args, env, mesh: Mesh | None = None) -> Setup:
-        """The setup of ``args`` for a :class:`~mjmarl.engine.BatchEnv` (on ``mesh``)."""
+    def make(cls, args: Args, env, mesh: Mesh | None = None, critic_task=None) -> Setup:
+        """The setup of ``args`` for a :class:`~mjmarl.engine.BatchEnv` (on ``mesh``).
+
+        ``critic_task``: the task whose observation columns an agent-specific critic
+        input keeps (default the env's; a curriculum's stages take the target's)."""
         policy = Policy.for_env(env, args.hidden, args.init_log_std)
         obs_dim = int(env.observation_space.shape[0])
         state_dim = int(env.global_state_space.shape[0])
@@ -60,7 +63,7 @@ class Setup:
         if args.algo != "ippo" and args.critic_input == "agent-specific":
             from mjmarl.algos.ppo.critic_state import kept_columns
 
-            cols = kept_columns(env)
+            cols = kept_columns(env.task if critic_task is None else critic_task)
         setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh, cols)
         return dataclasses.replace(setup, shaping_terms=tuple(env.task.shaping_terms))
 

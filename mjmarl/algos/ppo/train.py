@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mjmarl.algos.ppo import checkpoint as ckpt
+from mjmarl.algos.ppo import curriculum
 from mjmarl.algos.ppo.args import SESSION_FIELDS, Args, args_from_dict
 from mjmarl.algos.ppo.rollout import EnvCarry, Runner
 from mjmarl.algos.ppo.state import GreedyPolicy, TrainState
@@ -40,6 +41,14 @@ class TrainResult:
     env_steps_per_s: float  # env steps of all seeds per second, after the first (compiling) update
     train_state: TrainState  # the final (K-seed) train state
     runner: Runner
+    #: with --curriculum: the curriculum and where the run ended in it
+    curriculum: curriculum.Curriculum | None = None
+    progress: curriculum.Progress | None = None
+
+    @property
+    def at_target(self) -> bool:
+        """Whether the run ended on the target preset (always, without a curriculum)."""
+        return self.curriculum is None or self.progress.stage == self.curriculum.target
 
     @property
     def env_steps_per_seed(self) -> int:
@@ -106,6 +115,9 @@ def prepare(preset: str, args: Args, given: set[str] | None = None):
         args = resolve_resume(preset, args, given)
     overrides = parse_overrides(args.set)
     make_task(preset, **overrides)  # clear errors before anything is built or written
+    if args.curriculum is not None:
+        cur = curriculum.load(args.curriculum)
+        curriculum.check(cur, preset, overrides, centralised=args.algo != "ippo")
     out = out_dir(preset, args)
     ckpt_path = out / ckpt.CHECKPOINT_NAME
     if args.resume is None and ckpt_path.exists():
@@ -139,7 +151,11 @@ def train(
     report = progress_fn if (progress_fn is not None and primary) else (lambda step, m: None)
 
     t0 = time.monotonic()
-    runner = Runner(preset, args, overrides)
+    cur = curriculum.load(args.curriculum) if args.curriculum is not None else None
+    progress = curriculum.Progress()
+    if args.resume is not None and cur is not None:
+        progress = _saved_progress(ckpt.read_meta(ckpt.checkpoint_file(args.resume)), cur)
+    runner = _runner(preset, args, overrides, cur, progress.stage)
     ts, carry = runner.init()
     previous_wall = 0.0
     if args.resume is not None:
@@ -148,6 +164,11 @@ def train(
     start = int(md.to_host(ts.update)[0])
     num_updates = args.num_updates
     steps_per_update = args.num_envs * args.num_steps  # per seed
+
+    def extra():  # what a checkpoint saves of the curriculum
+        if cur is None:
+            return None
+        return {"curriculum": {**cur.as_dict(), "progress": progress.as_dict()}}
 
     from tqdm.auto import tqdm
 
@@ -170,23 +191,69 @@ def train(
         if done_here == 1:
             t_first = now
         sps = runner.k * steps_per_update / max(now - t_u, 1e-9)
-        report(u * steps_per_update, update_metrics(m, sps, previous_wall + now - t0, runner.k))
+        step = u * steps_per_update
+        values = update_metrics(m, sps, previous_wall + now - t0, runner.k)
+        promoted = False
+        if cur is not None:
+            values["curriculum/stage"] = float(progress.stage)
+            values["curriculum/stage_steps"] = float(step - progress.stage_start)
+            ret = values.get("charts/task_return", values.get("charts/episode_return"))
+            new = curriculum.advance(cur, progress, step, ret)
+            promoted, progress = new.stage != progress.stage, new
+        report(step, values)
+        if promoted and u < num_updates:  # the next stage's envs; the train state carries on
+            runner = _runner(preset, args, overrides, cur, progress.stage)
+            _, carry = runner.init()
+            ts, carry = runner.commit(ts, carry)
+            bar.set_description(f"{args.algo} {preset} [{cur.name(progress.stage)}]")
         bar.update(1)
         bar.set_postfix(ret=f"{m['charts/episode_return'].mean():.3f}", sps=f"{sps:.0f}")
         out_of_time = bool(args.time_limit and now - t0 >= args.time_limit)
         out_of_time = md.broadcast_flag(out_of_time)  # multi-host: process 0's clock decides
         stop = out_of_time or bool(args.stop_after and done_here >= args.stop_after)
         if u < num_updates and args.checkpoint_every and u % args.checkpoint_every == 0:
-            ckpt.save(ckpt_path, runner, ts, carry, previous_wall + now - t0)
+            ckpt.save(ckpt_path, runner, ts, carry, previous_wall + now - t0, extra())
         if stop:
             break
     bar.close()
     wall = time.monotonic() - t0
-    ckpt.save(ckpt_path, runner, ts, carry, previous_wall + wall)
+    ckpt.save(ckpt_path, runner, ts, carry, previous_wall + wall, extra())
     if done_here > 1:  # the first update compiles: leave it out
         sps = runner.k * steps_per_update * (done_here - 1) / (t_last - t_first)
     finished = u >= num_updates
-    return TrainResult(out, ckpt_path, u, finished, out_of_time, wall, sps, ts, runner)
+    return TrainResult(
+        out, ckpt_path, u, finished, out_of_time, wall, sps, ts, runner, cur,
+        progress if cur is not None else None,
+    )  # fmt: skip
+
+
+def _runner(preset: str, args: Args, overrides: dict, cur, stage: int) -> Runner:
+    """The runner of curriculum stage ``stage`` (without a curriculum: of the preset).
+
+    Every stage's agent-specific critic columns are the target's, so that the
+    critic's input means the same in every stage."""
+    if cur is None:
+        return Runner(preset, args, overrides)
+    from mjmarl.engine.registry import make_task
+
+    target = make_task(preset, **overrides) if args.critic_input == "agent-specific" else None
+    return Runner(preset, args, cur.overrides(stage, overrides), critic_task=target)
+
+
+def _saved_progress(meta: dict, cur) -> curriculum.Progress:
+    """The curriculum progress of a checkpoint, checking that it used the same stages."""
+    import json
+
+    saved = meta.get("curriculum")
+    if saved is None:
+        raise ValueError("--resume: the checkpoint was trained without --curriculum")
+    now = json.loads(json.dumps(cur.as_dict()["stages"]))
+    if saved["stages"] != now:
+        raise ValueError(
+            f"--resume: the stages of {cur.path} differ from those the checkpoint was "
+            "trained with (the curriculum file changed)"
+        )
+    return curriculum.Progress.from_dict(saved["progress"])
 
 
 def update_metrics(m: dict, sps: float, wall: float, k: int) -> dict[str, float]:
