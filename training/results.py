@@ -12,7 +12,9 @@ three single-seed SB3 runs make one row; runs of one method on different
 devices (``backend`` of ``summary.json``, or ``--device``) stay apart, so a CPU
 MAPPO run and an MJX one are two rows.  A run trained with reward shaping
 (``shaping_terms`` in ``summary.json``) is the method ``ALGO+shaping``; its curve
-is the task return without the shaping terms, as its final evaluation.
+is the task return without the shaping terms, as its final evaluation.  A run
+with ``--critic-input agent-specific`` is ``ALGO+as``, one with ``--curriculum``
+``ALGO+curriculum`` (its curve: the task return of each stage).
 
 Columns of the table:
 
@@ -82,6 +84,13 @@ def read_run(d: Path, device: str = "") -> Run:
         algo, curve = (
             (s["algo"] + "+shaping", "task_return") if shaped else (s["algo"], "episode_return")
         )
+        # the agent-specific critic input and a curriculum make methods of their own
+        args = s.get("args", {})
+        staged = bool(args.get("curriculum"))
+        if args.get("critic_input", "global") != "global":
+            algo = algo.replace(s["algo"], s["algo"] + "+as", 1)
+        if staged:  # shaped stages log the task return, the others the episode return
+            algo = algo.replace("+shaping", "") + "+curriculum"
         run = Run(s["preset"], algo, device or s["backend"])
         run.finals = [float(x) for x in s["eval_team_return_per_seed"]]
         if s.get("step_unit") == "agent_steps":  # SB3 PPO: its evaluations are the curve
@@ -91,7 +100,14 @@ def read_run(d: Path, device: str = "") -> Run:
         else:
             names = [f"seed{i}/{curve}" for i in range(k)] if k > 1 else []
             names = names or [f"charts/{curve}"]  # one seed logs no per-seed curve
-            run.curves = [[(x["step"], x[n]) for x in lines if n in x] for n in names]
+            if staged:
+                names = [(n.replace("episode_return", "task_return"), n) for n in names]
+                run.curves = [
+                    [(x["step"], x[t] if t in x else x[e]) for x in lines if t in x or e in x]
+                    for t, e in names
+                ]
+            else:
+                run.curves = [[(x["step"], x[n]) for x in lines if n in x] for n in names]
         run.env_steps = [int(s["env_steps_per_seed"])]
         run.env_steps_per_s = [float(s["env_steps_per_s"])]  # already of all k seeds
         run.wall_s = [float(s["wall_time_s"])]
@@ -144,6 +160,7 @@ def baseline_rows(path: Path | None) -> dict[tuple[str, str], dict]:
 
 
 METHOD_ORDER = ("random", "scripted", "sb3-ppo", "ippo", "mappo", "ippo+shaping", "mappo+shaping")
+METHOD_ORDER += ("mappo+as", "cppo-cfb", "mappo+curriculum", "cppo-cfb+curriculum")
 
 
 def _expected(expect) -> list[tuple[str, str]]:
