@@ -79,6 +79,10 @@ class Args:
     cfb_samples: int = 8
     """cppo-cfb with continuous actions: samples of the agent's policy that estimate the
     baseline (discrete actions: the exact expectation over every action)."""
+    recurrent: bool = False
+    """GRU actor and critic (the last --hidden layer is a GRU): hidden states reset at
+    episode starts and while an agent is dead, trained by backpropagation through each
+    rollout (truncated BPTT over --num-steps); minibatches are whole agent sequences."""
     init_log_std: float = -0.5
     """Initial log std of the Gaussian policy (normalised action units)."""
     curriculum: str | None = None
@@ -131,6 +135,10 @@ class Args:
                 f"--critic-input {self.critic_input} needs a centralised critic (--algo mappo "
                 "or cppo-cfb): ippo's critic sees the agent's own observation"
             )
+        if self.recurrent and self.algo == "cppo-cfb":
+            raise ValueError("--recurrent is not supported with --algo cppo-cfb (its Q critic "
+                             "is evaluated on counterfactual actions step by step); use mappo "
+                             "or ippo")  # fmt: skip
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"--hidden needs positive layer sizes, got {self.hidden}")
         if self.threads is not None and self.threads < 1:

@@ -265,6 +265,7 @@ def load_policy(path, env, seed_index: int = 0):
         args.init_log_std,
         tuple(act["low"]),
         tuple(act["high"]),
+        args.recurrent,
     )
     cols = tuple(meta.get("critic_obs_columns", ()))
     setup = Setup.build(

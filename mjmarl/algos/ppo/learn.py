@@ -12,8 +12,16 @@ import optax
 from mjmarl.algos.ppo import cfb
 from mjmarl.algos.ppo import normalize as norm
 from mjmarl.algos.ppo.gae import gae
-from mjmarl.algos.ppo.losses import Minibatch, ppo_loss
-from mjmarl.algos.ppo.state import Setup, TrainState, Transition, critic_input, normalized_inputs
+from mjmarl.algos.ppo.losses import Minibatch, ppo_loss, recurrent_ppo_loss
+from mjmarl.algos.ppo.networks import unroll
+from mjmarl.algos.ppo.state import (
+    RNNCarry,
+    Setup,
+    TrainState,
+    Transition,
+    critic_input,
+    normalized_inputs,
+)
 from mjmarl.engine import multidevice as md
 
 
@@ -33,51 +41,67 @@ def _split_samples(setup: Setup, mbs: Minibatch) -> Minibatch:
     return jax.lax.with_sharding_constraint(mbs, md.env_sharding(mesh, 1))
 
 
-def learn(setup: Setup, ts: TrainState, traj: Transition):
-    """One PPO update of one seed from a rollout ``traj`` (leading axes T, B).
+def _recurrent_values(setup: Setup, ts: TrainState, traj: Transition, obs_in, c_in, c_next, rnn0):
+    """``(values, next values, old log-probabilities)`` of a recurrent rollout: the GRUs
+    unrolled from the rollout's first carries ``rnn0``; a state reached is valued by one
+    more critic step from the carry after the step that reached it."""
+    policy, critic = setup.policy, setup.critic
+    _, _, out = unroll(policy.module, ts.params["actor"], rnn0.actor, obs_in, traj.reset)
+    old_logp, _ = policy.log_prob_entropy_from(out, traj.raw_action)
+    _, carries, v = unroll(critic, ts.params["critic"], rnn0.critic, c_in, traj.reset)
+    _, v_next = critic.apply(ts.params["critic"], carries, c_next, jnp.zeros_like(traj.reset))
+    return norm.denormalize(ts.value_stats, v), norm.denormalize(ts.value_stats, v_next), old_logp
 
-    Returns ``(new train state, metrics)``; see the module docs for the steps.
-    """
+
+def _sequence_epochs(setup: Setup, ts: TrainState, samples: Minibatch, reset, rnn0, key):
+    """``update_epochs`` epochs of minibatches of whole agent sequences (recurrent runs):
+    the B * N sequences of T steps are shuffled and split into ``num_minibatches``."""
     a = setup.args
-    actor_p, critic_p = ts.params["actor"], ts.params["critic"]
-    mask = traj.alive
+    t, lead = reset.shape[0], reset.shape[1:]
+    n_seq = math.prod(lead)
 
-    # values of every step and of every state reached, then GAE in real units
-    obs_in = normalized_inputs(setup, ts.obs_stats, traj.obs)
-    c_raw = critic_input(setup, traj.obs, traj.global_state)
-    c_in = normalized_inputs(setup, ts.critic_stats, c_raw)
-    c_next = normalized_inputs(
-        setup, ts.critic_stats, critic_input(setup, traj.final_obs, traj.final_global_state)
-    )
-    key = ts.key
-    if setup.cfb:  # Q(s, u) and the counterfactual baselines (mjmarl.algos.ppo.cfb)
-        key, sub = jax.random.split(key)
-        values, base, next_values, c_in = cfb.values_and_baselines(
-            setup, ts, traj, c_in, c_next, obs_in, sub
+    def seqs(x):  # (T, B, N, ...) -> (T, B * N, ...)
+        return x.reshape((t, n_seq) + x.shape[1 + len(lead) :])
+
+    samples, reset = jax.tree.map(seqs, samples), seqs(reset)
+    h_a, h_c = (h.reshape((n_seq,) + h.shape[len(lead) :]) for h in (rnn0.actor, rnn0.critic))
+    mb = n_seq // a.num_minibatches
+
+    def minibatch_step(carry, batch):
+        params, opt_state = carry
+        mbatch, r, ha, hc = batch
+        grad_fn = jax.value_and_grad(recurrent_ppo_loss, has_aux=True)
+        (loss, metrics), grads = grad_fn(
+            params, mbatch, r, ha, hc, setup.policy, setup.critic, setup.loss
         )
-    else:
-        values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_in))
-        next_values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_next))
-    ended = traj.terminated | traj.done[..., None]
-    advantages, returns = gae(
-        traj.reward, values, next_values, traj.terminated, ended, a.gamma, a.gae_lambda
-    )
-    if setup.cfb:
-        advantages = (returns if a.cfb_advantage == "return" else values) - base
-    old_logp, _ = setup.policy.log_prob_entropy(actor_p, obs_in, traj.raw_action)
+        updates, opt_state = setup.optimizer.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        metrics = {**metrics, "loss/total": loss, "loss/grad_norm": optax.tree.norm(grads)}
+        return (params, opt_state), metrics
 
-    # value normalisation: targets in the units of the updated return statistics
-    value_stats = norm.update(ts.value_stats, returns, mask) if a.norm_value else ts.value_stats
-    samples = Minibatch(
-        obs=obs_in,
-        critic_in=c_in,
-        raw_action=traj.raw_action,
-        old_logp=old_logp,
-        old_value=norm.normalize(value_stats, values),
-        target=norm.normalize(value_stats, returns),
-        advantage=advantages,
-        mask=mask,
+    def epoch(carry, k):
+        perm = jax.random.permutation(k, n_seq)
+
+        def split_t(x):  # (T, n_seq, ...) -> (num_minibatches, T, mb, ...)
+            x = x[:, perm].reshape((t, a.num_minibatches, mb) + x.shape[2:])
+            return jnp.swapaxes(x, 0, 1)
+
+        def split(x):  # (n_seq, ...) -> (num_minibatches, mb, ...)
+            return x[perm].reshape((a.num_minibatches, mb) + x.shape[1:])
+
+        batches = (jax.tree.map(split_t, samples), split_t(reset), split(h_a), split(h_c))
+        return jax.lax.scan(minibatch_step, carry, batches)
+
+    (params, opt_state), metrics = jax.lax.scan(
+        epoch, (ts.params, ts.opt_state), jax.random.split(key, a.update_epochs)
     )
+    return params, opt_state, metrics
+
+
+def _sample_epochs(setup: Setup, ts: TrainState, samples: Minibatch, key):
+    """``update_epochs`` epochs of ``num_minibatches`` shuffled minibatches of samples."""
+    a = setup.args
+    mask = samples.mask
     n = math.prod(mask.shape)
     samples = jax.tree.map(lambda x: x.reshape((n,) + x.shape[mask.ndim :]), samples)
     mb_size = n // a.num_minibatches
@@ -98,10 +122,68 @@ def learn(setup: Setup, ts: TrainState, traj: Transition):
         )
         return jax.lax.scan(minibatch_step, carry, _split_samples(setup, mbs))
 
-    key, sub = jax.random.split(key)
     (params, opt_state), metrics = jax.lax.scan(
-        epoch, (ts.params, ts.opt_state), jax.random.split(sub, a.update_epochs)
+        epoch, (ts.params, ts.opt_state), jax.random.split(key, a.update_epochs)
     )
+    return params, opt_state, metrics
+
+
+def learn(setup: Setup, ts: TrainState, traj: Transition, rnn0: RNNCarry | None = None):
+    """One PPO update of one seed from a rollout ``traj`` (leading axes T, B).
+
+    ``rnn0``: a recurrent run's hidden states before the rollout's first step.
+    Returns ``(new train state, metrics)``; see the module docs for the steps.
+    """
+    a = setup.args
+    actor_p, critic_p = ts.params["actor"], ts.params["critic"]
+    mask = traj.alive
+
+    # values of every step and of every state reached, then GAE in real units
+    obs_in = normalized_inputs(setup, ts.obs_stats, traj.obs)
+    c_raw = critic_input(setup, traj.obs, traj.global_state)
+    c_in = normalized_inputs(setup, ts.critic_stats, c_raw)
+    c_next = normalized_inputs(
+        setup, ts.critic_stats, critic_input(setup, traj.final_obs, traj.final_global_state)
+    )
+    key = ts.key
+    if setup.recurrent:
+        values, next_values, old_logp = _recurrent_values(
+            setup, ts, traj, obs_in, c_in, c_next, rnn0
+        )
+    elif setup.cfb:  # Q(s, u) and the counterfactual baselines (mjmarl.algos.ppo.cfb)
+        key, sub = jax.random.split(key)
+        values, base, next_values, c_in = cfb.values_and_baselines(
+            setup, ts, traj, c_in, c_next, obs_in, sub
+        )
+    else:
+        values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_in))
+        next_values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_next))
+    ended = traj.terminated | traj.done[..., None]
+    advantages, returns = gae(
+        traj.reward, values, next_values, traj.terminated, ended, a.gamma, a.gae_lambda
+    )
+    if setup.cfb:
+        advantages = (returns if a.cfb_advantage == "return" else values) - base
+    if not setup.recurrent:
+        old_logp, _ = setup.policy.log_prob_entropy(actor_p, obs_in, traj.raw_action)
+
+    # value normalisation: targets in the units of the updated return statistics
+    value_stats = norm.update(ts.value_stats, returns, mask) if a.norm_value else ts.value_stats
+    samples = Minibatch(
+        obs=obs_in,
+        critic_in=c_in,
+        raw_action=traj.raw_action,
+        old_logp=old_logp,
+        old_value=norm.normalize(value_stats, values),
+        target=norm.normalize(value_stats, returns),
+        advantage=advantages,
+        mask=mask,
+    )
+    key, sub = jax.random.split(key)
+    if setup.recurrent:
+        params, opt_state, metrics = _sequence_epochs(setup, ts, samples, traj.reset, rnn0, sub)
+    else:
+        params, opt_state, metrics = _sample_epochs(setup, ts, samples, sub)
     metrics = jax.tree.map(jnp.mean, metrics)
 
     # statistics of the inputs, for the next rollout (live agents only)

@@ -15,6 +15,9 @@ one step of one env) and ``params = {"actor": ..., "critic": ...}``:
 
 ``loss = policy_loss + vf_coef * value_loss - ent_coef * entropy``.
 
+:func:`recurrent_ppo_loss` is the same loss of a minibatch of whole agent
+sequences, the GRU networks unrolled over the rollout (``--recurrent``).
+
 **Death masking**: every mean is over the samples whose ``mask`` is true
 (an agent that is dead while its env goes on contributes nothing).  Masked
 samples are removed with ``jnp.where`` rather than multiplied by 0, so their
@@ -34,7 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjmarl.algos.ppo.networks import Critic, Policy
+from mjmarl.algos.ppo.networks import Critic, Policy, unroll
 
 
 class Minibatch(NamedTuple):
@@ -68,8 +71,27 @@ def masked_mean(x, mask):
 
 def ppo_loss(params, batch: Minibatch, policy: Policy, critic: Critic, cfg: LossConfig):
     """``(loss, metrics)`` of one minibatch (see the module docs)."""
-    mask = batch.mask
     logp, entropy = policy.log_prob_entropy(params["actor"], batch.obs, batch.raw_action)
+    value = critic.apply(params["critic"], batch.critic_in)
+    return loss_terms(logp, entropy, value, batch, cfg)
+
+
+def recurrent_ppo_loss(
+    params, batch: Minibatch, reset, h_actor, h_critic, policy: Policy, critic, cfg: LossConfig
+):
+    """:func:`ppo_loss` of a minibatch of agent sequences: ``batch`` fields are
+    (T, M, ...), ``reset`` (T, M), the GRU carries ``h_actor``/``h_critic`` (M, H) those
+    before each sequence's first step; the networks are unrolled over T (truncated BPTT)."""
+    _, _, out = unroll(policy.module, params["actor"], h_actor, batch.obs, reset)
+    logp, entropy = policy.log_prob_entropy_from(out, batch.raw_action)
+    _, _, value = unroll(critic, params["critic"], h_critic, batch.critic_in, reset)
+    return loss_terms(logp, entropy, value, batch, cfg)
+
+
+def loss_terms(logp, entropy, value, batch: Minibatch, cfg: LossConfig):
+    """``(loss, metrics)`` from the new log-probabilities, entropies and values of the
+    samples of ``batch`` (any common shape)."""
+    mask = batch.mask
     log_ratio = jnp.where(mask, logp - batch.old_logp, 0.0)
     ratio = jnp.exp(log_ratio)
 
@@ -84,7 +106,6 @@ def ppo_loss(params, batch: Minibatch, policy: Policy, critic: Critic, cfg: Loss
     )
     policy_loss = -masked_mean(surrogate, mask)
 
-    value = critic.apply(params["critic"], batch.critic_in)
     v_loss = (value - batch.target) ** 2
     if cfg.clip_vloss:
         clipped = batch.old_value + jnp.clip(value - batch.old_value, -cfg.clip_coef, cfg.clip_coef)

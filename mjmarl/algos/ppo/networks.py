@@ -24,6 +24,12 @@ values (see :mod:`mjmarl.algos.ppo.normalize`).
 
 Both are tanh MLPs with orthogonal initialisation (gain sqrt 2 in hidden
 layers, 0.01 on the policy head, 1 on the value head), as in CleanRL's PPO.
+
+**Recurrent** (``--recurrent``): the last hidden layer of each is a GRU cell
+(:class:`RecurrentNet`: tanh layers of ``hidden[:-1]``, a GRU of ``hidden[-1]``
+units, the same head).  A module call is ``(carry, x, reset) -> (carry, out)``;
+``reset`` (bool, the leading shape of ``x``) zeroes the carry first: at an
+episode's first step and while the agent is dead.
 """
 
 from __future__ import annotations
@@ -96,6 +102,73 @@ class Critic(nn.Module):
         return MLP(self.hidden, 1, 1.0)(x)[..., 0]
 
 
+class RecurrentNet(nn.Module):
+    """tanh layers of ``hidden[:-1]``, a GRU cell of ``hidden[-1]`` units, a linear head."""
+
+    hidden: Sequence[int]
+    out: int
+    out_gain: float
+
+    @nn.compact
+    def __call__(self, carry, x, reset):
+        carry = jnp.where(reset[..., None], 0.0, carry)
+        for h in self.hidden[:-1]:
+            x = nn.tanh(_dense(h, math.sqrt(2.0))(x))
+        carry, y = nn.GRUCell(self.hidden[-1])(carry, x)
+        return carry, _dense(self.out, self.out_gain)(y)
+
+
+class RecurrentGaussianActor(nn.Module):
+    """:class:`GaussianActor` with a GRU: ``(carry, obs, reset) -> (carry, (mean, log_std))``."""
+
+    hidden: Sequence[int]
+    act_dim: int
+    init_log_std: float
+
+    @nn.compact
+    def __call__(self, carry, obs, reset):
+        carry, mean = RecurrentNet(self.hidden, self.act_dim, 0.01)(carry, obs, reset)
+        init = nn.initializers.constant(self.init_log_std)
+        log_std = self.param("log_std", init, (self.act_dim,))
+        return carry, (mean, jnp.broadcast_to(log_std, mean.shape))
+
+
+class RecurrentCategoricalActor(nn.Module):
+    """:class:`CategoricalActor` with a GRU: ``(carry, obs, reset) -> (carry, logits)``."""
+
+    hidden: Sequence[int]
+    n_actions: int
+
+    @nn.compact
+    def __call__(self, carry, obs, reset):
+        return RecurrentNet(self.hidden, self.n_actions, 0.01)(carry, obs, reset)
+
+
+class RecurrentCritic(nn.Module):
+    """:class:`Critic` with a GRU: ``(carry, x, reset) -> (carry, value)``."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, carry, x, reset):
+        carry, v = RecurrentNet(self.hidden, 1, 1.0)(carry, x, reset)
+        return carry, v[..., 0]
+
+
+def unroll(module: nn.Module, params, carry, xs, resets):
+    """A recurrent module over a time-major sequence: ``(final carry, carries after each
+    step (T, ..., H), outputs (T, ...))`` from ``carry`` (..., H), inputs ``xs``
+    (T, ..., D) and ``resets`` (T, ...)."""
+
+    def step(c, inp):
+        x, r = inp
+        c, out = module.apply(params, c, x, r)
+        return c, (c, out)
+
+    final, (carries, outs) = jax.lax.scan(step, carry, (xs, resets))
+    return final, carries, outs
+
+
 @dataclasses.dataclass(frozen=True)
 class Policy:
     """The shared actor and its action distribution, for one env's action space.
@@ -111,28 +184,52 @@ class Policy:
     init_log_std: float = -0.5
     low: tuple[float, ...] = ()
     high: tuple[float, ...] = ()
+    recurrent: bool = False  # a GRU actor: methods of the recurrent kind (``step``)
 
     @classmethod
-    def for_env(cls, env, hidden: Sequence[int], init_log_std: float) -> Policy:
+    def for_env(
+        cls, env, hidden: Sequence[int], init_log_std: float, recurrent: bool = False
+    ) -> Policy:
         """The policy for a :class:`~mjmarl.engine.BatchEnv`'s action space."""
         if env.discrete:
-            return cls(True, int(env.action_space.n), tuple(hidden), init_log_std)
+            n = int(env.action_space.n)
+            return cls(True, n, tuple(hidden), init_log_std, recurrent=recurrent)
         low = tuple(float(x) for x in env.action_space.low)
         high = tuple(float(x) for x in env.action_space.high)
-        return cls(False, len(low), tuple(hidden), init_log_std, low, high)
+        return cls(False, len(low), tuple(hidden), init_log_std, low, high, recurrent)
+
+    @property
+    def hidden_size(self) -> int:
+        """Units of the GRU (recurrent policies)."""
+        return int(self.hidden[-1])
 
     @property
     def module(self) -> nn.Module:
+        if self.recurrent:
+            if self.discrete:
+                return RecurrentCategoricalActor(self.hidden, self.n)
+            return RecurrentGaussianActor(self.hidden, self.n, self.init_log_std)
         if self.discrete:
             return CategoricalActor(self.hidden, self.n)
         return GaussianActor(self.hidden, self.n, self.init_log_std)
 
     def init(self, key, obs_dim: int):
-        return self.module.init(key, jnp.zeros((1, obs_dim), jnp.float32))
+        obs = jnp.zeros((1, obs_dim), jnp.float32)
+        if self.recurrent:
+            carry = jnp.zeros((1, self.hidden_size), jnp.float32)
+            return self.module.init(key, carry, obs, jnp.zeros((1,), bool))
+        return self.module.init(key, obs)
+
+    def step(self, params, carry, obs, reset):
+        """Recurrent policies: ``(carry, distribution parameters)`` of one step."""
+        return self.module.apply(params, carry, obs, reset)
 
     def sample(self, params, obs, key):
         """A raw action per row: Gaussian sample (float, unclipped) or Categorical index."""
-        out = self.module.apply(params, obs)
+        return self.sample_from(self.module.apply(params, obs), key)
+
+    def sample_from(self, out, key):
+        """:meth:`sample` from the module's output ``out`` (logits or (mean, log_std))."""
         if self.discrete:
             return jax.random.categorical(key, out).astype(jnp.int32)
         mean, log_std = out
@@ -140,14 +237,20 @@ class Policy:
 
     def mode(self, params, obs):
         """The deterministic raw action: the Gaussian mean or the most likely action."""
-        out = self.module.apply(params, obs)
+        return self.mode_from(self.module.apply(params, obs))
+
+    def mode_from(self, out):
+        """:meth:`mode` from the module's output ``out``."""
         if self.discrete:
             return jnp.argmax(out, -1).astype(jnp.int32)
         return out[0]
 
     def log_prob_entropy(self, params, obs, raw):
         """(log-probability of ``raw``, entropy of the distribution), per row."""
-        out = self.module.apply(params, obs)
+        return self.log_prob_entropy_from(self.module.apply(params, obs), raw)
+
+    def log_prob_entropy_from(self, out, raw):
+        """:meth:`log_prob_entropy` from the module's output ``out``."""
         if self.discrete:
             logp_all = jax.nn.log_softmax(out)
             logp = jnp.take_along_axis(logp_all, raw[..., None].astype(jnp.int32), -1)[..., 0]

@@ -21,7 +21,10 @@ from mjmarl.algos.ppo.state import (
     TrainState,
     Transition,
     act,
+    act_recurrent,
+    init_rnn,
     init_train_states,
+    next_reset,
     seed_keys,
 )
 from mjmarl.engine import multidevice as md
@@ -34,6 +37,7 @@ class EnvCarry(NamedTuple):
     obs: jax.Array  # (K, B, N, D)
     dead: jax.Array  # (K, B, N) bool: agents dead before the next step
     task_ret: jax.Array  # (K, B, N) running episode return without reward-shaping terms
+    rnn: Any = None  # RNNCarry (K, B, N, ...) of a recurrent run, else None
 
 
 def task_returns(setup: Setup, task_ret, reward, terms, done):
@@ -54,8 +58,13 @@ def mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
     devices, :func:`mjmarl.engine.multidevice.sharded_step` of it)."""
 
     def step(c, _):
-        ts, state, obs, dead, task_ret = c
-        ts, raw, actions = act(setup, ts, obs)
+        ts, state, obs, dead, task_ret, rnn = c
+        reset = None
+        if setup.recurrent:
+            reset = rnn.reset
+            ts, raw, actions, rnn = act_recurrent(setup, ts, obs, state.global_state, rnn)
+        else:
+            ts, raw, actions = act(setup, ts, obs)
         state2, obs2, reward, terminated, _, info = env_step(sim, state, actions)
         ended, task_ret = task_returns(setup, task_ret, reward, info["reward_terms"], info["done"])
         tr = Transition(
@@ -70,13 +79,19 @@ def mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
             ~dead,
             info["episode_return"],
             ended,
+            reset,
         )
-        return (ts, state2, obs2, terminated & ~info["done"][:, None], task_ret), tr
+        if setup.recurrent:
+            rnn = rnn._replace(reset=next_reset(terminated, info["done"]))
+        dead = terminated & ~info["done"][:, None]
+        return (ts, state2, obs2, dead, task_ret, rnn), tr
 
-    init = (ts, carry.state, carry.obs, carry.dead, carry.task_ret)
-    (ts, state, obs, dead, task_ret), traj = jax.lax.scan(step, init, None, setup.args.num_steps)
-    ts, metrics = learn(setup, ts, traj)
-    return ts, EnvCarry(state, obs, dead, task_ret), metrics
+    init = (ts, carry.state, carry.obs, carry.dead, carry.task_ret, carry.rnn)
+    (ts, state, obs, dead, task_ret, rnn), traj = jax.lax.scan(
+        step, init, None, setup.args.num_steps
+    )
+    ts, metrics = learn(setup, ts, traj, carry.rnn)
+    return ts, EnvCarry(state, obs, dead, task_ret, rnn), metrics
 
 
 class Runner:
@@ -112,7 +127,8 @@ class Runner:
             fn = jax.vmap(partial(mjx_update, self.setup, self.env.pure_step), in_axes=(None, 0, 0))
             self._update = jax.jit(fn, donate_argnums=(1, 2))
         else:
-            self._act = jax.jit(jax.vmap(partial(act, self.setup)))
+            fn = act_recurrent if self.setup.recurrent else act
+            self._act = jax.jit(jax.vmap(partial(fn, self.setup)))
             self._learn = jax.jit(jax.vmap(partial(learn, self.setup)))
             self.env.warmup()  # compile the auto-reset now, not inside the first rollout
 
@@ -140,17 +156,18 @@ class Runner:
         n = self.setup.n_agents
         dead = jnp.zeros((self.k, self.b, n), bool)
         task_ret = jnp.zeros((self.k, self.b, n), jnp.float32)
+        rnn = init_rnn(self.setup, (self.k, self.b, n)) if self.setup.recurrent else None
         if self.mesh is not None:  # each device resets its own envs
             state, obs = self._reset_sharded(self.sim, md.put(keys, self._envs))
-            return self.commit(ts, EnvCarry(state, obs, dead, task_ret))
+            return self.commit(ts, EnvCarry(state, obs, dead, task_ret, rnn))
         if self.on_device:  # (K, B, ...) by a vmap over seeds, as the update maps them:
             # the physics data may hold buffers shared by the batch (MuJoCo Warp's
             # contacts), which only a vmap knows to leave unsplit
             reset = jax.jit(jax.vmap(self.env.pure_reset, in_axes=(None, 0)))
             state, obs = reset(self.sim, keys)
-            return self.commit(ts, EnvCarry(state, obs, dead, task_ret))
+            return self.commit(ts, EnvCarry(state, obs, dead, task_ret, rnn))
         state, obs = self.env.reset(keys.reshape(-1, 2))
-        carry = EnvCarry(state, self._split(obs), dead, task_ret)
+        carry = EnvCarry(state, self._split(obs), dead, task_ret, rnn)
         return self.commit(ts, carry)
 
     def commit(self, ts: TrainState, carry: EnvCarry):
@@ -183,8 +200,9 @@ class Runner:
         """One update of every seed: ``(ts, carry, metrics (K,) arrays)``."""
         if self.on_device:
             return self._update(self.sim, ts, carry)
+        rnn0 = carry.rnn
         ts, carry, traj = self._rollout_cpu(ts, carry)
-        ts, metrics = self._learn(ts, traj)
+        ts, metrics = self._learn(ts, traj, rnn0)
         return ts, carry, metrics
 
     def _rollout_cpu(self, ts: TrainState, carry: EnvCarry):
@@ -192,10 +210,18 @@ class Runner:
         state = carry.state
         obs, dead = self._join(np.asarray(carry.obs)), self._join(np.asarray(carry.dead))
         task_ret = self._join(np.asarray(carry.task_ret))
+        rnn = carry.rnn
         steps = []
         for _ in range(self.args.num_steps):
-            ts, raw, actions = self._act(ts, self._split(obs))
             global_state = np.asarray(state.global_state)
+            reset = None
+            if self.setup.recurrent:
+                reset = self._join(np.asarray(rnn.reset))
+                ts, raw, actions, rnn = self._act(
+                    ts, self._split(obs), self._split(global_state), rnn
+                )
+            else:
+                ts, raw, actions = self._act(ts, self._split(obs))
             actions = self._join(np.asarray(actions))
             state, obs2, reward, terminated, _, info = self.env.step_unchecked(state, actions)
             terminated, done = np.asarray(terminated), np.asarray(info["done"])
@@ -214,13 +240,19 @@ class Runner:
                     ~dead,
                     np.asarray(info["episode_return"]),
                     ended,
+                    reset,
                 )
             )
+            if self.setup.recurrent:
+                rnn = rnn._replace(reset=jnp.asarray(self._split(next_reset(terminated, done))))
             dead = terminated & ~done[:, None]
             obs = np.asarray(obs2)
         # (T, K * B, ...) -> (K, T, B, ...): seeds first, for the learn step vmapped over seeds
         traj = Transition(
-            *(self._split(np.stack(xs), 1).swapaxes(0, 1) for xs in zip(*steps, strict=True))
+            *(
+                None if xs[0] is None else self._split(np.stack(xs), 1).swapaxes(0, 1)
+                for xs in zip(*steps, strict=True)
+            )
         )
-        carry = EnvCarry(state, self._split(obs), self._split(dead), self._split(task_ret))
+        carry = EnvCarry(state, self._split(obs), self._split(dead), self._split(task_ret), rnn)
         return ts, carry, traj

@@ -15,7 +15,7 @@ from jax.sharding import Mesh
 from mjmarl.algos.ppo import normalize as norm
 from mjmarl.algos.ppo.args import Args
 from mjmarl.algos.ppo.losses import LossConfig
-from mjmarl.algos.ppo.networks import Critic, Policy
+from mjmarl.algos.ppo.networks import Critic, Policy, RecurrentCritic
 from mjmarl.engine import seed_key
 
 OBS_CLIP = 10.0  # normalised inputs are clipped to +-OBS_CLIP
@@ -27,7 +27,7 @@ class Setup:
 
     args: Args
     policy: Policy
-    critic: Critic
+    critic: Critic | RecurrentCritic
     optimizer: optax.GradientTransformation
     n_agents: int
     obs_dim: int
@@ -38,6 +38,11 @@ class Setup:
     shaping_terms: tuple[str, ...] = ()
     #: --critic-input agent-specific: the observation columns the critic input keeps
     critic_obs_columns: tuple[int, ...] = ()
+
+    @property
+    def recurrent(self) -> bool:
+        """GRU actor and critic (``--recurrent``)."""
+        return self.args.recurrent
 
     @property
     def cfb(self) -> bool:
@@ -56,7 +61,7 @@ class Setup:
 
         ``critic_task``: the task whose observation columns an agent-specific critic
         input keeps (default the env's; a curriculum's stages take the target's)."""
-        policy = Policy.for_env(env, args.hidden, args.init_log_std)
+        policy = Policy.for_env(env, args.hidden, args.init_log_std, args.recurrent)
         obs_dim = int(env.observation_space.shape[0])
         state_dim = int(env.global_state_space.shape[0])
         cols = ()
@@ -84,6 +89,11 @@ class Setup:
         ``critic_obs_columns``: the observation columns of an agent-specific critic input
         (:func:`mjmarl.algos.ppo.critic_state.kept_columns`)."""
         samples = args.num_envs * args.num_steps * n
+        if args.recurrent and (args.num_envs * n) % args.num_minibatches:
+            raise ValueError(
+                f"--recurrent: the num_envs * n_agents = {args.num_envs * n} agent sequences "
+                f"of a rollout do not split into --num-minibatches {args.num_minibatches}"
+            )
         if samples % args.num_minibatches:
             raise ValueError(
                 f"num_envs * num_steps * n_agents = {samples} samples per update do not split "
@@ -103,7 +113,9 @@ class Setup:
         loss = LossConfig(
             args.clip_coef, args.clip_vloss, args.vf_coef, args.ent_coef, args.norm_adv
         )
-        critic = Critic(tuple(args.hidden))
+        critic = (
+            RecurrentCritic(tuple(args.hidden)) if args.recurrent else Critic(tuple(args.hidden))
+        )
         return cls(
             args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh,
             critic_obs_columns=cols,
@@ -136,15 +148,40 @@ class Transition(NamedTuple):
     alive: jax.Array  # (B, N) bool: False for agents dead before this step (death mask)
     episode_return: jax.Array  # (B, N) return of an episode that ended here
     episode_task_return: jax.Array  # (B, N) the same without reward-shaping terms
+    reset: Any = None  # (B, N) bool, recurrent runs: hidden states zeroed before this step
+
+
+class RNNCarry(NamedTuple):
+    """The hidden states of a recurrent run's agents (leading shape (B, N))."""
+
+    actor: jax.Array  # (B, N, H) GRU carry of the actor
+    critic: jax.Array  # (B, N, H) GRU carry of the critic
+    reset: jax.Array  # (B, N) bool: zero both before the next step (episode start, dead)
+
+
+def init_rnn(setup: Setup, lead: tuple[int, ...]) -> RNNCarry:
+    """Zero hidden states of agents of leading shape ``lead``, reset before their first step."""
+    h = jnp.zeros(lead + (setup.policy.hidden_size,), jnp.float32)
+    return RNNCarry(h, h, jnp.ones(lead, bool))
+
+
+def next_reset(terminated, done):
+    """Which hidden states a step's outcome resets: an agent's after its episode ended
+    (``done``, (B,)) or while it is dead (``terminated`` (B, N) in an env going on)."""
+    xp = np if isinstance(terminated, np.ndarray) else jnp
+    return xp.logical_or(terminated, done[:, None])
 
 
 def init_train_state(setup: Setup, key) -> TrainState:
     """A fresh training state of one seed."""
     k_actor, k_critic, key = jax.random.split(key, 3)
-    params = {
-        "actor": setup.policy.init(k_actor, setup.obs_dim),
-        "critic": setup.critic.init(k_critic, jnp.zeros((1, setup.critic_net_dim), jnp.float32)),
-    }
+    c0 = jnp.zeros((1, setup.critic_net_dim), jnp.float32)
+    if setup.recurrent:
+        h0 = jnp.zeros((1, setup.policy.hidden_size), jnp.float32)
+        critic = setup.critic.init(k_critic, h0, c0, jnp.zeros((1,), bool))
+    else:
+        critic = setup.critic.init(k_critic, c0)
+    params = {"actor": setup.policy.init(k_actor, setup.obs_dim), "critic": critic}
     return TrainState(
         params=params,
         opt_state=setup.optimizer.init(params),
@@ -201,18 +238,50 @@ def act(setup: Setup, ts: TrainState, obs):
     return ts._replace(key=key), raw, setup.policy.to_env(raw)
 
 
+def act_recurrent(setup: Setup, ts: TrainState, obs, global_state, rnn: RNNCarry):
+    """:func:`act` of a recurrent run: ``(ts, raw, env actions, carries after the step)``.
+    The critic steps too, so that its carry follows the episode as the actor's does."""
+    key, sub = jax.random.split(ts.key)
+    x = normalized_inputs(setup, ts.obs_stats, obs)
+    h_a, out = setup.policy.step(ts.params["actor"], rnn.actor, x, rnn.reset)
+    raw = setup.policy.sample_from(out, sub)
+    c = normalized_inputs(setup, ts.critic_stats, critic_input(setup, obs, global_state))
+    h_c, _ = setup.critic.apply(ts.params["critic"], rnn.critic, c, rnn.reset)
+    return ts._replace(key=key), raw, setup.policy.to_env(raw), RNNCarry(h_a, h_c, rnn.reset)
+
+
 def greedy_actions(setup: Setup, params, obs_stats, obs):
     """The deterministic actions (Gaussian mean, clipped; or arg-max) of one seed."""
     return setup.policy.to_env(setup.policy.mode(params, normalized_inputs(setup, obs_stats, obs)))
 
 
+def greedy_step(setup: Setup, params, obs_stats, carry, obs, reset):
+    """Recurrent :func:`greedy_actions`: ``(carry, actions)``."""
+    x = normalized_inputs(setup, obs_stats, obs)
+    carry, out = setup.policy.step(params, carry, x, reset)
+    return carry, setup.policy.to_env(setup.policy.mode_from(out))
+
+
 class GreedyPolicy:
-    """A ``policy(state, obs) -> actions`` callable of one trained seed (deterministic)."""
+    """A ``policy(state, obs) -> actions`` callable of one trained seed (deterministic).
+
+    A recurrent policy keeps each agent's hidden state between calls and resets it
+    where an env starts an episode (``state.t == 0``, after a reset or an auto-reset)."""
 
     def __init__(self, setup: Setup, params, obs_stats, action_dtype):
         self.params, self.obs_stats, self.dtype = params, obs_stats, action_dtype
-        self._fn = jax.jit(partial(greedy_actions, setup))
+        self.recurrent, self.hidden = setup.recurrent, setup.policy.hidden_size
+        self.carry = None
+        fn = greedy_step if setup.recurrent else greedy_actions
+        self._fn = jax.jit(partial(fn, setup))
 
     def __call__(self, state, obs) -> np.ndarray:
-        a = self._fn(self.params, self.obs_stats, jnp.asarray(obs, jnp.float32))
+        obs = jnp.asarray(obs, jnp.float32)
+        if not self.recurrent:
+            a = self._fn(self.params, self.obs_stats, obs)
+            return np.asarray(a).astype(self.dtype)
+        if self.carry is None or self.carry.shape[:-1] != obs.shape[:-1]:
+            self.carry = jnp.zeros(obs.shape[:-1] + (self.hidden,), jnp.float32)
+        reset = jnp.broadcast_to((jnp.asarray(state.t) == 0)[:, None], obs.shape[:-1])
+        self.carry, a = self._fn(self.params, self.obs_stats, self.carry, obs, reset)
         return np.asarray(a).astype(self.dtype)
