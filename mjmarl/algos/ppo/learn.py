@@ -1,5 +1,9 @@
 """One PPO update of one seed from a rollout: values, GAE, value normalisation, and
-``update_epochs`` epochs of shuffled minibatches of :func:`~.losses.ppo_loss` with Adam."""
+``update_epochs`` epochs of shuffled minibatches of :func:`~.losses.ppo_loss` with Adam.
+
+Recurrent runs unroll the GRUs over the rollout from its first hidden states and
+shuffle whole agent sequences (:func:`~.losses.recurrent_ppo_loss`); cppo-cfb
+values the steps with its Q critic and counterfactual baselines (:mod:`.cfb`)."""
 
 from __future__ import annotations
 
