@@ -13,8 +13,9 @@ devices (``backend`` of ``summary.json``, or ``--device``) stay apart, so a CPU
 MAPPO run and an MJX one are two rows.  A run trained with reward shaping
 (``shaping_terms`` in ``summary.json``) is the method ``ALGO+shaping``; its curve
 is the task return without the shaping terms, as its final evaluation.  A run
-with ``--critic-input agent-specific`` is ``ALGO+as``, one with ``--curriculum``
-``ALGO+curriculum`` (its curve: the task return of each stage).
+with ``--critic-input agent-specific`` is ``ALGO+as``, with ``--recurrent``
+``ALGO+gru``, with ``--curriculum`` ``ALGO+curriculum`` (its curve: the task
+return of each stage).
 
 Columns of the table:
 
@@ -81,16 +82,15 @@ def read_run(d: Path, device: str = "") -> Run:
         # a run trained on a shaped reward is its own method; its curve is the task
         # return (without the shaping terms), which its final evaluation also reports
         shaped = bool(s.get("shaping_terms"))
-        algo, curve = (
-            (s["algo"] + "+shaping", "task_return") if shaped else (s["algo"], "episode_return")
-        )
-        # the agent-specific critic input and a curriculum make methods of their own
+        curve = "task_return" if shaped else "episode_return"
+        # the agent-specific critic input, GRUs and a curriculum make methods of their own;
+        # a curriculum's shaped stages log the task return, the others the episode return
         args = s.get("args", {})
         staged = bool(args.get("curriculum"))
-        if args.get("critic_input", "global") != "global":
-            algo = algo.replace(s["algo"], s["algo"] + "+as", 1)
-        if staged:  # shaped stages log the task return, the others the episode return
-            algo = algo.replace("+shaping", "") + "+curriculum"
+        algo = s["algo"]
+        algo += "+as" if args.get("critic_input", "global") != "global" else ""
+        algo += "+gru" if args.get("recurrent") else ""
+        algo += "+curriculum" if staged else "+shaping" if shaped else ""
         run = Run(s["preset"], algo, device or s["backend"])
         run.finals = [float(x) for x in s["eval_team_return_per_seed"]]
         if s.get("step_unit") == "agent_steps":  # SB3 PPO: its evaluations are the curve
@@ -160,7 +160,7 @@ def baseline_rows(path: Path | None) -> dict[tuple[str, str], dict]:
 
 
 METHOD_ORDER = ("random", "scripted", "sb3-ppo", "ippo", "mappo", "ippo+shaping", "mappo+shaping")
-METHOD_ORDER += ("mappo+as", "cppo-cfb", "mappo+curriculum", "cppo-cfb+curriculum")
+METHOD_ORDER += ("mappo+as", "cppo-cfb", "mappo+gru", "ippo+gru", "mappo+curriculum")
 
 
 def _expected(expect) -> list[tuple[str, str]]:

@@ -221,11 +221,13 @@ def test_sb3_run_folder_of_summary_json_pools_with_older_run_json(tmp_path):
 
 
 def test_agent_specific_and_curriculum_runs_are_methods_of_their_own(tmp_path):
-    """``--critic-input agent-specific`` is ALGO+as; a curriculum run is ALGO+curriculum, its
+    """``--critic-input agent-specific`` is ALGO+as, ``--recurrent`` +gru; a curriculum run is
+    ALGO+curriculum, its
     curve the task return where a shaped stage logged one, else the episode return."""
     a = _mappo_dir(tmp_path, "as")
     s = json.loads((a / "summary.json").read_text())
-    (a / "summary.json").write_text(json.dumps(s | {"args": {"critic_input": "agent-specific"}}))
+    args = {"critic_input": "agent-specific", "recurrent": True}
+    (a / "summary.json").write_text(json.dumps(s | {"args": args}))
     c = _mappo_dir(tmp_path, "cur", finals=(2.0,))
     s = json.loads((c / "summary.json").read_text())
     s |= {"algo": "cppo-cfb", "shaping_terms": [], "args": {"curriculum": "x.toml"}}
@@ -237,7 +239,7 @@ def test_agent_specific_and_curriculum_runs_are_methods_of_their_own(tmp_path):
     (c / "metrics.jsonl").write_text("\n".join(map(json.dumps, lines)))
     runs = results.pool([a, c])
     assert set(runs) == {
-        ("picking-4ag", "mappo+as", "mjx"),
+        ("picking-4ag", "mappo+as+gru", "mjx"),
         ("picking-4ag", "cppo-cfb+curriculum", "mjx"),
     }
     assert runs[("picking-4ag", "cppo-cfb+curriculum", "mjx")].curves == [[(1, 1.0), (2, 2.0)]]
