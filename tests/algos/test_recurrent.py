@@ -176,3 +176,23 @@ def test_recurrent_run_checkpoint_and_resume(tmp_path):
         a, b = direct(state, obs), loaded(state, obs)
         np.testing.assert_array_equal(a, b)
         state, obs, *_ = env.step(state, a)
+
+
+@pytest.mark.slow
+def test_recurrent_mjx_update_runs_on_cpu():
+    """The fused MJX update with GRUs (rollout scan carrying the hidden states, then the
+    sequence minibatches), twice: the donated carry goes round."""
+    args = Args(
+        recurrent=True, backend="mjx", num_envs=2, num_steps=4, total_timesteps=16,
+        num_minibatches=2, update_epochs=1, hidden=(16, 16),
+    )  # fmt: skip
+    runner = Runner(PRESET, args, {"max_steps": 3})
+    ts, carry = runner.init()
+    for _ in range(2):
+        ts, carry, metrics = runner.update(ts, carry)
+    assert np.asarray(ts.update).tolist() == [2]
+    # 8 steps of 3-step episodes: the next step (t = 2) goes on, no reset pending
+    np.testing.assert_array_equal(np.asarray(carry.state.t), [[2, 2]])
+    assert not np.asarray(carry.rnn.reset).any() and np.asarray(carry.rnn.actor).any()
+    for name, v in metrics.items():
+        assert np.isfinite(np.asarray(v)).all(), name

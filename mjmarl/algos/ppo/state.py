@@ -161,8 +161,10 @@ class RNNCarry(NamedTuple):
 
 def init_rnn(setup: Setup, lead: tuple[int, ...]) -> RNNCarry:
     """Zero hidden states of agents of leading shape ``lead``, reset before their first step."""
-    h = jnp.zeros(lead + (setup.policy.hidden_size,), jnp.float32)
-    return RNNCarry(h, h, jnp.ones(lead, bool))
+    shape = lead + (setup.policy.hidden_size,)  # two buffers: the MJX update donates both
+    return RNNCarry(
+        jnp.zeros(shape, jnp.float32), jnp.zeros(shape, jnp.float32), jnp.ones(lead, bool)
+    )
 
 
 def next_reset(terminated, done):
