@@ -3,7 +3,10 @@
 One shared actor drives every agent; MAPPO's critic sees the global state with
 the agent's one-hot id, IPPO's the agent's own observation, CPPO-CFB's is a
 Q(s, u) of MAPPO's input and the joint action, which gives every agent a
-counterfactual baseline (:mod:`mjmarl.algos.ppo.cfb`).  The code lives in
+counterfactual baseline (:mod:`mjmarl.algos.ppo.cfb`).  Options that combine with
+them: ``--critic-input agent-specific`` (:mod:`~mjmarl.algos.ppo.critic_state`),
+``--recurrent`` (GRU actor and critic) and ``--curriculum``
+(:mod:`~mjmarl.algos.ppo.curriculum`).  The code lives in
 :mod:`mjmarl.algos.ppo`; this module gathers its public names.  What the
 trainer does, its outputs, resume, devices and seeds: ``docs/training.md``.
 """
