@@ -115,6 +115,7 @@ def _ppo_run(preset, args, given, progress_fn, eval_fn, log) -> Outcome:
 
     from mjmarl.algos.ppo import checkpoint as ckpt
     from mjmarl.algos.ppo.train import train
+    from mjmarl.config import parse_overrides
 
     r = train(preset, args, given, progress_fn=progress_fn)
     runner = r.runner
@@ -137,7 +138,16 @@ def _ppo_run(preset, args, given, progress_fn, eval_fn, log) -> Outcome:
     from mjmarl.engine.registry import evaluation_overrides
 
     same = evaluation_overrides(preset, runner.overrides) == runner.overrides
+    same = same and runner.overrides == parse_overrides(a.set)  # a curriculum ends on its target
     env = runner.env if same and runner.mesh is None else None
+    if r.curriculum is not None:
+        cur, p = r.curriculum, r.progress
+        summary["curriculum"] = {
+            "file": cur.path,
+            "stages": [s.name for s in cur.stages] + ["target"],
+            "stage_reached": cur.name(p.stage),
+            "promotion_steps": list(p.promotions),
+        }
     return Outcome(
         r.checkpoint, r.finished, evaluate_now, policies, r.env_steps_per_seed, summary, r,
         eval_env=env,
@@ -222,6 +232,13 @@ ALGORITHMS: dict[str, Algorithm] = {
         "ippo", _ppo_options, "Train JAX IPPO (shared actor) on an mjmarl preset.",
         _ppo_prepare, _ppo_run,
     ),
+    "cppo-cfb": Algorithm(
+        "cppo-cfb", "JAX PPO, shared actor, centralised Q(s, u) critic, counterfactual baseline",
+        "cppo-cfb", _ppo_options,
+        "Train JAX CPPO-CFB (shared actor; each agent's advantage against the expectation "
+        "over its own actions, the others' fixed) on an mjmarl preset.",
+        _ppo_prepare, _ppo_run,
+    ),
     "sb3-ppo": Algorithm(
         "sb3-ppo", "Stable-Baselines3 PPO, one policy shared by every agent (torch)",
         "sb3", _sb3_options,
@@ -246,7 +263,8 @@ def algorithm(name: str) -> Algorithm:
 def algorithms_help() -> str:
     """The algorithms and how to list their flags (``mjmarl train --help``)."""
     lines = ["algorithms (--algo):"]
-    lines += [f"  {a.name:<8} {a.help}" for a in ALGORITHMS.values()]
+    w = max(len(name) for name in ALGORITHMS)
+    lines += [f"  {a.name:<{w}}  {a.help}" for a in ALGORITHMS.values()]
     lines.append("flags of one: mjmarl train PRESET --algo ALGO -h")
     return "\n".join(lines)
 

@@ -15,7 +15,7 @@ from jax.sharding import Mesh
 from mjmarl.algos.ppo import normalize as norm
 from mjmarl.algos.ppo.args import Args
 from mjmarl.algos.ppo.losses import LossConfig
-from mjmarl.algos.ppo.networks import Critic, Policy
+from mjmarl.algos.ppo.networks import Critic, Policy, RecurrentCritic
 from mjmarl.engine import seed_key
 
 OBS_CLIP = 10.0  # normalised inputs are clipped to +-OBS_CLIP
@@ -27,7 +27,7 @@ class Setup:
 
     args: Args
     policy: Policy
-    critic: Critic
+    critic: Critic | RecurrentCritic
     optimizer: optax.GradientTransformation
     n_agents: int
     obs_dim: int
@@ -36,30 +36,73 @@ class Setup:
     mesh: Mesh | None = None  # several devices: the env mesh the samples are split over
     #: the env's reward-shaping terms (Task.shaping_terms): task returns leave them out
     shaping_terms: tuple[str, ...] = ()
+    #: --critic-input agent-specific: the observation columns the critic input keeps
+    critic_obs_columns: tuple[int, ...] = ()
+
+    @property
+    def recurrent(self) -> bool:
+        """GRU actor and critic (``--recurrent``)."""
+        return self.args.recurrent
+
+    @property
+    def cfb(self) -> bool:
+        """A Q(s, u) critic with the counterfactual baseline (``--algo cppo-cfb``)."""
+        return self.args.algo == "cppo-cfb"
+
+    @property
+    def critic_net_dim(self) -> int:
+        """Width of the critic network's input: the (normalised) critic input, and for
+        cppo-cfb the joint action after it (:mod:`mjmarl.algos.ppo.cfb`)."""
+        return self.critic_dim + (self.n_agents * self.policy.n if self.cfb else 0)
 
     @classmethod
-    def make(cls, args: Args, env, mesh: Mesh | None = None) -> Setup:
-        """The setup of ``args`` for a :class:`~mjmarl.engine.BatchEnv` (on ``mesh``)."""
-        policy = Policy.for_env(env, args.hidden, args.init_log_std)
+    def make(cls, args: Args, env, mesh: Mesh | None = None, critic_task=None) -> Setup:
+        """The setup of ``args`` for a :class:`~mjmarl.engine.BatchEnv` (on ``mesh``).
+
+        ``critic_task``: the task whose observation columns an agent-specific critic
+        input keeps (default the env's; a curriculum's stages take the target's)."""
+        policy = Policy.for_env(env, args.hidden, args.init_log_std, args.recurrent)
         obs_dim = int(env.observation_space.shape[0])
         state_dim = int(env.global_state_space.shape[0])
-        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh)
+        cols = ()
+        if args.algo != "ippo" and args.critic_input == "agent-specific":
+            from mjmarl.algos.ppo.critic_state import kept_columns
+
+            cols = kept_columns(env.task if critic_task is None else critic_task)
+        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh, cols)
         return dataclasses.replace(setup, shaping_terms=tuple(env.task.shaping_terms))
 
     @classmethod
     def build(
-        cls, args: Args, policy: Policy, n: int, obs_dim: int, state_dim: int, mesh=None
+        cls,
+        args: Args,
+        policy: Policy,
+        n: int,
+        obs_dim: int,
+        state_dim: int,
+        mesh=None,
+        critic_obs_columns: tuple[int, ...] = (),
     ) -> Setup:
         """The setup of ``args`` for ``n`` agents with the given policy and input sizes.
 
-        ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.engine.multidevice`."""
+        ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.engine.multidevice`;
+        ``critic_obs_columns``: the observation columns of an agent-specific critic input
+        (:func:`mjmarl.algos.ppo.critic_state.kept_columns`)."""
         samples = args.num_envs * args.num_steps * n
+        if args.recurrent and (args.num_envs * n) % args.num_minibatches:
+            raise ValueError(
+                f"--recurrent: the num_envs * n_agents = {args.num_envs * n} agent sequences "
+                f"of a rollout do not split into --num-minibatches {args.num_minibatches}"
+            )
         if samples % args.num_minibatches:
             raise ValueError(
                 f"num_envs * num_steps * n_agents = {samples} samples per update do not split "
                 f"into --num-minibatches {args.num_minibatches} equal minibatches"
             )
         critic_dim = obs_dim if args.algo == "ippo" else state_dim + n
+        cols = tuple(int(c) for c in critic_obs_columns)
+        if args.algo != "ippo" and args.critic_input == "agent-specific":
+            critic_dim += len(cols)
         steps = args.num_updates * args.update_epochs * args.num_minibatches
         lr = args.learning_rate
         if args.anneal_lr:  # linearly to 0 over every gradient step of the run
@@ -70,8 +113,13 @@ class Setup:
         loss = LossConfig(
             args.clip_coef, args.clip_vloss, args.vf_coef, args.ent_coef, args.norm_adv
         )
-        critic = Critic(tuple(args.hidden))
-        return cls(args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh)
+        critic = (
+            RecurrentCritic(tuple(args.hidden)) if args.recurrent else Critic(tuple(args.hidden))
+        )
+        return cls(
+            args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh,
+            critic_obs_columns=cols,
+        )  # fmt: skip
 
 
 class TrainState(NamedTuple):
@@ -100,15 +148,42 @@ class Transition(NamedTuple):
     alive: jax.Array  # (B, N) bool: False for agents dead before this step (death mask)
     episode_return: jax.Array  # (B, N) return of an episode that ended here
     episode_task_return: jax.Array  # (B, N) the same without reward-shaping terms
+    reset: Any = None  # (B, N) bool, recurrent runs: hidden states zeroed before this step
+
+
+class RNNCarry(NamedTuple):
+    """The hidden states of a recurrent run's agents (leading shape (B, N))."""
+
+    actor: jax.Array  # (B, N, H) GRU carry of the actor
+    critic: jax.Array  # (B, N, H) GRU carry of the critic
+    reset: jax.Array  # (B, N) bool: zero both before the next step (episode start, dead)
+
+
+def init_rnn(setup: Setup, lead: tuple[int, ...]) -> RNNCarry:
+    """Zero hidden states of agents of leading shape ``lead``, reset before their first step."""
+    shape = lead + (setup.policy.hidden_size,)  # two buffers: the MJX update donates both
+    return RNNCarry(
+        jnp.zeros(shape, jnp.float32), jnp.zeros(shape, jnp.float32), jnp.ones(lead, bool)
+    )
+
+
+def next_reset(terminated, done):
+    """Which hidden states a step's outcome resets: an agent's after its episode ended
+    (``done``, (B,)) or while it is dead (``terminated`` (B, N) in an env going on)."""
+    xp = np if isinstance(terminated, np.ndarray) else jnp
+    return xp.logical_or(terminated, done[:, None])
 
 
 def init_train_state(setup: Setup, key) -> TrainState:
     """A fresh training state of one seed."""
     k_actor, k_critic, key = jax.random.split(key, 3)
-    params = {
-        "actor": setup.policy.init(k_actor, setup.obs_dim),
-        "critic": setup.critic.init(k_critic, jnp.zeros((1, setup.critic_dim), jnp.float32)),
-    }
+    c0 = jnp.zeros((1, setup.critic_net_dim), jnp.float32)
+    if setup.recurrent:
+        h0 = jnp.zeros((1, setup.policy.hidden_size), jnp.float32)
+        critic = setup.critic.init(k_critic, h0, c0, jnp.zeros((1,), bool))
+    else:
+        critic = setup.critic.init(k_critic, c0)
+    params = {"actor": setup.policy.init(k_actor, setup.obs_dim), "critic": critic}
     return TrainState(
         params=params,
         opt_state=setup.optimizer.init(params),
@@ -140,12 +215,17 @@ def seed_keys(args: Args):
 
 
 def critic_input(setup: Setup, obs, global_state):
-    """MAPPO: global state with each agent's one-hot id, per agent; IPPO: the agent's obs."""
+    """MAPPO and CPPO-CFB: global state with each agent's one-hot id, per agent (with
+    ``--critic-input agent-specific`` the kept columns of the agent's observation between
+    them); IPPO: the agent's obs."""
     if setup.args.algo == "ippo":
         return obs
     n = setup.n_agents
     gs = jnp.broadcast_to(global_state[..., None, :], obs.shape[:-1] + global_state.shape[-1:])
     ids = jnp.broadcast_to(jnp.eye(n, dtype=obs.dtype), obs.shape[:-2] + (n, n))
+    if setup.args.critic_input == "agent-specific":  # mjmarl.algos.ppo.critic_state
+        own = obs[..., np.asarray(setup.critic_obs_columns, np.int32)]
+        return jnp.concatenate([gs, own, ids], -1)
     return jnp.concatenate([gs, ids], -1)
 
 
@@ -160,18 +240,50 @@ def act(setup: Setup, ts: TrainState, obs):
     return ts._replace(key=key), raw, setup.policy.to_env(raw)
 
 
+def act_recurrent(setup: Setup, ts: TrainState, obs, global_state, rnn: RNNCarry):
+    """:func:`act` of a recurrent run: ``(ts, raw, env actions, carries after the step)``.
+    The critic steps too, so that its carry follows the episode as the actor's does."""
+    key, sub = jax.random.split(ts.key)
+    x = normalized_inputs(setup, ts.obs_stats, obs)
+    h_a, out = setup.policy.step(ts.params["actor"], rnn.actor, x, rnn.reset)
+    raw = setup.policy.sample_from(out, sub)
+    c = normalized_inputs(setup, ts.critic_stats, critic_input(setup, obs, global_state))
+    h_c, _ = setup.critic.apply(ts.params["critic"], rnn.critic, c, rnn.reset)
+    return ts._replace(key=key), raw, setup.policy.to_env(raw), RNNCarry(h_a, h_c, rnn.reset)
+
+
 def greedy_actions(setup: Setup, params, obs_stats, obs):
     """The deterministic actions (Gaussian mean, clipped; or arg-max) of one seed."""
     return setup.policy.to_env(setup.policy.mode(params, normalized_inputs(setup, obs_stats, obs)))
 
 
+def greedy_step(setup: Setup, params, obs_stats, carry, obs, reset):
+    """Recurrent :func:`greedy_actions`: ``(carry, actions)``."""
+    x = normalized_inputs(setup, obs_stats, obs)
+    carry, out = setup.policy.step(params, carry, x, reset)
+    return carry, setup.policy.to_env(setup.policy.mode_from(out))
+
+
 class GreedyPolicy:
-    """A ``policy(state, obs) -> actions`` callable of one trained seed (deterministic)."""
+    """A ``policy(state, obs) -> actions`` callable of one trained seed (deterministic).
+
+    A recurrent policy keeps each agent's hidden state between calls and resets it
+    where an env starts an episode (``state.t == 0``, after a reset or an auto-reset)."""
 
     def __init__(self, setup: Setup, params, obs_stats, action_dtype):
         self.params, self.obs_stats, self.dtype = params, obs_stats, action_dtype
-        self._fn = jax.jit(partial(greedy_actions, setup))
+        self.recurrent, self.hidden = setup.recurrent, setup.policy.hidden_size
+        self.carry = None
+        fn = greedy_step if setup.recurrent else greedy_actions
+        self._fn = jax.jit(partial(fn, setup))
 
     def __call__(self, state, obs) -> np.ndarray:
-        a = self._fn(self.params, self.obs_stats, jnp.asarray(obs, jnp.float32))
+        obs = jnp.asarray(obs, jnp.float32)
+        if not self.recurrent:
+            a = self._fn(self.params, self.obs_stats, obs)
+            return np.asarray(a).astype(self.dtype)
+        if self.carry is None or self.carry.shape[:-1] != obs.shape[:-1]:
+            self.carry = jnp.zeros(obs.shape[:-1] + (self.hidden,), jnp.float32)
+        reset = jnp.broadcast_to((jnp.asarray(state.t) == 0)[:, None], obs.shape[:-1])
+        self.carry, a = self._fn(self.params, self.obs_stats, self.carry, obs, reset)
         return np.asarray(a).astype(self.dtype)
