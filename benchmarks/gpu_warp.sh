@@ -8,6 +8,7 @@
 #                                       TRAIN_S=N: then the training comparison in N s
 #   bash benchmarks/gpu_warp.sh all     one call's worth: VMAS, picking-4ag and two presets on
 #                                       warp and mjx, the largest scenes on warp, determinism
+#   bash benchmarks/gpu_warp.sh mini    VMAS and picking-4ag on warp and mjx at B = 65,536
 #   bash benchmarks/gpu_warp.sh train   MAPPO picking-4ag, warp then mjx, same settings;
 #                                       MuJoCo Warp's event trace of two scenes
 # Every stage stops starting work at ${BUDGET_S:-560} s of the call.  XLA grows its
@@ -62,10 +63,17 @@ all)  # one call: the core of warp + mjx + VMAS, then what the budget leaves
         --num-envs ${DET_B:-4096} --steps 100 --cases picking-4ag:warp picking-4ag:warp:nondet 2>&1 \
         | tee -a "$OUT/all.log"
     ;;
+mini)  # the speed target alone: VMAS simple_spread, then picking-4ag on warp and mjx
+    timeout 50 python3 benchmarks/gpu.py --out "$OUT/gpu-vmas.json" --vmas ${VMAS_B:-65536} \
+        --min-seconds 1 2>&1 | tee -a "$OUT/all.log"
+    timeout $(left) python3 benchmarks/gpu.py --out "$OUT/gpu-both.json" --backends warp,mjx \
+        --native --budget-s $(( $(left) - 60 )) --min-seconds 1 \
+        --plan ${BOTH_PLAN:-picking-4ag:65536} 2>&1 | tee -a "$OUT/all.log"
+    ;;
 train)
     train ${TRAIN_LIMIT:-75}
     timeout $(left) python3 benchmarks/gpu_warp_profile.py --out "$OUT/warp-profile.json" \
         --plan picking-4ag:16384 delivery-small-4ag:16384 --steps 10 2>&1 | tee "$OUT/prof.log"
     ;;
-*) echo "usage: gpu_warp.sh warp|mjx|all|train"; exit 2 ;;
+*) echo "usage: gpu_warp.sh warp|mjx|all|mini|train"; exit 2 ;;
 esac
