@@ -14,6 +14,12 @@ NumPy; the post-physics task logic is one jitted call that takes the previous
 step's packed outputs and returns packed ones (:mod:`mjmarl.backends.packing`), which the
 host reads as NumPy views; a state the last step returned is recognised by
 identity, so its packed form is reused as is.
+
+With a lidar (``task.lidar``) the batch also copies out the geom and body poses
+after each step (the ones ``mj_step`` computed at the start of its last substep)
+and the task logic receives those the lidar reads with its inputs; a new
+episode's poses come from ``mj_kinematics`` on the host, for the envs that reset
+only, between a jitted draw of the episodes and the jitted rest of the reset.
 """
 
 from __future__ import annotations
@@ -67,7 +73,14 @@ assert _BAD_WARNINGS == list(range(_BAD_SLICE.start, _BAD_SLICE.stop))
 class CpuPhysics:
     """Steps ``num_envs`` copies of ``model`` with ``substeps`` mj_steps per call."""
 
-    def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int, threads: int | None):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        num_envs: int,
+        substeps: int,
+        threads: int | None,
+        lidar=None,
+    ):
         self.model = model
         self.num_envs = num_envs
         self.substeps = substeps
@@ -98,10 +111,35 @@ class CpuPhysics:
         self._bad_before = self._bad_count.sum(1)
         assert self.sl_qvel.start == self.sl_qpos.stop  # qpos then qvel: one slice
         self.sl_qv = slice(self.sl_qpos.start, self.sl_qvel.stop)
+        self.lidar = lidar
+        if lidar is not None:
+            # derived fields the batch copies out after every call (bound only here:
+            # a task without a lidar pays nothing for them)
+            self._poses = [self.batch.bind(f) for f in ("geom_xpos", "geom_xmat", "xpos", "xmat")]
+            self._data = data
+
+    def frames(self):
+        """(B, ...) float32 :class:`~mjmarl.sensors.Frames` of the lidar, as the last
+        step left them (computed at the start of its last substep)."""
+        gp, gm, bp, bm = self._poses
+        return self.lidar.frames(gp, gm, bp, bm)
+
+    def frames_at(self, rows: np.ndarray, ids) -> list:
+        """The lidar's Frames (float32) of ``rows[i]`` for each i of ``ids``, from
+        ``mj_kinematics`` at the row's qpos and mocap poses (new episodes,
+        restored states)."""
+        model, data = self.model, self._data
+        out = []
+        for i in ids:
+            mujoco.mj_setState(model, data, np.ascontiguousarray(rows[i]), _SPEC)
+            mujoco.mj_kinematics(model, data)
+            out.append(self.lidar.frames(data.geom_xpos, data.geom_xmat, data.xpos, data.xmat))
+        return out
 
     def initial(self, qpos: np.ndarray, mocap_pos: np.ndarray) -> np.ndarray:
-        """Rows (B, nstate) of envs at rest with the given qpos and mocap positions."""
-        rows = np.empty_like(self.rows)
+        """Rows (n, nstate) of n envs at rest with the given qpos (n, nq) and mocap
+        positions (n, nmocap, 3)."""
+        rows = np.empty((len(qpos), self.rows.shape[1]), self.rows.dtype)
         rows[...] = self.default_row  # (broadcast_to().copy() is several times slower)
         rows[:, self.sl_qpos] = qpos
         rows[:, self.sl_mocap] = mocap_pos.reshape(len(rows), -1)
@@ -174,10 +212,14 @@ def _post_packed(core, packer: Packer, blobs, inputs):
     nq, nv = task.model.nq, task.model.nv
     qv = jax.lax.bitcast_convert_type(inputs[: nq + nv], jnp.float32)
     dtype = jnp.float32 if task.discrete_table is None else jnp.int32
-    action = jax.lax.bitcast_convert_type(inputs[nq + nv :], dtype)
+    end = nq + nv + task.n_agents * (1 if task.discrete_table is not None else task.act_dim)
+    action = jax.lax.bitcast_convert_type(inputs[nq + nv : end], dtype)
     if task.discrete_table is None:
         action = action.reshape(task.n_agents, task.act_dim)
-    out = core.post(prev["task"], prev["t"], prev["ret"], action, qv[:nq], qv[nq:])
+    frames = None
+    if task.lidar is not None:
+        frames = task.lidar.flat_frames(jax.lax.bitcast_convert_type(inputs[end:], jnp.float32))
+    out = core.post(prev["task"], prev["t"], prev["ret"], action, qv[:nq], qv[nq:], frames)
     return packer.pack(out)
 
 
@@ -187,6 +229,21 @@ def _autoreset_packed(core, packer: Packer, done, key, blobs):
     new episode's qpos.  The step's reward, events, ... stay as they were."""
     out = packer.unpack_one(blobs)
     r = core.autoreset(done, key, out)
+    return packer.pack({**out, **{k: r[k] for k in core.fresh}}), r["key"], r["qpos_reset"]
+
+
+def _sensed_reset(core, init, frames):
+    """:meth:`TaskCore.reset`'s tuple of one env from its drawn episode ``init``
+    (``TaskCore.init``'s tuple) and the lidar frames of its first pose."""
+    key, ts, qpos, mocap = init
+    return (key, ts, qpos, mocap, *core.first_obs(ts, qpos, frames))
+
+
+def _autoreset_sensed(core, packer: Packer, done, key, init, frames, blobs):
+    """:func:`_autoreset_packed` of a task with a lidar: the new episode drawn by
+    ``TaskCore.init`` (``init``) and its ``frames`` sensed on the host."""
+    out = packer.unpack_one(blobs)
+    r = core.select_reset(done, key, _sensed_reset(core, init, frames), out)
     return packer.pack({**out, **{k: r[k] for k in core.fresh}}), r["key"], r["qpos_reset"]
 
 
@@ -207,7 +264,8 @@ class CpuBackend(Backend):
     def __init__(self, core, num_envs: int, *, threads=None, autoreset=True, reuse_outputs=False):
         task = core.task
         self.core, self.task, self.num_envs = core, task, num_envs
-        self.physics = CpuPhysics(task.model, num_envs, task.substeps, threads)
+        self.lidar = task.lidar
+        self.physics = CpuPhysics(task.model, num_envs, task.substeps, threads, self.lidar)
         self.autoreset = autoreset
         discrete = task.discrete_table is not None
         act_shape = (task.n_agents,) if discrete else (task.n_agents, task.act_dim)
@@ -223,6 +281,10 @@ class CpuBackend(Backend):
             core.post_shapes(act_shape, act_dtype), own_blob=-(-OWN_BLOB_ELEMENTS // num_envs)
         )
         self._reset = batched(core.reset)
+        if self.lidar is not None:  # resets in two jitted halves around host kinematics
+            self._init = batched(core.init)
+            self._first = batched(partial(_sensed_reset, core))
+            self._autoreset_sensed = batched(partial(_autoreset_sensed, core, self.packer))
         # the task logic takes the previous step's packed outputs (see state_blobs)
         # and qpos, qvel and the actions as one array (see inputs); act runs on the
         # host, under NumPy (see controls)
@@ -230,9 +292,12 @@ class CpuBackend(Backend):
         self._autoreset = batched(partial(_autoreset_packed, core, self.packer))
         self._mask = cpu_jit(jax.vmap(core.mask_diverged))
         nqv = task.model.nq + task.model.nv
-        self._in_buf = np.zeros((num_envs, nqv + int(np.prod(act_shape))), np.uint32)
+        end = nqv + int(np.prod(act_shape))
+        frame_words = 0 if self.lidar is None else self.lidar.frame_size
+        self._in_buf = np.zeros((num_envs, end + frame_words), np.uint32)
         self._in_qv = self._in_buf[:, :nqv].view(np.float32)
-        self._in_act = self._in_buf[:, nqv:].view(act_dtype)
+        self._in_act = self._in_buf[:, nqv:end].view(act_dtype)
+        self._in_frames = self._in_buf[:, end:].view(np.float32)
         self._last = None  # (task, t, ret, blobs) of the state the last step returned
         self._zero_out = None  # zero outputs, the fill of a state packed on the host
         self._out_buffers = None
@@ -249,8 +314,14 @@ class CpuBackend(Backend):
         return self._out_buffers is not None
 
     def reset(self, keys):
-        key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
-        phys = self.physics.initial(np.asarray(qpos), np.asarray(mocap))
+        if self.lidar is None:
+            key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
+            phys = self.physics.initial(np.asarray(qpos), np.asarray(mocap))
+        else:
+            init = jax.tree.map(np.asarray, self._init(keys))
+            phys = self.physics.initial(init[2], init[3])
+            frames = self._stack(self.physics.frames_at(phys, range(self.num_envs)))
+            key_next, ts, qpos, mocap, obs, gs = self._first(init, frames)
         state = self.core.initial_state(np, phys, ts, key_next, gs, self.num_envs)
         # host arrays, as the step returns: jit caches a device array and a NumPy
         # array of the same shape separately, so a state fresh from reset would
@@ -261,6 +332,8 @@ class CpuBackend(Backend):
         core, packer = self.core, self.packer
         blobs = self.state_blobs(state)
         rows, warned = self.physics.step(state.phys, self.controls(state, actions))
+        if self.lidar is not None:
+            self._put_frames(self.physics.frames())
         out_blobs = self._post(blobs, self.inputs(rows, actions))
         out = packer.unpack(out_blobs) if self._out_buffers is None else self._into(out_blobs)
         # the post-physics jit flags non-finite and too-fast states itself (cheaper
@@ -271,6 +344,9 @@ class CpuBackend(Backend):
         any_bad = np.count_nonzero(bad) > 0
         if any_bad:
             rows[bad] = state.phys[bad]
+            if self.lidar is not None:  # the restored envs read their restored pose
+                ids = np.flatnonzero(bad)
+                self._put_frames(self._stack(self.physics.frames_at(rows, ids)), ids)
             out = packer.unpack(self._post(blobs, self.inputs(rows, actions)))
             out = jax.tree.map(np.asarray, self._mask(bad, state.task, state.ret, out))
             out_blobs = jax.device_put(packer.pack_host(out))
@@ -285,7 +361,10 @@ class CpuBackend(Backend):
             # only steps in which an episode ends pay for drawing new episodes
             final_phys = self.physics.with_mocap(rows, out["mocap_pos"])
             final = core.state_from(final_phys, key, out, div)
-            out_blobs, key, qpos_reset = self._autoreset(done, state.key, out_blobs)
+            if self.lidar is None:
+                out_blobs, key, qpos_reset = self._autoreset(done, state.key, out_blobs)
+            else:
+                out_blobs, key, qpos_reset = self._sensed_autoreset(done, state.key, out_blobs)
             key, qpos_reset = np.asarray(key), np.asarray(qpos_reset)
             out = packer.unpack(out_blobs)  # reward, terminated, ... unchanged
             obs = out["obs"]
@@ -313,15 +392,52 @@ class CpuBackend(Backend):
     def warmup(self, state, actions) -> None:
         blobs = self._post(self.state_blobs(state), self.inputs(state.phys, actions))
         if self.autoreset:
-            self._autoreset(np.ones((self.num_envs,), bool), state.key, blobs)
+            done = np.ones((self.num_envs,), bool)
+            if self.lidar is None:
+                self._autoreset(done, state.key, blobs)
+            else:
+                self._sensed_autoreset(done, state.key, blobs)
         self.step(state, actions)
 
     def compile_counts(self) -> dict[str, int]:
-        fns = {"reset": self._reset, "post": self._post, "autoreset": self._autoreset}
+        if self.lidar is None:
+            fns = {"reset": self._reset, "post": self._post, "autoreset": self._autoreset}
+        else:
+            fns = {"init": self._init, "first": self._first, "post": self._post}
+            fns["autoreset"] = self._autoreset_sensed
         fns["mask"] = self._mask
         return {n: f._cache_size() for n, f in fns.items()}  # (JAX has no public count)
 
     # ------------------------------------------------------------ internals
+    def _sensed_autoreset(self, done, key, blobs):
+        """``_autoreset``'s outputs with a lidar: new episodes drawn (jitted), the
+        done envs' first poses sensed on the host, the rest of the reset (jitted)."""
+        init = jax.tree.map(np.asarray, self._init(key))
+        ids = np.flatnonzero(done)
+        new_rows = self.physics.initial(init[2][ids], init[3][ids])
+        frames = self._stack(self.physics.frames_at(new_rows, range(len(ids))))
+        b = self.num_envs
+        full = [np.zeros((b, *shape), np.float32) for shape in self.lidar.frame_shapes()]
+        for f, part in zip(full, frames, strict=True):
+            f[ids] = part
+        return self._autoreset_sensed(done, key, init, type(frames)(*full), blobs)
+
+    @staticmethod
+    def _stack(frames: list):
+        """A list of one-env Frames as one batched Frames (NumPy)."""
+        return jax.tree.map(lambda *xs: np.stack(xs), *frames)
+
+    def _put_frames(self, frames, ids=None) -> None:
+        """Write (B, ...) Frames (or those of the envs ``ids``) into the input buffer."""
+        rows = self._in_frames if ids is None else self._in_frames[ids]
+        at = 0
+        for f in frames:
+            flat = f.reshape(f.shape[0], -1)
+            rows[:, at : at + flat.shape[1]] = flat
+            at += flat.shape[1]
+        if ids is not None:
+            self._in_frames[ids] = rows
+
     def _into(self, blobs):
         """The output pytree of ``blobs``: copied into the buffer the step before
         last filled (``reuse_outputs``)."""

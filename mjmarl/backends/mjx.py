@@ -9,6 +9,11 @@ This module runs MJX's JAX implementation (any device); MuJoCo Warp through
 MJX's ``impl="warp"`` is ``backend="warp"`` (:mod:`mjmarl.backends.warp`), which
 reuses this step with other physics.
 
+With a lidar (``task.lidar``) the step hands the task logic the geom and body
+poses that ``mjx.step`` leaves in the data (:class:`mjmarl.sensors.Frames`), and a
+new episode's data gets ``mjx.kinematics`` so that its first readings, and a
+rollback to it, see its own pose.
+
 MJX-JAX has no broadphase: every candidate geom pair is tested every step and
 the contact buffer has a fixed size, so the scene builder caps both with the
 ``max_geom_pairs`` / ``max_contact_points`` numerics (see
@@ -69,6 +74,15 @@ class MjxPhysics:
         d = d.replace(ctrl=ctrl.astype(d.ctrl.dtype))
         n = self.substeps if substeps is None else substeps
         return jax.lax.fori_loop(0, n, lambda _, x: self.mjx.step(m, x), d)
+
+    def kinematics(self, m, d):
+        """One env's data with positions derived from its qpos and mocap poses."""
+        return self.mjx.kinematics(m, d)
+
+    @staticmethod
+    def frames(lidar, d):
+        """The poses ``lidar`` reads of one env's data (:class:`mjmarl.sensors.Frames`)."""
+        return lidar.frames(d.geom_xpos, d.geom_xmat.reshape(-1, 9), d.xpos, d.xmat.reshape(-1, 9))
 
     def failed(self, d):
         """One env's physics failed in the last :meth:`step_one` beyond what
@@ -151,7 +165,11 @@ class MjxBackend(Backend):
             )
         self.core, self.task, self.num_envs = core, task, num_envs
         self.physics = self.make_physics(task, num_envs)
-        self._reset = jax.jit(jax.vmap(core.reset))
+        self.lidar = task.lidar
+        if self.lidar is None:
+            self._reset = jax.jit(jax.vmap(core.reset))
+        else:
+            self._reset = jax.jit(jax.vmap(self._sensed_reset, in_axes=(None, None, 0)))
         self._controls = jax.jit(jax.vmap(core.controls))
         in_axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
         self._fused = jax.jit(jax.vmap(self._fused_one, in_axes=in_axes))
@@ -166,16 +184,31 @@ class MjxBackend(Backend):
             )
         return MjxPhysics(task.model, num_envs, task.substeps)
 
+    def _sensed_reset(self, m, data0, key):
+        """A new episode of one env with a lidar: :meth:`TaskCore.reset`'s tuple and
+        the episode's data, at rest with its kinematics computed."""
+        core, physics = self.core, self.physics
+        key, ts, qpos, mocap = core.init(key)
+        d = physics.kinematics(m, physics.reset_one(data0, qpos, mocap))
+        obs, gs = core.first_obs(ts, qpos, physics.frames(self.lidar, d))
+        return (key, ts, qpos, mocap, obs, gs), d
+
     def _fused_one(self, m, data0, d, ts, t, key, ret, div, action):
         """One control step of one env: actions, substeps, task logic, auto-reset."""
         core, physics = self.core, self.physics
         d1 = physics.step_one(m, d, core.controls(ts, action))
         bad = core.unstable(d1.qpos, d1.qvel) | physics.failed(d1)
         d = physics.where(bad, d, d1)
-        out = core.mask_diverged(bad, ts, ret, core.post(ts, t, ret, action, d.qpos, d.qvel))
-        r = core.autoreset(out["done"], key, out)
+        frames = None if self.lidar is None else physics.frames(self.lidar, d)
+        post = core.post(ts, t, ret, action, d.qpos, d.qvel, frames)
+        out = core.mask_diverged(bad, ts, ret, post)
+        if self.lidar is None:
+            r = core.autoreset(out["done"], key, out)
+            d_reset = physics.reset_one(data0, r["qpos_reset"], r["mocap_pos"])
+        else:
+            new, d_reset = self._sensed_reset(m, data0, key)
+            r = core.select_reset(out["done"], key, new, out)
         d_end = d.replace(mocap_pos=out["mocap_pos"])
-        d_reset = physics.reset_one(data0, r["qpos_reset"], r["mocap_pos"])
         d_new = physics.finish(physics.where(out["done"], d_reset, d_end), d1)
         div = (div + bad).astype(jnp.int32)
         state = core.state_from(d_new, r["key"], r, div)
@@ -187,6 +220,8 @@ class MjxBackend(Backend):
         return state.phys, state.task, state.t, state.key, state.ret, state.divergences
 
     def reset(self, keys):
+        if self.lidar is not None:
+            return jax.device_put(self.pure_reset(self.sim, keys), self.physics.device)
         key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
         phys = self.physics.initial(qpos, mocap)
         state = self.core.initial_state(jnp, phys, ts, key_next, gs, self.num_envs)
@@ -206,8 +241,11 @@ class MjxBackend(Backend):
         return self._fused(m, d0, *self._carry(state), actions)
 
     def pure_reset(self, sim, keys):
-        key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
-        phys = self.physics.reset_batch(sim[1], qpos, mocap)
+        if self.lidar is None:
+            key_next, ts, qpos, mocap, obs, gs = self._reset(keys)
+            phys = self.physics.reset_batch(sim[1], qpos, mocap)
+        else:
+            (key_next, ts, _, _, obs, gs), phys = self._reset(*sim, keys)
         return self.core.initial_state(jnp, phys, ts, key_next, gs, keys.shape[0]), obs
 
     def controls(self, state, actions):

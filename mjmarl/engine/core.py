@@ -5,6 +5,12 @@ Each piece is written once, for one env, and every backend (see
 :mod:`mjmarl.backends`) vmaps and jits it its own way: the CPU backend around
 MuJoCo C's batch step, the MJX backend fused with the physics.  Backends never
 import this module; the engine hands them a :class:`TaskCore`.
+
+A task with a lidar (``task.lidar``) gets its readings from the poses a backend
+hands over (:class:`mjmarl.sensors.Frames`): :meth:`TaskCore.post` takes the
+frames of the stepped physics, and a reset takes ``sense(qpos, mocap_pos) ->
+Frames``, the backend's kinematics of a new episode's first pose (or its frames
+ready-made, :meth:`TaskCore.first_obs`).
 """
 
 from __future__ import annotations
@@ -159,19 +165,36 @@ class TaskCore:
         """:func:`task_controls` of this task."""
         return task_controls(self.task, ts, action)
 
-    def reset(self, key):
-        """A new episode of one env: (key, task state, qpos, mocap, obs, global state)."""
-        task = self.task
+    def init(self, key):
+        """A new episode's state of one env: (next key, task state, qpos, mocap)."""
         key, sub = jax.random.split(key)
-        ts, qpos, mocap = task.init(sub)
-        obs, gs = task.observe(ts, Phys(qpos, jnp.zeros((task.model.nv,), jnp.float32)))
-        return key, ts, qpos, mocap, obs, gs
+        ts, qpos, mocap = self.task.init(sub)
+        return key, ts, qpos, mocap
 
-    def post(self, ts, t, ret, action, qpos, qvel):
-        """Everything after the physics substeps of one env, before any auto-reset."""
+    def first_obs(self, ts, qpos, frames=None):
+        """(obs, global state) of one env at rest at ``qpos`` (``frames``: the
+        sensor poses there, when the task has a lidar)."""
+        task = self.task
+        zeros = jnp.zeros((task.model.nv,), jnp.float32)
+        return task.observe(ts, Phys(qpos, zeros, self.lidar(frames)))
+
+    def lidar(self, frames):
+        """The task's lidar block of ``frames`` (one env), or None without a lidar."""
+        return None if frames is None else self.task.lidar.read(frames)
+
+    def reset(self, key, sense=None):
+        """A new episode of one env: (key, task state, qpos, mocap, obs, global state).
+        ``sense(qpos, mocap) -> Frames`` is needed when the task has a lidar."""
+        key, ts, qpos, mocap = self.init(key)
+        frames = None if sense is None else sense(qpos, mocap)
+        return (key, ts, qpos, mocap, *self.first_obs(ts, qpos, frames))
+
+    def post(self, ts, t, ret, action, qpos, qvel, frames=None):
+        """Everything after the physics substeps of one env, before any auto-reset
+        (``frames``: the sensor poses of the stepped physics, with a lidar)."""
         task = self.task
         action = continuous(task, action)
-        phys = Phys(qpos, qvel)
+        phys = Phys(qpos, qvel, self.lidar(frames))
         upd = task.update(ts, action, phys)
         obs, gs = task.observe(upd.state, phys)
         reward = sum(upd.reward_terms.values())
@@ -205,14 +228,21 @@ class TaskCore:
     scan_rollout = staticmethod(scan_rollout)
     loop_rollout = staticmethod(loop_rollout)
 
-    def autoreset(self, done, key, out):
+    def autoreset(self, done, key, out, sense=None):
         """The outputs :data:`FRESH` of post-physics ``out``, with a new episode drawn
         from the env's own key in their place if ``done``; also ``key`` (the next
         key) and ``qpos_reset`` (the new episode's qpos, for the backend's physics).
+        ``sense`` as in :meth:`reset`.
 
         An env's key advances only when it resets, so each env's trajectory depends
         on its own key and actions alone."""
-        key_r, ts_r, qpos_r, mocap_r, obs_r, gs_r = self.reset(key)
+        return self.select_reset(done, key, self.reset(key, sense), out)
+
+    def select_reset(self, done, key, new, out):
+        """:meth:`autoreset` with the new episode drawn from ``key`` given: ``new`` is
+        :meth:`reset`'s tuple (for a backend that senses new episodes outside the
+        jitted call)."""
+        key_r, ts_r, qpos_r, mocap_r, obs_r, gs_r = new
 
         def sel(a, b):
             return jax.tree.map(lambda x, y: jnp.where(done, x, y), a, b)
@@ -245,6 +275,12 @@ class TaskCore:
         def spec(shape, dtype=jnp.float32):
             return jax.ShapeDtypeStruct(shape, dtype)
 
+        lidar = task.lidar
+        frames = (
+            None
+            if lidar is None
+            else type(lidar.frame_shapes())(*(spec(s) for s in lidar.frame_shapes()))
+        )
         return jax.eval_shape(
             self.post,
             ts,
@@ -253,4 +289,5 @@ class TaskCore:
             spec(action_shape, action_dtype),
             spec((nq,)),
             spec((nv,)),
+            frames,
         )

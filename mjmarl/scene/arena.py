@@ -22,6 +22,10 @@ PARK_Z = -10.0
 SOLVERS = {"newton": mujoco.mjtSolver.mjSOL_NEWTON, "cg": mujoco.mjtSolver.mjSOL_CG}
 
 
+#: names of the arena's four wall geoms (what a lidar sees of the arena)
+WALL_GEOMS = tuple(f"wall{i}/box" for i in range(4))
+
+
 def load_part(name: str) -> mujoco.MjSpec:
     """An MjSpec of ``assets/<name>.xml``."""
     return mujoco.MjSpec.from_file(str(assets_dir() / f"{name}.xml"))

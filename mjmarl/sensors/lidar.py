@@ -194,6 +194,21 @@ class Lidar:
         n = len(self.bodies)
         return Frames((len(self.dynamic_geoms), 3), (len(self.dynamic_boxes), 9), (n, 3), (n, 9))
 
+    @property
+    def frame_size(self) -> int:
+        """Float32 values in one env's :class:`Frames` (:meth:`flat_frames`)."""
+        return sum(math.prod(s) for s in self.frame_shapes())
+
+    def flat_frames(self, flat) -> Frames:
+        """One env's :class:`Frames` from its :attr:`frame_size` values (the fields'
+        values in order, each row-major), for a backend that passes them as one array."""
+        out, at = [], 0
+        for shape in self.frame_shapes():
+            size = math.prod(shape)
+            out.append(flat[at : at + size].reshape(shape))
+            at += size
+        return Frames(*out)
+
     # ------------------------------------------------------------ casting (JAX, one env)
     def rays(self, frames: Frames):
         """Origins ``(ox, oy, oz)`` (N,) each and horizontal directions ``(vx, vy)``

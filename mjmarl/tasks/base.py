@@ -15,7 +15,8 @@ backends call them unchanged:
 - ``observe(task_state, phys) -> (obs (N, D), global_state (S,))``.
 
 ``phys`` is a :class:`Phys`, the backend-neutral view of the physics state
-(float32 ``qpos``/``qvel``).
+(float32 ``qpos``/``qvel``, and the readings of the sensors the task declares:
+``lidar``, a :class:`~mjmarl.sensors.Lidar` or None, see :class:`SensorConfig`).
 
 Everything else the tools need to know about a task is declared on it as data
 that they read (so no tool branches on a task's name): ``event_text`` (how
@@ -40,6 +41,7 @@ import numpy as np
 from mjmarl.config import field
 from mjmarl.scene.arena import SOLVERS
 from mjmarl.scene.robots import ROBOT_RADIUS, DriveLimits, motion_bounds
+from mjmarl.sensors import Lidar
 from mjmarl.tasks.visual import Visual
 from mjmarl.util.arrays import any_along, array_namespace, min_along, sum_along
 
@@ -55,6 +57,9 @@ class Phys(NamedTuple):
 
     qpos: jax.Array
     qvel: jax.Array
+    #: (N, task.lidar.dim) float32 lidar block (:meth:`mjmarl.sensors.Lidar.read`),
+    #: None when the task has no lidar
+    lidar: Any = None
 
 
 class Progress(NamedTuple):
@@ -144,6 +149,74 @@ class CommonConfig:
     )
 
 
+#: observation modes (``SensorConfig.obs``)
+OBS_MODES = ("state", "sensors", "state+sensors")
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorConfig:
+    """Sensor fields of the tasks that offer a lidar (:mod:`mjmarl.sensors.lidar`):
+    every ground task and coverage.  Off by default (no lidar, ``obs="state"``), so
+    the presets' observations are unchanged unless a preset turns it on."""
+
+    lidar_rays: int = field(
+        0,
+        "Lidar rays per agent, a horizontal fan (0 = no lidar).  The readings are "
+        "appended to each observation: the ranges / lidar_range (1.0 = nothing "
+        "within range), then with lidar_classes the class ids.",
+        ge=0,
+        le=256,
+    )
+    lidar_fov: float = field(
+        360.0, "Lidar fan width in degrees, centred on the agent's heading.", gt=0.0, le=360.0
+    )
+    lidar_range: float = field(3.0, "Lidar range in metres.", gt=0.0, le=100.0)
+    lidar_classes: bool = field(
+        False,
+        "Also observe what each ray hit, as a class id per ray (0 = nothing within "
+        "range; the task's docs list its classes).",
+    )
+    obs: str = field(
+        "state",
+        'Observation mode: "state" (the task\'s state vector), "sensors" (own state '
+        "and sensors only: no slots of items, teammates or other entities) or "
+        '"state+sensors" (both).  The sensor modes need lidar_rays > 0.',
+        choices=OBS_MODES,
+    )
+
+    def validate_sensors(self) -> None:
+        """Relations between the sensor fields (each task's ``validate`` calls it)."""
+        name = type(self).__qualname__
+        if self.obs != "state" and self.lidar_rays == 0:
+            raise ValueError(
+                f'{name}.obs="{self.obs}" needs a sensor: set lidar_rays > 0 (or obs="state")'
+            )
+        if self.lidar_classes and self.lidar_rays == 0:
+            raise ValueError(f"{name}.lidar_classes=True needs lidar_rays > 0")
+
+    @property
+    def state_slots(self) -> bool:
+        """Whether observations hold the task's entity slots (``obs`` is not "sensors")."""
+        return self.obs != "sensors"
+
+
+def make_lidar(cfg: SensorConfig, model, bodies, seen, height=None) -> Lidar | None:
+    """The lidar of ``cfg`` on ``bodies`` seeing ``seen`` (``(class name, geom ids)``
+    pairs, see :meth:`mjmarl.sensors.Lidar.make`), or None when ``lidar_rays`` is 0."""
+    if cfg.lidar_rays == 0:
+        return None
+    return Lidar.make(
+        model,
+        bodies,
+        n_rays=cfg.lidar_rays,
+        fov=cfg.lidar_fov,
+        max_range=cfg.lidar_range,
+        classes=cfg.lidar_classes,
+        height=height,
+        seen=seen,
+    )
+
+
 @dataclasses.dataclass(frozen=True)
 class ArenaConfig:
     """An open walled arena with random spawns on a grid (picking, coverage)."""
@@ -160,7 +233,7 @@ class ArenaConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class GroundConfig(CommonConfig):
+class GroundConfig(CommonConfig, SensorConfig):
     """Fields shared by the tasks with ground robots."""
 
     robot: str = field(
@@ -179,6 +252,13 @@ class GroundConfig(CommonConfig):
     max_yaw_rate: float = field(3.0, "Yaw-rate limit in rad/s.", gt=0.0, le=20.0)
     wheel_radius: float = field(0.05, "Wheel radius in metres (wheels mode).", gt=0.0)
     track_width: float = field(0.3, "Distance between the wheels in metres.", gt=0.0)
+    lidar_height: float = field(
+        0.15,
+        "Height (m) of the lidar's plane above the floor.  0.15, the chassis centre, "
+        "sees walls, robots and items; delivery's shelf boards are at 0.40-0.50.",
+        gt=0.0,
+        le=1.0,
+    )
 
     @functools.cached_property
     def limits(self) -> DriveLimits:
@@ -205,6 +285,8 @@ class Task:
     action_high: np.ndarray
     #: (k, act_dim) continuous action of each discrete action, or None
     discrete_table: np.ndarray | None = None
+    #: the agents' lidar (its readings arrive as ``Phys.lidar``), or None
+    lidar: Lidar | None = None
     #: agent names are f"{agent_prefix}_{i}"
     agent_prefix: ClassVar[str] = "robot"
     #: reward terms that only shape training (trainers report returns without them)

@@ -42,9 +42,19 @@ hazards (``obs_hazards``)       3 each  offset x, y, mask (known hazards, neares
 teammates (``obs_agents``)      3 each  offset x, y, mask (live teammates within
                                         sight; all live ones with comm=positions)
 agent id (``agent_id_obs``)     N       one-hot
+lidar (``lidar_rays`` R)        R       ranges / ``lidar_range`` (1 = nothing
+                                        within range), ray 0 first (angles:
+                                        :mod:`mjmarl.sensors.lidar`; a drone
+                                        faces world +x)
+lidar classes                   R       with ``lidar_classes``: what each ray
+                                        hit, 0 nothing, 1 wall, 2 drone
 ==============================  ======  =========================================
 
-A dead drone's observation is all zeros.
+A dead drone's observation is all zeros.  With ``obs="sensors"`` the target,
+hazard and teammate slots are left out (own state, agent id and lidar); with
+``obs="state+sensors"`` every slice is there.  The lidar lies in the drone's
+flight plane: it sees the walls (``cruise_altitude + 0.6`` m tall) and the other
+live drones, not the floor markers.
 
 **Global state**: per drone x, y, vx, vy, alive (5 N), per target x, y,
 covered (3 T), per hazard x, y (2 H).
@@ -69,17 +79,19 @@ import mujoco
 import numpy as np
 
 from mjmarl.config import field
-from mjmarl.scene.arena import PARK_Z, attach, load_part
+from mjmarl.scene.arena import PARK_Z, WALL_GEOMS, attach, load_part
 from mjmarl.scene.robots import DRONE_PARK_Z, DroneIds, drone_spec
 from mjmarl.tasks.base import (
     ArenaConfig,
     CommonConfig,
     Phys,
     Progress,
+    SensorConfig,
     SpawnGrid,
     Task,
     Update,
     clipped_concat,
+    make_lidar,
     mocap_ids,
     nearest_index,
     nearest_scored,
@@ -103,7 +115,7 @@ DEAD_RGBA = (0.05, 0.05, 0.05, 1)
 
 
 @dataclasses.dataclass(frozen=True)
-class CoverageConfig(CommonConfig, ArenaConfig):
+class CoverageConfig(CommonConfig, ArenaConfig, SensorConfig):
     """Configuration of the coverage task (all fields validated)."""
 
     arena_size: tuple[float, float] = field(
@@ -142,6 +154,7 @@ class CoverageConfig(CommonConfig, ArenaConfig):
     obs_agents: int = field(3, "Teammate slots in each observation.", ge=0)
 
     def validate(self) -> None:
+        self.validate_sensors()
         if self.agents_per_target > self.n_agents:
             raise ValueError(
                 f"CoverageConfig.agents_per_target={self.agents_per_target} > n_agents="
@@ -205,12 +218,22 @@ class Coverage(Task):
         self.cfg = cfg
         n = cfg.n_agents
         self.n_agents = n
-        self.k_t = min(cfg.obs_targets, cfg.n_targets)
-        self.k_h = min(cfg.obs_hazards, cfg.n_hazards)
-        self.k_a = min(cfg.obs_agents, n - 1)
+        slots = cfg.state_slots
+        self.k_t = min(cfg.obs_targets, cfg.n_targets) if slots else 0
+        self.k_h = min(cfg.obs_hazards, cfg.n_hazards) if slots else 0
+        self.k_a = min(cfg.obs_agents, n - 1) if slots else 0
         self.grid = SpawnGrid.make(cfg.arena_size, cfg.spawn_clearance)
         self.model = self._build()
         self.drones = DroneIds.resolve(self.model, [f"drone{i}/" for i in range(n)])
+        self.lidar = make_lidar(
+            cfg,
+            self.model,
+            self.drones.body,
+            [
+                ("wall", self.geom_ids(WALL_GEOMS)),
+                ("drone", self.geom_ids([f"drone{i}/hull" for i in range(n)])),
+            ],
+        )
 
         def mids(prefix, count):
             return mocap_ids(self.model, [f"{prefix}{j}/marker" for j in range(count)])
@@ -259,6 +282,9 @@ class Coverage(Task):
         if cfg.agent_id_obs:
             lo += [0] * self.n_agents
             hi += [1] * self.n_agents
+        if self.lidar is not None:
+            lo += list(self.lidar.low)
+            hi += list(self.lidar.high)
         self.obs_low, self.obs_high = np.array(lo, np.float32), np.array(hi, np.float32)
         n, t, h = cfg.n_agents, cfg.n_targets, cfg.n_hazards
         self.state_low = np.array(
@@ -380,45 +406,50 @@ class Coverage(Task):
         frac = jnp.sum(state.known_covered, axis=1, dtype=jnp.float32) / t
         parts = [jnp.concatenate([pos, v, frac[:, None]], -1)]
 
-        # select the nearest entities first, then build the features of the k picked
-        # ones only (not of all M, which cost more than the selection at 64 drones)
-        def picked(picked_xy, ok, *flags):
-            """Slots of the picked entities at ``picked_xy`` (N, k, 2): offset, flags, mask."""
-            rel = picked_xy - xy[:, None, :]
-            cols = [rel, *(f[..., None] for f in flags), jnp.ones_like(rel[..., :1])]
-            return (jnp.concatenate(cols, -1) * ok[..., None]).reshape(n, -1)
+        if cfg.state_slots:
+            # select the nearest entities first, then build the features of the k picked
+            # ones only (not of all M, which cost more than the selection at 64 drones)
+            def picked(picked_xy, ok, *flags):
+                """Slots of the picked entities at ``picked_xy`` (N, k, 2): offset, flags, mask."""
+                rel = picked_xy - xy[:, None, :]
+                cols = [rel, *(f[..., None] for f in flags), jnp.ones_like(rel[..., :1])]
+                return (jnp.concatenate(cols, -1) * ok[..., None]).reshape(n, -1)
 
-        # uncovered targets rank first: a known-covered one's score is offset by
-        # more than the arena's squared diagonal (drones and targets stay inside
-        # the walls), so the picked scores also tell which picked targets are
-        # known to be covered.  Gathering those flags instead cost 11 % of the
-        # task logic of coverage-64ag at B = 1024.
-        d2t = sq_dist(xy, state.target_xy)
-        diag2 = 4.0 * (hw * hw + hd * hd)
-        big = diag2 + 1.0
-        kc = state.known_covered.astype(jnp.float32)
-        idx, ok, score = nearest_scored(d2t + big * kc, state.seen_target, self.k_t)
-        parts.append(picked(state.target_xy[idx], ok, (score > diag2 + 0.5).astype(jnp.float32)))
+            # uncovered targets rank first: a known-covered one's score is offset by
+            # more than the arena's squared diagonal (drones and targets stay inside
+            # the walls), so the picked scores also tell which picked targets are
+            # known to be covered.  Gathering those flags instead cost 11 % of the
+            # task logic of coverage-64ag at B = 1024.
+            d2t = sq_dist(xy, state.target_xy)
+            diag2 = 4.0 * (hw * hw + hd * hd)
+            big = diag2 + 1.0
+            kc = state.known_covered.astype(jnp.float32)
+            idx, ok, score = nearest_scored(d2t + big * kc, state.seen_target, self.k_t)
+            parts.append(
+                picked(state.target_xy[idx], ok, (score > diag2 + 0.5).astype(jnp.float32))
+            )
 
-        d2h = sq_dist(xy, state.hazard_xy)
-        idx, ok = nearest_index(d2h, state.seen_hazard, self.k_h)
-        parts.append(picked(state.hazard_xy[idx], ok))
+            d2h = sq_dist(xy, state.hazard_xy)
+            idx, ok = nearest_index(d2h, state.seen_hazard, self.k_h)
+            parts.append(picked(state.hazard_xy[idx], ok))
 
-        d2a = sq_dist(xy, xy)
-        within = d2a <= cfg.sight**2
-        vis = state.alive[None, :] & ~jnp.eye(n, dtype=bool)
-        if cfg.comm != "positions":
-            vis = vis & within
-        idx, ok = nearest_index(d2a, vis, self.k_a)
-        mates_xy = xy[idx]
-        if cfg.comm == "positions" and cfg.comm_resolution > 0:
-            # drones out of sight are known by their coarse (rounded) positions
-            r = cfg.comm_resolution
-            seen = jnp.take_along_axis(within, idx, -1)[..., None]
-            mates_xy = jnp.where(seen, mates_xy, jnp.round(mates_xy / r) * r)
-        parts.append(picked(mates_xy, ok))
+            d2a = sq_dist(xy, xy)
+            within = d2a <= cfg.sight**2
+            vis = state.alive[None, :] & ~jnp.eye(n, dtype=bool)
+            if cfg.comm != "positions":
+                vis = vis & within
+            idx, ok = nearest_index(d2a, vis, self.k_a)
+            mates_xy = xy[idx]
+            if cfg.comm == "positions" and cfg.comm_resolution > 0:
+                # drones out of sight are known by their coarse (rounded) positions
+                r = cfg.comm_resolution
+                seen = jnp.take_along_axis(within, idx, -1)[..., None]
+                mates_xy = jnp.where(seen, mates_xy, jnp.round(mates_xy / r) * r)
+            parts.append(picked(mates_xy, ok))
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))
+        if self.lidar is not None:
+            parts.append(phys.lidar)
         obs = clipped_concat(parts, self.obs_low, self.obs_high, state.alive[:, None])
 
         drones = jnp.concatenate([pos, v, state.alive[:, None].astype(jnp.float32)], -1)

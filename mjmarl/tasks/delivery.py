@@ -63,7 +63,19 @@ slots (``obs_slots``)        5 each  offset x, y (robot frame), occupied,
 robots (``obs_agents``)      6 each  offset x, y, cos/sin of relative heading,
                                      carrying, mask (within sight)
 agent id (``agent_id_obs``)  N       one-hot
+lidar (``lidar_rays`` R)     R       ranges / ``lidar_range`` (1 = nothing
+                                     within range), ray 0 first (angles:
+                                     :mod:`mjmarl.sensors.lidar`)
+lidar classes                R       with ``lidar_classes``: what each ray hit,
+                                     0 nothing, 1 wall, 2 robot, 3 shelf
 ===========================  ======  ==========================================
+
+With ``obs="sensors"`` the slot and robot entries are left out: own state, the
+stations (the fixed map), agent id and lidar; ``obs="state+sensors"`` keeps
+every slice.  The lidar sees the walls, the other robots (chassis and lift
+plate) and the shelf boards where its plane (``lidar_height``) cuts them: at
+the default 0.15 m robots and walls; at 0.45 m the boards (0.40-0.50 m) and
+raised lift plates, but not the 0.3 m walls.
 
 **Global state**: per robot x, y, cos, sin, vx, vy, yaw rate, carrying, carried
 requested (9 N); per slot occupied, requested (2 S).
@@ -82,7 +94,7 @@ import mujoco
 import numpy as np
 
 from mjmarl.config import field
-from mjmarl.scene.arena import PARK_Z, attach, load_part
+from mjmarl.scene.arena import PARK_Z, WALL_GEOMS, attach, load_part
 from mjmarl.scene.robots import make_robot
 from mjmarl.tasks.base import (
     GroundConfig,
@@ -93,6 +105,7 @@ from mjmarl.tasks.base import (
     clipped_concat,
     ground_action_bounds,
     ground_discrete_table,
+    make_lidar,
     mocap_ids,
     nearest,
     relative,
@@ -157,6 +170,7 @@ class DeliveryConfig(GroundConfig):
         return 2 * self.shelf_columns * self.shelf_rows * self.column_height
 
     def validate(self) -> None:
+        self.validate_sensors()
         w, h = self.grid_shape
         free = w * h - self.n_shelves - self.n_stations
         if self.n_stations > w:
@@ -249,8 +263,8 @@ class Delivery(Task):
         self.n_agents = n = cfg.n_agents
         self.layout = make_layout(cfg)
         self.n_slots = len(self.layout.slots)
-        self.k_s = min(cfg.obs_slots, self.n_slots)
-        self.k_a = min(cfg.obs_agents, n - 1)
+        self.k_s = min(cfg.obs_slots, self.n_slots) if cfg.state_slots else 0
+        self.k_a = min(cfg.obs_agents, n - 1) if cfg.state_slots else 0
         self.model = self._build()
         self.robots = self.robot_kind.resolve(
             self.model, [f"robot{i}/" for i in range(n)], cfg.limits
@@ -264,6 +278,18 @@ class Delivery(Task):
         self.shelf_mocap = mocap_ids(self.model, [f"shelf{j}/shelf" for j in range(self.n_slots)])
         self.board_geom = self.geom_ids([f"shelf{j}/board" for j in range(self.n_slots)])
         self.crate_geom = self.geom_ids([f"shelf{j}/crate" for j in range(self.n_slots)])
+        robot_geoms = [f"robot{i}/{g}" for i in range(n) for g in ("chassis", "lift/plate")]
+        self.lidar = make_lidar(
+            cfg,
+            self.model,
+            self.robots.body,
+            [
+                ("wall", self.geom_ids(WALL_GEOMS)),
+                ("robot", self.geom_ids(robot_geoms)),
+                ("shelf", self.board_geom),
+            ],
+            height=cfg.lidar_height,
+        )
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
@@ -312,6 +338,9 @@ class Delivery(Task):
         if cfg.agent_id_obs:
             lo += [0] * self.n_agents
             hi += [1] * self.n_agents
+        if self.lidar is not None:
+            lo += list(self.lidar.low)
+            hi += list(self.lidar.high)
         self.obs_low, self.obs_high = np.array(lo, np.float32), np.array(hi, np.float32)
         n, S = cfg.n_agents, self.n_slots
         self.state_low = np.array(
@@ -488,21 +517,11 @@ class Delivery(Task):
         rgba[self.board_geom] = board
         return Visual(rgba)
 
-    def observe(self, state: DeliveryState, phys: Phys):
+    def _slots(self, xy, cos, sin, carrying, occupied, req_slot):
+        """The slot and robot entries of the observation (see the module docs)."""
         cfg = self.cfg
-        n, S = cfg.n_agents, self.n_slots
-        xy, cos, sin, fwd, wz, vel = self.robots.kinematics(cfg, phys)
-        hw, hd = self.layout.size[0] / 2, self.layout.size[1] / 2
-        pos = jnp.clip(xy, jnp.array([-hw, -hd]), jnp.array([hw, hd]))
-        carrying = (state.carried >= 0).astype(jnp.float32)
-        carry = state.carried[:, None] == jnp.arange(S)[None, :]
-        creq = any_along(carry & state.requested[None, :], 1).astype(jnp.float32)
-        parts = [jnp.stack([pos[:, 0], pos[:, 1], cos, sin, fwd, wz, carrying, creq], -1)]
-        rel_st, _ = relative(xy, cos, sin, jnp.asarray(self.layout.stations))
-        parts.append(rel_st.reshape(n, -1))
-
-        at, occupied = self._placement(state)
-        req_slot = any_along(at & state.requested[:, None], 0)
+        n = cfg.n_agents
+        parts = []
         rel, d2 = relative(xy, cos, sin, jnp.asarray(self.layout.slots))
         rel = jnp.clip(rel, -cfg.sight, cfg.sight)
         ones = jnp.ones_like(d2)
@@ -523,8 +542,29 @@ class Delivery(Task):
         vis = (d2 <= cfg.sight**2) & ~jnp.eye(n, dtype=bool)
         mates, _ = nearest(d2, vis, feats, self.k_a)
         parts.append(mates.reshape(n, -1))
+        return parts
+
+    def observe(self, state: DeliveryState, phys: Phys):
+        cfg = self.cfg
+        n, S = cfg.n_agents, self.n_slots
+        xy, cos, sin, fwd, wz, vel = self.robots.kinematics(cfg, phys)
+        hw, hd = self.layout.size[0] / 2, self.layout.size[1] / 2
+        pos = jnp.clip(xy, jnp.array([-hw, -hd]), jnp.array([hw, hd]))
+        carrying = (state.carried >= 0).astype(jnp.float32)
+        carry = state.carried[:, None] == jnp.arange(S)[None, :]
+        creq = any_along(carry & state.requested[None, :], 1).astype(jnp.float32)
+        parts = [jnp.stack([pos[:, 0], pos[:, 1], cos, sin, fwd, wz, carrying, creq], -1)]
+        rel_st, _ = relative(xy, cos, sin, jnp.asarray(self.layout.stations))
+        parts.append(rel_st.reshape(n, -1))
+
+        at, occupied = self._placement(state)
+        req_slot = any_along(at & state.requested[:, None], 0)
+        if cfg.state_slots:
+            parts += self._slots(xy, cos, sin, carrying, occupied, req_slot)
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))
+        if self.lidar is not None:
+            parts.append(phys.lidar)
         obs = clipped_concat(parts, self.obs_low, self.obs_high)
 
         robots = jnp.concatenate(

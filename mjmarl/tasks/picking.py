@@ -26,7 +26,19 @@ items (``obs_items`` slots) 4 each relative x, y in the robot frame (m), level,
 teammates (``obs_agents``)  6 each relative x, y in the robot frame, cos/sin of
                                    relative heading, level, mask (within sight)
 agent id (``agent_id_obs``) N      one-hot
+lidar (``lidar_rays`` R)    R      ranges / ``lidar_range`` (1 = nothing within
+                                   range), ray 0 first (see
+                                   :mod:`mjmarl.sensors.lidar` for the angles)
+lidar classes               R      with ``lidar_classes``: what each ray hit,
+                                   0 nothing, 1 wall, 2 robot, 3 item
 ==========================  =====  ===========================================
+
+With ``obs="sensors"`` the item and teammate slots are left out (own state,
+agent id and lidar only); with ``obs="state+sensors"`` every slice is there.
+The lidar rays lie at ``lidar_height`` (default 0.15 m, the chassis centre) and
+see the walls, the other robots' chassis and the uncollected items (an item
+collected in a step is still seen in that step's reading: the lidar reads the
+physics pose of the step, see :mod:`mjmarl.sensors.lidar`).
 
 **Global state** (``global_state``): per robot x, y, cos, sin, vx, vy, yaw
 rate, level (8 N values), then per item x, y, level, present (4 M values).
@@ -59,7 +71,7 @@ import mujoco
 import numpy as np
 
 from mjmarl.config import field
-from mjmarl.scene.arena import PARK_Z, attach, load_part
+from mjmarl.scene.arena import PARK_Z, WALL_GEOMS, attach, load_part
 from mjmarl.scene.robots import ITEM_BIT, make_robot
 from mjmarl.tasks.base import (
     ArenaConfig,
@@ -71,6 +83,7 @@ from mjmarl.tasks.base import (
     Update,
     ground_action_bounds,
     ground_discrete_table,
+    make_lidar,
     mocap_ids,
     nearest,
     relative,
@@ -104,6 +117,7 @@ class PickingConfig(GroundConfig, ArenaConfig):
     obs_agents: int = field(3, "Teammate slots in each observation (nearest first).", ge=0)
 
     def validate(self) -> None:
+        self.validate_sensors()
         if self.force_coop and self.n_agents < 2:
             raise ValueError("PickingConfig.force_coop needs n_agents >= 2 (an item needs a team)")
         if self.force_coop and self.max_item_level <= self.max_agent_level:
@@ -148,8 +162,8 @@ class Picking(Task):
         self.cfg = cfg
         n, m = cfg.n_agents, cfg.n_items
         self.n_agents = n
-        self.k_items = min(cfg.obs_items, m)
-        self.k_agents = min(cfg.obs_agents, n - 1)
+        self.k_items = min(cfg.obs_items, m) if cfg.state_slots else 0
+        self.k_agents = min(cfg.obs_agents, n - 1) if cfg.state_slots else 0
         self.grid = SpawnGrid.make(cfg.arena_size, cfg.spawn_clearance)
         self.model = self._build()
         self.robots = self.robot_kind.resolve(
@@ -157,6 +171,17 @@ class Picking(Task):
         )
         self.item_mocap = mocap_ids(self.model, [f"item{j}/item" for j in range(m)])
         self.item_geom = self.geom_ids([f"item{j}/ball" for j in range(m)])
+        self.lidar = make_lidar(
+            cfg,
+            self.model,
+            self.robots.body,
+            [
+                ("wall", self.geom_ids(WALL_GEOMS)),
+                ("robot", self.geom_ids([f"robot{i}/chassis" for i in range(n)])),
+                ("item", self.item_geom),
+            ],
+            height=cfg.lidar_height,
+        )
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
@@ -201,6 +226,9 @@ class Picking(Task):
         if cfg.agent_id_obs:
             lo += [0] * self.n_agents
             hi += [1] * self.n_agents
+        if self.lidar is not None:
+            lo += list(self.lidar.low)
+            hi += list(self.lidar.high)
         self.obs_low, self.obs_high = np.array(lo, np.float32), np.array(hi, np.float32)
         n, m = cfg.n_agents, cfg.n_items
         rob_lo = [-hw, -hd, -1, -1, -vmax, -vmax, -wmax, 0] * n
@@ -300,6 +328,31 @@ class Picking(Task):
         ]
         return Visual(rgba, tuple(markers))
 
+    def _slots(self, state: PickingState, xy, cos, sin, lvl):
+        """The item and teammate slots of the observation (see the module docs)."""
+        cfg = self.cfg
+        n = cfg.n_agents
+        # items: relative position in the robot frame, level, mask
+        sight2 = cfg.sight**2
+        rel, d2 = relative(xy, cos, sin, state.item_xy)
+        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
+        ones = jnp.ones_like(d2)
+        ilvl = state.item_level.astype(jnp.float32)
+        feats = jnp.stack([rel[..., 0], rel[..., 1], ones * ilvl[None, :], ones], -1)
+        vis = state.present[None, :] & (d2 <= sight2)
+        items, _ = nearest(d2, vis, feats, self.k_items)
+
+        # teammates: relative position, relative heading (cos, sin), level, mask
+        rel, d2 = relative(xy, cos, sin, xy)
+        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
+        c_rel = cos[None, :] * cos[:, None] + sin[None, :] * sin[:, None]
+        s_rel = sin[None, :] * cos[:, None] - cos[None, :] * sin[:, None]
+        ones = jnp.ones_like(d2)
+        feats = jnp.stack([rel[..., 0], rel[..., 1], c_rel, s_rel, ones * lvl[None, :], ones], -1)
+        vis_ag = (d2 <= sight2) & ~jnp.eye(n, dtype=bool)
+        mates, _ = nearest(d2, vis_ag, feats, self.k_agents)
+        return [items.reshape(n, -1), mates.reshape(n, -1)]
+
     def observe(self, state: PickingState, phys: Phys):
         cfg = self.cfg
         n = cfg.n_agents
@@ -310,29 +363,12 @@ class Picking(Task):
         own = jnp.stack([pos[:, 0], pos[:, 1], cos, sin, fwd, wz_c, lvl], -1)
         parts = [own]
 
-        # items: relative position in the robot frame, level, mask
-        sight2 = cfg.sight**2
-        rel, d2 = relative(xy, cos, sin, state.item_xy)
-        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
-        ones = jnp.ones_like(d2)
-        ilvl = state.item_level.astype(jnp.float32)
-        feats = jnp.stack([rel[..., 0], rel[..., 1], ones * ilvl[None, :], ones], -1)
-        vis = state.present[None, :] & (d2 <= sight2)
-        slots, _ = nearest(d2, vis, feats, self.k_items)
-        parts.append(slots.reshape(n, -1))
-
-        # teammates: relative position, relative heading (cos, sin), level, mask
-        rel, d2 = relative(xy, cos, sin, xy)
-        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
-        c_rel = cos[None, :] * cos[:, None] + sin[None, :] * sin[:, None]
-        s_rel = sin[None, :] * cos[:, None] - cos[None, :] * sin[:, None]
-        ones = jnp.ones_like(d2)
-        feats = jnp.stack([rel[..., 0], rel[..., 1], c_rel, s_rel, ones * lvl[None, :], ones], -1)
-        vis_ag = (d2 <= sight2) & ~jnp.eye(n, dtype=bool)
-        slots, _ = nearest(d2, vis_ag, feats, self.k_agents)
-        parts.append(slots.reshape(n, -1))
+        if cfg.state_slots:
+            parts += self._slots(state, xy, cos, sin, lvl)
         if cfg.agent_id_obs:
             parts.append(jnp.eye(n, dtype=jnp.float32))
+        if self.lidar is not None:
+            parts.append(phys.lidar)
         obs = jnp.concatenate(parts, -1).astype(jnp.float32)
 
         robots = jnp.concatenate(
