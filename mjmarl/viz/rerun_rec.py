@@ -54,6 +54,13 @@ entity                                 content
                                        starts and ends
 ``camera``                             ``EncodedImage`` (JPEG) of ``frame``, only
                                        with ``log_video=True``
+``lidar/<agent>``                      ``LineStrips3D`` (world frame), only when the
+                                       task has a lidar: one 2-point strip per
+                                       ray, from the lidar to its first hit (or
+                                       to ``lidar_range``), coloured by the class
+                                       it hit (:data:`LIDAR_COLOURS`, grey:
+                                       nothing); every step, cast at the logged
+                                       frame's pose
 =====================================  ============================================
 
 **Timelines.**  ``step`` (sequence) counts simulated steps over the whole
@@ -96,6 +103,12 @@ import numpy as np
 
 from mjmarl.tasks.visual import Marker, Visual, env_slice
 from mjmarl.util.atomic import commit, discard, temp_path
+
+#: colour (RGB u8) of a lidar ray by the class id it hit (0 = nothing; wrapping)
+LIDAR_COLOURS = np.array(
+    [[150, 150, 150], [90, 90, 110], [40, 110, 230], [230, 60, 50], [40, 170, 80], [220, 160, 30]],
+    np.uint8,
+)
 
 _INSTALL = "Rerun recordings need the rerun-sdk package: pip install rerun-sdk"
 _DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)
@@ -577,7 +590,10 @@ class RerunSink:
         ]
         if self.log_video:
             right.append(rrb.Spatial2DView(name="camera", origin="/camera"))
-        scene = rrb.Spatial3DView(name="scene", origin="/", contents=["/world/**", "/markers/**"])
+        contents = ["/world/**", "/markers/**"]
+        if getattr(self.task, "lidar", None) is not None:
+            contents.append("/lidar/**")
+        scene = rrb.Spatial3DView(name="scene", origin="/", contents=contents)
         top = rrb.Horizontal(scene, rrb.Vertical(*right), column_shares=[3, 2])
         return rrb.Blueprint(
             rrb.Vertical(top, rrb.TextLogView(name="events", origin="/events"), row_shares=[4, 1])
@@ -633,6 +649,11 @@ class RerunSink:
         self._step = -1
         self._episode = 0
         self._t: int | None = None
+        self.lidar = getattr(self.task, "lidar", None)
+        if self.lidar is not None:
+            import jax
+
+            self._cast = jax.jit(self.lidar.cast)
 
     # ------------------------------------------------------------ API
     @property
@@ -811,6 +832,25 @@ class RerunSink:
             vis = Visual(self.model.geom_rgba.copy())
         self._log_colours(effective_rgba(self.model, vis.geom_rgba))
         self._log_markers(vis.markers)
+        if self.lidar is not None:
+            self._log_lidar(data)
+
+    def _log_lidar(self, data: mujoco.MjData) -> None:
+        """Each agent's rays at ``data``'s pose as line strips (see the module docs)."""
+        rr = import_rerun()
+        lidar = self.lidar
+        frames = lidar.frames(data.geom_xpos, data.geom_xmat, data.xpos, data.xmat)
+        dist, hit = (np.asarray(x) for x in self._cast(frames))
+        (ox, oy, oz), (vx, vy) = (tuple(np.asarray(a) for a in p) for p in lidar.rays(frames))
+        within = dist <= lidar.max_range
+        d = np.where(within, dist, lidar.max_range)
+        cls = np.where(within & (hit >= 0), lidar.geom_class[np.maximum(hit, 0)], 0)
+        for a, agent in enumerate(self.agent_names):
+            start = np.array([ox[a], oy[a], oz[a]], np.float32)
+            end = np.stack([ox[a] + d[a] * vx[a], oy[a] + d[a] * vy[a], np.full_like(d[a], oz[a])])
+            strips = np.stack([np.broadcast_to(start, (lidar.n_rays, 3)), end.T], 1)
+            colours = LIDAR_COLOURS[cls[a] % len(LIDAR_COLOURS)]
+            self.rec.log(f"lidar/{agent}", rr.LineStrips3D(strips, colors=colours))
 
     def _log_colours(self, rgba: np.ndarray) -> None:
         rr = import_rerun()
