@@ -38,6 +38,7 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -46,6 +47,8 @@ _SPHERE = int(mujoco.mjtGeom.mjGEOM_SPHERE)
 _BOX = int(mujoco.mjtGeom.mjGEOM_BOX)
 #: a ray parallel to a box face gets this as its direction component (no 0 / 0)
 _TINY = 1e-12
+#: a miss, as a finite distance (inf with a label in its low bits would be a NaN)
+_MISS = np.float32(1e30)
 
 
 class Frames(NamedTuple):
@@ -224,10 +227,11 @@ class Lidar:
         ca, sa = np.cos(self.angles)[None, :], np.sin(self.angles)[None, :]
         return (ox, oy, oz), (c * ca - s * sa, s * ca + c * sa)
 
-    def cast(self, frames: Frames) -> Reading:
-        """Distance to, and index (into :attr:`geoms`) of, the first visible geom
-        along each ray of one env (computed per coordinate: XLA:CPU reduces a
-        size-3 minor axis poorly)."""
+    def _distances(self, frames: Frames):
+        """(G, N, R) distance along each ray of one env to each visible geom, inf
+        where it misses or the geom is the agent's own.  Geoms lead, so that the
+        reduction over them runs along contiguous rows, and everything is computed
+        per coordinate (XLA:CPU reduces short minor axes poorly)."""
         (ox, oy, oz), (vx, vy) = self.rays(frames)
         gpos = jnp.asarray(frames.geom_xpos)
         gmat = jnp.asarray(frames.geom_xmat)
@@ -235,17 +239,17 @@ class Lidar:
         pos = jnp.asarray(self._static_pos)
         if len(self.dynamic_geoms):
             pos = jnp.where((dyn >= 0)[:, None], gpos[np.maximum(dyn, 0)], pos)
-        # offsets from each geom's centre to each agent's lidar, (N, G) per axis
-        dx = ox[:, None] - pos[None, :, 0]
-        dy = oy[:, None] - pos[None, :, 1]
-        dz = oz[:, None] - pos[None, :, 2]
-        vx3, vy3 = vx[:, :, None], vy[:, :, None]
+        # offsets from each geom's centre to each agent's lidar, (G, N, 1) per axis
+        dx = (ox[None, :] - pos[:, 0:1])[..., None]
+        dy = (oy[None, :] - pos[:, 1:2])[..., None]
+        dz = (oz[None, :] - pos[:, 2:3])[..., None]
+        vx3, vy3 = vx[None], vy[None]  # (1, N, R)
         ts = []
         k = self.n_spheres
         if k:
-            r = self._size[:k, 0]
-            ex, ey, ez = dx[:, None, :k], dy[:, None, :k], dz[:, None, :k]
-            b = ex * vx3 + ey * vy3  # (N, R, S)
+            r = self._size[:k, 0, None, None]
+            ex, ey, ez = dx[:k], dy[:k], dz[:k]
+            b = ex * vx3 + ey * vy3  # (S, N, R)
             cc = ex * ex + ey * ey + ez * ez - r * r
             disc = b * b - cc
             sq = jnp.sqrt(jnp.maximum(disc, 0.0))
@@ -257,14 +261,15 @@ class Lidar:
             if len(self.dynamic_boxes):
                 slot = box[k:]
                 mat = jnp.where((slot >= 0)[:, None], gmat[np.maximum(slot, 0)], mat)
-            half = self._size[k:]
-            ex, ey, ez = dx[:, None, k:], dy[:, None, k:], dz[:, None, k:]
+            mat = mat[:, :, None, None]  # (B, 9, 1, 1)
+            half = self._size[k:, :, None, None]
+            ex, ey, ez = dx[k:], dy[k:], dz[k:]
             lo = hi = None
             for a in range(3):  # slabs along the box's own axes
                 # local coordinate a = column a of the world-from-box matrix . offset
                 ra0, ra1, ra2 = mat[:, a], mat[:, 3 + a], mat[:, 6 + a]
-                p = ex * ra0 + ey * ra1 + ez * ra2  # (N, 1, B)
-                v = vx3 * ra0 + vy3 * ra1  # (N, R, B): rays are horizontal
+                p = ex * ra0 + ey * ra1 + ez * ra2  # (B, N, 1)
+                v = vx3 * ra0 + vy3 * ra1  # (B, N, R): rays are horizontal
                 v = jnp.where(jnp.abs(v) < _TINY, _TINY, v)
                 t1, t2 = (-half[:, a] - p) / v, (half[:, a] - p) / v
                 a_lo, a_hi = jnp.minimum(t1, t2), jnp.maximum(t1, t2)
@@ -273,22 +278,51 @@ class Lidar:
             t = jnp.where(lo >= 0, lo, hi)
             ts.append(jnp.where((lo <= hi) & (hi >= 0), t, jnp.inf))
         if not ts:
-            n = len(self.bodies)
-            return Reading(jnp.full((n, self.n_rays), jnp.inf), jnp.full((n, self.n_rays), -1))
-        t = jnp.concatenate(ts, -1) if len(ts) > 1 else ts[0]
-        t = jnp.where(self._own[:, None, :], jnp.inf, t)
-        dist = jnp.min(t, -1)
-        hit = jnp.argmin(t, -1).astype(jnp.int32)
-        return Reading(dist.astype(jnp.float32), jnp.where(jnp.isinf(dist), -1, hit))
+            return jnp.full((1, len(self.bodies), self.n_rays), jnp.inf)
+        t = jnp.concatenate(ts, 0) if len(ts) > 1 else ts[0]
+        return jnp.where(self._own.T[:, :, None], jnp.inf, t)
+
+    def cast(self, frames: Frames) -> Reading:
+        """Distance to, and index (into :attr:`geoms`) of, the first visible geom
+        along each ray of one env."""
+        t = self._distances(frames)
+        labels = np.arange(t.shape[0], dtype=np.int32)
+        return Reading(jnp.min(t, 0).astype(jnp.float32), _first(t, labels, -1)[1])
 
     def read(self, frames: Frames):
         """One env's observation block (N, :attr:`dim`): normalised ranges, then class
-        ids (see the module docs)."""
-        r = self.cast(frames)
-        within = r.dist <= self.max_range
-        ranges = jnp.where(within, r.dist / self.max_range, 1.0).astype(jnp.float32)
+        ids (see the module docs).  With classes, the ranges lose their lowest 3
+        mantissa bits or so to the class (:func:`_first`: a relative 2**-20)."""
+        t = self._distances(frames)
+        if self.classes:
+            labels = self.geom_class if len(self.geoms) else np.zeros(1, np.int32)
+            dist, cls = _first(t, labels, 0)
+        else:
+            dist = jnp.min(t, 0)
+        within = dist <= self.max_range
+        ranges = jnp.where(within, dist / self.max_range, 1.0).astype(jnp.float32)
         if not self.classes:
             return ranges
-        cls = jnp.asarray(self.geom_class)[jnp.maximum(r.hit, 0)]
-        cls = jnp.where(within & (r.hit >= 0), cls, 0).astype(jnp.float32)
-        return jnp.concatenate([ranges, cls], -1)
+        return jnp.concatenate([ranges, jnp.where(within, cls, 0).astype(jnp.float32)], -1)
+
+
+def _first(t, labels: np.ndarray, none: int):
+    """``(dist, label)`` (N, R) each of the nearest geom along each ray of
+    distances ``t`` (G, N, R; non-negative or inf): its distance (inf for none)
+    and its label of ``labels`` (G,), ``none`` where every distance is inf.
+
+    One float min, as for the distances alone: a distance's float32 bits with the
+    label in their lowest ``b`` bits (``b`` = the bit length of the largest label)
+    order like the distance, so the minimum holds the nearest geom's label and its
+    distance rounded down by a relative 2**(b - 23) at most (distances that close
+    rank as ties).  An argmin, or a min and a second reduction for the label,
+    cost XLA:CPU two to three times as much: it recomputes the distances for each
+    reduction."""
+    labels = np.asarray(labels, np.int32)
+    low = (1 << max(int(labels.max(initial=0)), 1).bit_length()) - 1
+    bits = jax.lax.bitcast_convert_type(jnp.minimum(t, _MISS).astype(jnp.float32), jnp.int32)
+    key = jax.lax.bitcast_convert_type((bits & ~low) | labels[:, None, None], jnp.float32)
+    kmin = jax.lax.bitcast_convert_type(jnp.min(key, 0), jnp.int32)
+    dist = jax.lax.bitcast_convert_type(kmin & ~low, jnp.float32)
+    hit = dist < _MISS / 2  # (a miss keeps about 1e30: its low bits hold a label)
+    return jnp.where(hit, dist, jnp.inf), jnp.where(hit, kmin & low, none).astype(jnp.int32)
