@@ -1,0 +1,67 @@
+"""Lidar readings agree across backends: MJX-JAX and MuJoCo Warp against MuJoCo C,
+over 60 steps of the same random actions with an auto-reset in between (B = 2).
+
+Each backend steps its own physics, so the poses drift apart by float32 rounding;
+the readings are compared within ``ATOL`` (range units: 1 = ``lidar_range``) and
+the hit classes must agree on all but ``CLASS_MISMATCH`` of the rays (a ray that
+grazes a geom may hit on one backend and miss on the other).  The compiles (MJX
+~1 min, Warp ~1 min on 2 cores) happen once per backend, in module fixtures.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+import mjmarl
+
+pytestmark = pytest.mark.slow
+
+PRESET = "picking-4ag"
+OVERRIDES = dict(lidar_rays=16, lidar_classes=True, obs="state+sensors", max_steps=40)
+B, STEPS, R = 2, 60, 16
+ATOL = 1e-3
+CLASS_MISMATCH = 0.01
+
+
+def _run(backend: str) -> tuple[np.ndarray, object]:
+    env = mjmarl.make_batch(PRESET, B, backend=backend, **OVERRIDES)
+    rng = np.random.default_rng(0)
+    lo, hi = env.task.action_low, env.task.action_high
+    acts = rng.uniform(lo, hi, (STEPS, *env.action_shape)).astype(np.float32)
+    state, obs = env.reset(jax.random.PRNGKey(4))
+    out = [np.asarray(obs)]
+    for a in acts:
+        state, obs, _, _, trunc, _ = env.step(state, a)
+        out.append(np.asarray(obs))
+    return np.stack(out), env
+
+
+@pytest.fixture(scope="module")
+def cpu():
+    return _run("cpu")[0]
+
+
+def _agree(got: np.ndarray, want: np.ndarray) -> None:
+    d = want.shape[-1] - 2 * R
+    np.testing.assert_allclose(got[..., :d], want[..., :d], atol=1e-3)  # the state part
+    ranges, classes = slice(d, d + R), slice(d + R, None)
+    np.testing.assert_allclose(got[..., ranges], want[..., ranges], atol=ATOL)
+    assert np.mean(got[..., classes] != want[..., classes]) <= CLASS_MISMATCH
+    assert np.any(want[..., classes] == 2) and np.any(want[..., classes] == 3)  # robots, items
+
+
+def test_mjx_lidar_agrees_with_cpu(cpu):
+    got, env = _run("mjx")
+    _agree(got, cpu)
+    # the pure reset gives the same first readings as reset()
+    keys = env.env_keys(jax.random.PRNGKey(4))
+    _, obs = env.pure_reset(env.sim, keys)
+    np.testing.assert_allclose(np.asarray(obs), got[0], atol=1e-6)
+
+
+def test_warp_lidar_agrees_with_cpu(cpu):
+    pytest.importorskip("mujoco_warp")
+    got, _ = _run("warp")
+    _agree(got, cpu)
