@@ -402,11 +402,13 @@ class CpuBackend(Backend):
     def compile_counts(self) -> dict[str, int]:
         if self.lidar is None:
             fns = {"reset": self._reset, "post": self._post, "autoreset": self._autoreset}
-        else:
-            fns = {"init": self._init, "first": self._first, "post": self._post}
-            fns["autoreset"] = self._autoreset_sensed
+        else:  # the reset's two halves count as one ("init" also serves the auto-reset)
+            fns = {"post": self._post, "autoreset": self._autoreset_sensed}
         fns["mask"] = self._mask
-        return {n: f._cache_size() for n, f in fns.items()}  # (JAX has no public count)
+        out = {n: f._cache_size() for n, f in fns.items()}  # (JAX has no public count)
+        if self.lidar is not None:
+            out["reset"] = max(self._init._cache_size(), self._first._cache_size())
+        return out
 
     # ------------------------------------------------------------ internals
     def _sensed_autoreset(self, done, key, blobs):
