@@ -113,16 +113,23 @@ class CpuPhysics:
         self.sl_qv = slice(self.sl_qpos.start, self.sl_qvel.stop)
         self.lidar = lidar
         if lidar is not None:
-            # derived fields the batch copies out after every call (bound only here:
-            # a task without a lidar pays nothing for them)
-            self._poses = [self.batch.bind(f) for f in ("geom_xpos", "geom_xmat", "xpos", "xmat")]
+            # the derived fields that some Frames row needs (geom orientations: moving
+            # boxes only), which the batch then copies out after every call (bound
+            # only here: a task without a lidar pays nothing for them)
+            rows = (lidar.dynamic_geoms, lidar.dynamic_boxes, lidar.bodies, lidar.bodies)
+            fields = ("geom_xpos", "geom_xmat", "xpos", "xmat")
+            self._poses = [
+                (self.batch.bind(f), idx) for f, idx in zip(fields, rows, strict=True) if len(idx)
+            ]
             self._data = data
 
-    def frames(self):
-        """(B, ...) float32 :class:`~mjmarl.sensors.Frames` of the lidar, as the last
-        step left them (computed at the start of its last substep)."""
-        gp, gm, bp, bm = self._poses
-        return self.lidar.frames(gp, gm, bp, bm)
+    def write_frames(self, out) -> None:
+        """Write the lidar's :class:`~mjmarl.sensors.Frames` as the last step left them
+        (computed at the start of its last substep) into ``out``: (B, ...) float32
+        arrays of the frames' shapes (views of the task logic's input buffer)."""
+        fields = [f for f in out if f.size]
+        for (src, idx), dst in zip(self._poses, fields, strict=True):
+            dst[...] = src[:, idx]
 
     def frames_at(self, rows: np.ndarray, ids) -> list:
         """The lidar's Frames (float32) of ``rows[i]`` for each i of ``ids``, from
@@ -298,6 +305,13 @@ class CpuBackend(Backend):
         self._in_qv = self._in_buf[:, :nqv].view(np.float32)
         self._in_act = self._in_buf[:, nqv:end].view(act_dtype)
         self._in_frames = self._in_buf[:, end:].view(np.float32)
+        if self.lidar is not None:  # (B, ...) views of each Frames field in the buffer
+            views, at = [], 0
+            for shape in self.lidar.frame_shapes():
+                size = int(np.prod(shape))
+                views.append(self._in_frames[:, at : at + size].reshape(num_envs, *shape))
+                at += size
+            self._frame_views = views
         self._last = None  # (task, t, ret, blobs) of the state the last step returned
         self._zero_out = None  # zero outputs, the fill of a state packed on the host
         self._out_buffers = None
@@ -333,7 +347,7 @@ class CpuBackend(Backend):
         blobs = self.state_blobs(state)
         rows, warned = self.physics.step(state.phys, self.controls(state, actions))
         if self.lidar is not None:
-            self._put_frames(self.physics.frames())
+            self.physics.write_frames(self._frame_views)
         out_blobs = self._post(blobs, self.inputs(rows, actions))
         out = packer.unpack(out_blobs) if self._out_buffers is None else self._into(out_blobs)
         # the post-physics jit flags non-finite and too-fast states itself (cheaper

@@ -265,10 +265,17 @@ class Lidar:
             half = self._size[k:, :, None, None]
             ex, ey, ez = dx[k:], dy[k:], dz[k:]
             lo = hi = None
+            inside = True
+            static = self._static_mat[k:]
             for a in range(3):  # slabs along the box's own axes
                 # local coordinate a = column a of the world-from-box matrix . offset
                 ra0, ra1, ra2 = mat[:, a], mat[:, 3 + a], mat[:, 6 + a]
                 p = ex * ra0 + ey * ra1 + ez * ra2  # (B, N, 1)
+                if not len(self.dynamic_boxes) and not np.any(static[:, [a, 3 + a]]):
+                    # a vertical axis of every box (walls): horizontal rays never
+                    # cross its faces, they start between them or miss
+                    inside = inside & (jnp.abs(p) <= half[:, a])
+                    continue
                 v = vx3 * ra0 + vy3 * ra1  # (B, N, R): rays are horizontal
                 v = jnp.where(jnp.abs(v) < _TINY, _TINY, v)
                 t1, t2 = (-half[:, a] - p) / v, (half[:, a] - p) / v
@@ -276,7 +283,7 @@ class Lidar:
                 lo = a_lo if lo is None else jnp.maximum(lo, a_lo)
                 hi = a_hi if hi is None else jnp.minimum(hi, a_hi)
             t = jnp.where(lo >= 0, lo, hi)
-            ts.append(jnp.where((lo <= hi) & (hi >= 0), t, jnp.inf))
+            ts.append(jnp.where(inside & (lo <= hi) & (hi >= 0), t, jnp.inf))
         if not ts:
             return jnp.full((1, len(self.bodies), self.n_rays), jnp.inf)
         t = jnp.concatenate(ts, 0) if len(ts) > 1 else ts[0]
