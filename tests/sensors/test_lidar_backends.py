@@ -6,6 +6,7 @@ the readings are compared within ``ATOL`` (range units: 1 = ``lidar_range``) and
 the hit classes must agree on all but ``CLASS_MISMATCH`` of the rays (a ray that
 grazes a geom may hit on one backend and miss on the other).  The compiles (MJX
 ~1 min, Warp ~1 min on 2 cores) happen once per backend, in module fixtures.
+The golden recordings of the lidar presets are compared too (no compile).
 """
 
 from __future__ import annotations
@@ -15,8 +16,6 @@ import numpy as np
 import pytest
 
 import mjmarl
-
-pytestmark = pytest.mark.slow
 
 PRESET = "picking-4ag"
 OVERRIDES = dict(lidar_rays=16, lidar_classes=True, obs="state+sensors", max_steps=40)
@@ -52,6 +51,7 @@ def _agree(got: np.ndarray, want: np.ndarray) -> None:
     assert np.any(want[..., classes] == 2) and np.any(want[..., classes] == 3)  # robots, items
 
 
+@pytest.mark.slow
 def test_mjx_lidar_agrees_with_cpu(cpu):
     got, env = _run("mjx")
     _agree(got, cpu)
@@ -61,7 +61,23 @@ def test_mjx_lidar_agrees_with_cpu(cpu):
     np.testing.assert_allclose(np.asarray(obs), got[0], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_warp_lidar_agrees_with_cpu(cpu):
     pytest.importorskip("mujoco_warp")
     got, _ = _run("warp")
     _agree(got, cpu)
+
+
+@pytest.mark.parametrize(
+    ("preset", "steps"), [("coverage-4ag-lidar", 199), ("picking-4ag-lidar", 100)]
+)
+def test_golden_recordings_of_the_lidar_presets_agree_across_backends(preset, steps):
+    """The CPU and MJX golden trajectories of the lidar presets (which
+    tests/engine/test_golden.py pins to the code) read the same lidar: drones
+    (coverage: no lidar height, a fixed heading) over all 200 steps, picking until
+    its robots' contacts have drifted apart (MJX and C solve contacts differently)."""
+    from ..golden.record import MJX_OBS_STEPS, path
+
+    cpu, mjx = np.load(path(preset, "cpu")), np.load(path(preset, "mjx"))
+    for t in (s for s in MJX_OBS_STEPS if s <= steps):
+        np.testing.assert_allclose(mjx[f"obs_{t}"], cpu[f"obs_{t}"], atol=1e-4, err_msg=str(t))
