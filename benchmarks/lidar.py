@@ -15,11 +15,14 @@ from __future__ import annotations
 import argparse
 import time
 
-import jax
-import numpy as np
-
 import mjmarl
-from mjmarl.tools.bench import finish_doc, pettingzoo_stepper, run_meta, timed_turns
+from mjmarl.tools.bench import (
+    batched_stepper,
+    finish_doc,
+    pettingzoo_stepper,
+    run_meta,
+    timed_turns,
+)
 
 
 def variants(rays: int) -> dict[str, tuple[str, dict]]:
@@ -42,19 +45,7 @@ def pz_step(preset: str, overrides: dict):
 
 
 def batch_step(preset: str, overrides: dict, num_envs: int):
-    env = mjmarl.make_batch(preset, num_envs, **overrides).warmup()
-    rng = np.random.default_rng(0)
-    lo = np.broadcast_to(env.action_space.low, env.action_shape)
-    hi = np.broadcast_to(env.action_space.high, env.action_shape)
-    acts = [rng.uniform(lo, hi).astype(np.float32) for _ in range(16)]
-    holder = {"s": env.reset(jax.random.PRNGKey(1))[0], "i": 0}
-    units = num_envs * env.n_agents
-
-    def step() -> int:
-        holder["s"] = env.step(holder["s"], acts[holder["i"] % len(acts)])[0]
-        holder["i"] += 1
-        return units
-
+    step = batched_stepper(mjmarl.make_batch(preset, num_envs, **overrides).warmup())
     for _ in range(3):
         step()
     return step

@@ -163,19 +163,25 @@ def _random_actions(space, shape, rng, n=16):
     return [rng.uniform(lo, hi).astype(np.float32) for _ in range(n)]
 
 
-def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides) -> Row:
-    env = make_batch(preset, num_envs, threads=threads, **overrides).warmup()
-    rng = np.random.default_rng(0)
-    acts = _random_actions(env.action_space, env.action_shape, rng)
+def batched_stepper(env):
+    """``step()`` of ``mjmarl bench``'s batched loop on ``env`` (a warmed-up
+    BatchEnv): one step with the next of a fixed pool of random actions (auto-reset
+    inside); returns the agent-steps it took (B x agents)."""
+    acts = _random_actions(env.action_space, env.action_shape, np.random.default_rng(0))
     holder = {"s": env.reset(jax.random.PRNGKey(1))[0], "i": 0}
-
-    units = num_envs * env.n_agents
+    units = env.num_envs * env.n_agents
 
     def step() -> int:
         holder["s"] = env.step(holder["s"], acts[holder["i"] % len(acts)])[0]
         holder["i"] += 1
         return units
 
+    return step
+
+
+def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides) -> Row:
+    env = make_batch(preset, num_envs, threads=threads, **overrides).warmup()
+    step = batched_stepper(env)
     with raw_physics_loop(env, threads) as raw_step:
         for _ in range(3):
             step()

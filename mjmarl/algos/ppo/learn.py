@@ -57,6 +57,19 @@ def _recurrent_values(setup: Setup, ts: TrainState, traj: Transition, obs_in, c_
     return norm.denormalize(ts.value_stats, v), norm.denormalize(ts.value_stats, v_next), old_logp
 
 
+def _gradient_step(setup: Setup, carry, loss_fn, *loss_args):
+    """One optimiser step on ``loss_fn(params, *loss_args, setup.loss)`` (returns
+    ``(loss, metrics)``): ``((params, opt_state), metrics)`` with the total loss and
+    gradient norm added to the metrics."""
+    params, opt_state = carry
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+    (loss, metrics), grads = grad_fn(params, *loss_args, setup.loss)
+    updates, opt_state = setup.optimizer.update(grads, opt_state, params)
+    params = optax.apply_updates(params, updates)
+    metrics = {**metrics, "loss/total": loss, "loss/grad_norm": optax.tree.norm(grads)}
+    return (params, opt_state), metrics
+
+
 def _sequence_epochs(setup: Setup, ts: TrainState, samples: Minibatch, reset, rnn0, key):
     """``update_epochs`` epochs of minibatches of whole agent sequences (recurrent runs):
     the B * N sequences of T steps are shuffled and split into ``num_minibatches``."""
@@ -72,16 +85,10 @@ def _sequence_epochs(setup: Setup, ts: TrainState, samples: Minibatch, reset, rn
     mb = n_seq // a.num_minibatches
 
     def minibatch_step(carry, batch):
-        params, opt_state = carry
         mbatch, r, ha, hc = batch
-        grad_fn = jax.value_and_grad(recurrent_ppo_loss, has_aux=True)
-        (loss, metrics), grads = grad_fn(
-            params, mbatch, r, ha, hc, setup.policy, setup.critic, setup.loss
+        return _gradient_step(
+            setup, carry, recurrent_ppo_loss, mbatch, r, ha, hc, setup.policy, setup.critic
         )
-        updates, opt_state = setup.optimizer.update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
-        metrics = {**metrics, "loss/total": loss, "loss/grad_norm": optax.tree.norm(grads)}
-        return (params, opt_state), metrics
 
     def epoch(carry, k):
         perm = jax.random.permutation(k, n_seq)
@@ -111,13 +118,7 @@ def _sample_epochs(setup: Setup, ts: TrainState, samples: Minibatch, key):
     mb_size = n // a.num_minibatches
 
     def minibatch_step(carry, mb: Minibatch):
-        params, opt_state = carry
-        grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
-        (loss, metrics), grads = grad_fn(params, mb, setup.policy, setup.critic, setup.loss)
-        updates, opt_state = setup.optimizer.update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
-        metrics = {**metrics, "loss/total": loss, "loss/grad_norm": optax.tree.norm(grads)}
-        return (params, opt_state), metrics
+        return _gradient_step(setup, carry, ppo_loss, mb, setup.policy, setup.critic)
 
     def epoch(carry, key):
         perm = jax.random.permutation(key, n)
