@@ -19,10 +19,18 @@ if [ "${PARALLEL:-0}" = 1 ]; then
     XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $#, 3))")
     export XLA_PYTHON_CLIENT_MEM_FRACTION
 fi
-run_name() {  # the folder of an item: ALGO-PRESET, -shaped with --set shaping=W
-    local preset algo gamma limit tmo total extra
+run_name() {  # the folder of an item: ALGO[-as][-gru][-cur]-PRESET[-shaped] (agent-specific
+    # critic input, --recurrent, --curriculum, --set shaping=W), so variants of one
+    # algorithm and preset in a call get folders of their own
+    local preset algo gamma limit tmo total extra name
     read -r preset algo gamma limit tmo total extra <<< "$1"
-    case "${extra:-}" in *shaping=*) echo "$algo-$preset-shaped" ;; *) echo "$algo-$preset" ;; esac
+    name=$algo
+    case " ${extra:-} " in *agent-specific*) name="$name-as" ;; esac
+    case " ${extra:-} " in *" --recurrent "*) name="$name-gru" ;; esac
+    case " ${extra:-} " in *" --curriculum "*) name="$name-cur" ;; esac
+    name="$name-$preset"
+    case "${extra:-}" in *shaping=*) name="$name-shaped" ;; esac
+    echo "$name"
 }
 run_item() {  # ITEM NAME (its run_name)
     local preset algo gamma limit tmo total extra name=$2 rc
