@@ -174,13 +174,21 @@ def test_gpu_table_lists_ours_raw_and_vmas_rows(tmp_path):
     f.write_text(json.dumps({"meta": {}, "rows": rows}))
     lines = gpu.table([f]).splitlines()
     assert lines[2] == (
-        "| picking-4ag | 16,384 | 12,000,000 | 15,000,000 | 0.80 | 12.3 | 2,048 | NVIDIA H100 |"
+        "| picking-4ag | mjx | 16,384 | 12,000,000 | 15,000,000 | 0.80 | - | - | 12.3 | 2,048 "
+        "| NVIDIA H100 |"
     )
-    assert lines[3] == "| VMAS simple_spread-4ag | 16,384 | 3,000,000 | - | - | - | - | - |"
+    assert lines[3] == (
+        "| VMAS simple_spread-4ag | vmas | 16,384 | 3,000,000 | - | - | - | - | - | - | - |"
+    )
+    # a warp row with MuJoCo Warp's own loop (--native): ours / native too
+    warp = rows[0] | {"backend": "warp", "raw_native_agent_steps_per_s": 2.4e7}
+    f.write_text(json.dumps({"meta": {}, "rows": [warp]}))
+    cells = gpu.table([f]).splitlines()[2].split(" | ")
+    assert cells[1] == "warp" and cells[6:8] == ["24,000,000", "0.50"], cells
     # peaks are the process's high-water mark: a row that did not raise it is a bound
     more = [rows[0] | {"peak_gpu_mem_mb": 4096.0}, rows[0] | {"peak_gpu_mem_mb": 4096.0}]
     f.write_text(json.dumps({"meta": {}, "rows": [rows[0], *more]}))
-    peaks = [ln.split(" | ")[6] for ln in gpu.table([f]).splitlines()[2:]]
+    peaks = [ln.split(" | ")[9] for ln in gpu.table([f]).splitlines()[2:]]
     assert peaks == ["2,048", "4,096", "<= 4,096"]
     # `--table benchmarks/results/gpu-*.json` also globs gpu_profile.py's results
     # (variants, no backend): they are left out, not a KeyError
