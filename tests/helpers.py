@@ -93,3 +93,12 @@ def load_benchmark(name: str):
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def assert_trees_equal(a, b) -> None:
+    """Two pytrees (train states, carries) of the same structure, leaf by leaf bitwise
+    equal (e.g. a resumed run against the uninterrupted one)."""
+    import jax
+
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

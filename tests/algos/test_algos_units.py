@@ -29,6 +29,8 @@ from mjmarl.algos.ppo.networks import Critic, Policy
 from mjmarl.engine import make_batch
 from mjmarl.tools import runs
 
+from ..helpers import assert_trees_equal
+
 PRESET = "picking-2ag-easy"
 
 
@@ -365,12 +367,7 @@ def test_resume_reproduces_an_uninterrupted_run(tiny_run, tmp_path):
     assert not part.finished and part.result.updates == 1 and part.eval_returns is None
     resumed = train(PRESET, Args(resume=str(tmp_path), **TINY), given={"resume"})
     assert resumed.finished and resumed.result.updates == 2
-    for x, y in zip(
-        jax.tree.leaves(resumed.result.train_state),
-        jax.tree.leaves(tiny_run.result.train_state),
-        strict=True,
-    ):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert_trees_equal(resumed.result.train_state, tiny_run.result.train_state)
     np.testing.assert_array_equal(resumed.eval_returns, tiny_run.eval_returns)
 
     def lines(p):

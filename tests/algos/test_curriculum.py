@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 
-import jax
 import numpy as np
 import pytest
 
@@ -17,6 +16,8 @@ from mjmarl.algos.ppo.curriculum import Curriculum, Progress, Stage, advance
 from mjmarl.engine import make_batch
 from mjmarl.evaluate import evaluate
 from mjmarl.tools import runs
+
+from ..helpers import assert_trees_equal
 
 PRESET = "picking-2ag-easy"
 
@@ -145,12 +146,7 @@ def test_a_curriculum_run_changes_stage_resumes_in_it_and_evaluates_on_the_targe
     resumed = runs.train("mappo", PRESET, Args(resume=str(tmp_path / "b"), curriculum=path, **TINY),
                          given={"resume", "stop_after"})  # fmt: skip
     assert resumed.finished
-    for x, y in zip(
-        jax.tree.leaves(resumed.result.train_state),
-        jax.tree.leaves(whole.result.train_state),
-        strict=True,
-    ):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert_trees_equal(resumed.result.train_state, whole.result.train_state)
     np.testing.assert_array_equal(resumed.eval_returns, whole.eval_returns)
     # a changed curriculum file cannot be resumed
     _write(tmp_path, '[[stage]]\nname = "short"\nset = { max_steps = 7 }\nmax_steps = 32\n')

@@ -15,6 +15,8 @@ from mjmarl.algos.ppo import checkpoint as ckpt
 from mjmarl.algos.ppo.networks import Policy, RecurrentCritic, unroll
 from mjmarl.algos.ppo.state import GreedyPolicy, act_recurrent, init_rnn, next_reset
 
+from ..helpers import assert_trees_equal
+
 PRESET = "picking-2ag-easy"
 
 
@@ -164,9 +166,7 @@ def test_recurrent_run_checkpoint_and_resume(tmp_path):
     t0, c0 = again.init()
     ts_r, carry_r, _ = ckpt.restore(path, again, t0, c0)
     ts_b, carry_b, _ = again.update(ts_r, carry_r)
-    for x, y in zip(jax.tree.leaves((ts_a, carry_a.rnn)), jax.tree.leaves((ts_b, carry_b.rnn)),
-                    strict=True):  # fmt: skip
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert_trees_equal((ts_a, carry_a.rnn), (ts_b, carry_b.rnn))
     from mjmarl.engine import make_batch
 
     env = make_batch(PRESET, 2, **over)
