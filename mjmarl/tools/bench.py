@@ -316,7 +316,7 @@ def raw_mjx(env, chunk: int, min_seconds: float) -> float:
     """Agent-steps/s of the same scene under plain ``vmap(mjx.step)`` x substeps, same B.
 
     No task logic, ``chunk`` control steps per jitted ``lax.scan`` call, the MJX
-    model passed as an argument, as :func:`bench_mjx` does for ours.  The controls
+    model passed as an argument, as :func:`bench_device` does for ours.  The controls
     are what random actions give through the task's action mapping at the first
     state (not uniform over every ctrlrange: random lift commands in delivery would
     press every lift plate into the shelves and make the solver work harder than
@@ -479,11 +479,6 @@ def bench_device(
         raw_native_agent_steps_per_s=native_rate,
         n_agents=env.n_agents,
     )
-
-
-def bench_mjx(preset, num_envs, steps, min_seconds=1.0, **overrides) -> Row:
-    """Our MJX step (rollout of ``steps`` steps per call, random actions) vs raw MJX."""
-    return bench_device(preset, num_envs, steps, min_seconds, backend="mjx", **overrides)
 
 
 def run(
