@@ -16,6 +16,8 @@ import pytest
 import mjmarl
 from mjmarl.engine import seed_key
 
+from ..helpers import assert_trees_equal
+
 PLUGIN_TOML = Path(__file__).parents[1] / "plugin" / "rendezvous.toml"
 COPIES = {
     "pickle": lambda env: pickle.loads(pickle.dumps(env)),
@@ -101,7 +103,14 @@ def test_render_settings_travel_and_the_copy_renders():
     frame = env.render()
     twin = pickle.loads(pickle.dumps(env))
     assert twin.render_mode == "rgb_array" and twin.render_size == (64, 48)
-    np.testing.assert_array_equal(twin.render(), frame)
+    # the copy holds the very same scene, bit for bit ...
+    assert_trees_equal(env.core.state_to_host(env._state), twin.core.state_to_host(twin._state))
+    # ... and renders it: Mesa's software rasteriser once shaded a few edge pixels
+    # of one item differently in a second GL context (CI, 18 of 3,072 pixels), so
+    # the frames are compared up to a handful of pixels, not bit for bit
+    copy_frame = twin.render()
+    assert copy_frame.shape == frame.shape == (48, 64, 3)
+    assert np.count_nonzero(np.any(copy_frame != frame, axis=-1)) <= 0.02 * 48 * 64
     env.close()
     twin.close()
 
