@@ -11,6 +11,7 @@ if [ ! -e /tmp/site/.done ]; then
     python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
         --target /tmp/site /tmp/pack/whl/*.whl || exit 1
     xz -dc /tmp/pack/warp-site.tar.xz | tar -C /tmp/site -xf - || exit 1
+    xz -dc /tmp/pack/warp.so.xz > /tmp/site/warp/bin/warp.so || exit 1
     touch /tmp/site/.done
 fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=egl
