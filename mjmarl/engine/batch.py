@@ -19,6 +19,7 @@ from mjmarl.config import suggest
 from mjmarl.engine.core import EnvState, TaskCore
 from mjmarl.engine.registry import make_task
 from mjmarl.tasks import Task
+from mjmarl.tasks.groups import check_groups
 from mjmarl.util.forking import check_not_forked
 
 
@@ -140,6 +141,17 @@ class BatchEnv:
             self.action_dtype = np.float32
         self.global_state_space = gymnasium.spaces.Box(
             task.state_low, task.state_high, dtype=np.float32
+        )
+        #: the task's agent groups (:mod:`mjmarl.tasks.groups`); one for most tasks
+        self.groups = task.groups
+        check_groups(self.groups, self.n_agents, self.discrete)
+        #: every agent's name along the agent axis
+        self.agent_names = task.agent_names
+        #: (N,) number of discrete actions of each agent (its group's), if discrete
+        self._n_discrete = (
+            np.concatenate([np.full(g.count, g.n_discrete, np.int64) for g in self.groups])
+            if self.discrete
+            else None
         )
 
     # ------------------------------------------------------------ pickling
@@ -314,12 +326,13 @@ class BatchEnv:
         if self.discrete:
             if a.dtype.kind not in "iu":
                 raise ValueError(f"discrete actions must be integers, got dtype {a.dtype}")
-            k = self.action_space.n
+            k = self._n_discrete
             bad = (a < 0) | (a >= k)
             if bad.any():
                 b, n = np.argwhere(bad)[0]
                 raise ValueError(
-                    f"discrete action {a[b, n]} of env {b}, agent {n} is outside 0..{k - 1}"
+                    f"discrete action {a[b, n]} of env {b}, agent {n} "
+                    f"({self.agent_names[n]}) is outside 0..{k[n] - 1}"
                 )
             return a.astype(np.int32)
         if a.dtype.kind not in "fiu":
@@ -344,9 +357,9 @@ class BatchEnv:
         if self.discrete:
             if not jnp.issubdtype(actions.dtype, jnp.integer):
                 raise ValueError(f"discrete actions must be integers, got dtype {actions.dtype}")
-            k = self.action_space.n
+            k = jnp.asarray(self._n_discrete, actions.dtype)
             if not bool(jnp.all((actions >= 0) & (actions < k))):
-                raise ValueError(f"discrete actions must lie in 0..{k - 1}")
+                self.check_actions(np.asarray(actions))  # copies to the host only to name it
             return actions.astype(jnp.int32)
         if not (
             jnp.issubdtype(actions.dtype, jnp.floating)
@@ -357,6 +370,50 @@ class BatchEnv:
         if not bool(jnp.all(jnp.isfinite(actions))):
             self.check_actions(np.asarray(actions))  # copies to the host only to name the entry
         return actions
+
+    # ------------------------------------------------------------ groups
+    def split_obs(self, obs) -> dict:
+        """Padded observations (..., N, D) -> ``{group name: (..., N_g, D_g)}``, each
+        group's agents and its own columns (:mod:`mjmarl.tasks.groups`); slices, so
+        NumPy and JAX arrays alike, inside ``jit`` too."""
+        if obs.shape[-2:] != (self.n_agents, self.task.obs_dim):
+            raise ValueError(
+                f"observations must end in (n_agents, obs_dim) = "
+                f"{(self.n_agents, self.task.obs_dim)}, got shape {tuple(obs.shape)}"
+            )
+        return {g.name: obs[..., g.start : g.stop, : g.obs_dim] for g in self.groups}
+
+    def join_actions(self, actions: dict):
+        """``{group name: (B, N_g, A_g)}`` (discrete: (B, N_g) ints) -> the padded
+        (B, N, A) array :meth:`step` takes (zeros in the channels a group does not
+        read); ValueError naming a missing or unknown group or a wrong shape.  NumPy
+        in, NumPy out; JAX arrays (e.g. inside ``jit``) give a JAX array."""
+        if not isinstance(actions, dict):
+            raise ValueError(f"join_actions takes a dict of group -> actions, got {type(actions)}")
+        names = [g.name for g in self.groups]
+        unknown = sorted(set(actions) - set(names))
+        if unknown:
+            raise ValueError(f"unknown agent group(s) {unknown}; this env's groups are {names}")
+        missing = [n for n in names if n not in actions]
+        if missing:
+            raise ValueError(f"actions of agent group(s) {missing} are missing")
+        use_jax = any(isinstance(a, jax.Array) for a in actions.values())
+        xp = jnp if use_jax else np
+        b = self.num_envs
+        parts = []
+        for g in self.groups:
+            a = xp.asarray(actions[g.name])
+            want = (b, g.count) if self.discrete else (b, g.count, g.act_dim)
+            if a.shape != want:
+                raise ValueError(
+                    f"actions of agent group {g.name!r} must have shape {want}, got {a.shape}"
+                )
+            if not self.discrete and g.act_dim < self.task.act_dim:
+                a = xp.concatenate(
+                    [a, xp.zeros((b, g.count, self.task.act_dim - g.act_dim), a.dtype)], axis=-1
+                )
+            parts.append(a)
+        return xp.concatenate(parts, axis=1)
 
     def replace_phys(self, state: EnvState, env, *, qpos=None, qvel=None) -> EnvState:
         """``state`` with env ``env``'s qpos and/or qvel replaced (tests and tools)."""

@@ -8,9 +8,10 @@ to tasks, and :func:`mjmarl.register_task` adds tasks defined elsewhere.
 from mjmarl.tasks.base import Phys, Progress, Task
 from mjmarl.tasks.coverage import Coverage
 from mjmarl.tasks.delivery import Delivery
+from mjmarl.tasks.groups import AgentGroup
 from mjmarl.tasks.picking import Picking
 
 #: task name (the ``task`` key of a preset) -> Task class (see mjmarl.register_task)
 TASKS: dict[str, type[Task]] = {t.name: t for t in (Picking, Delivery, Coverage)}
 
-__all__ = ["TASKS", "Phys", "Progress", "Task", "Picking", "Delivery", "Coverage"]
+__all__ = ["TASKS", "AgentGroup", "Phys", "Progress", "Task", "Picking", "Delivery", "Coverage"]

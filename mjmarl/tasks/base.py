@@ -42,6 +42,7 @@ from mjmarl.config import field
 from mjmarl.scene.arena import SOLVERS
 from mjmarl.scene.robots import ROBOT_RADIUS, DriveLimits, motion_bounds
 from mjmarl.sensors import Lidar
+from mjmarl.tasks.groups import AgentGroup, agent_names, single_group
 from mjmarl.tasks.visual import Visual
 from mjmarl.util.arrays import any_along, array_namespace, min_along, sum_along
 
@@ -294,7 +295,7 @@ class Task:
     discrete_table: np.ndarray | None = None
     #: the agents' lidar (its readings arrive as ``Phys.lidar``), or None
     lidar: Lidar | None = None
-    #: agent names are f"{agent_prefix}_{i}"
+    #: agent names are f"{agent_prefix}_{i}" (a task of one group, see :attr:`groups`)
     agent_prefix: ClassVar[str] = "robot"
     #: reward terms that only shape training (trainers report returns without them)
     shaping_terms: tuple[str, ...] = ()
@@ -309,6 +310,20 @@ class Task:
     #: relative to the task's own module file), resolved lazily by
     #: :func:`mjmarl.baselines.scripted_policy`; None: the task has none
     scripted_policy: ClassVar[str | None] = None
+
+    @functools.cached_property
+    def groups(self) -> tuple[AgentGroup, ...]:
+        """The task's agent groups along its agent axis (see :mod:`mjmarl.tasks.groups`).
+
+        One group named ``agent_prefix`` unless the task assigns its own in
+        ``__init__`` (then ``obs_low``/``obs_high``/``action_low``/``action_high``
+        are the padded bounds, :func:`mjmarl.tasks.groups.padded_bounds`)."""
+        return single_group(self)
+
+    @property
+    def agent_names(self) -> list[str]:
+        """Every agent's name along the agent axis (``robot_0``, ..., ``drone_0``, ...)."""
+        return agent_names(self.groups)
 
     @property
     def obs_dim(self) -> int:
