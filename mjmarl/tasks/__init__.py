@@ -10,8 +10,19 @@ from mjmarl.tasks.coverage import Coverage
 from mjmarl.tasks.delivery import Delivery
 from mjmarl.tasks.groups import AgentGroup
 from mjmarl.tasks.picking import Picking
+from mjmarl.tasks.scout import ScoutPick
 
 #: task name (the ``task`` key of a preset) -> Task class (see mjmarl.register_task)
-TASKS: dict[str, type[Task]] = {t.name: t for t in (Picking, Delivery, Coverage)}
+TASKS: dict[str, type[Task]] = {t.name: t for t in (Picking, Delivery, Coverage, ScoutPick)}
 
-__all__ = ["TASKS", "AgentGroup", "Phys", "Progress", "Task", "Picking", "Delivery", "Coverage"]
+__all__ = [
+    "TASKS",
+    "AgentGroup",
+    "Phys",
+    "Progress",
+    "Task",
+    "Picking",
+    "Delivery",
+    "Coverage",
+    "ScoutPick",
+]

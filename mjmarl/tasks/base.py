@@ -626,6 +626,15 @@ def nearest(dist, visible, feats, k: int):
     return out, ok
 
 
+def offset_slots(xy, picked_xy, ok, *flags):
+    """(N, k * (2 + len(flags) + 1)) observation slots of k picked entities at
+    ``picked_xy`` (N, k, 2) seen from ``xy`` (N, 2): world-frame offset x, y, the
+    (N, k) ``flags``, and the (N, k) mask ``ok``; zeros in empty slots."""
+    rel = picked_xy - xy[:, None, :]
+    cols = [rel, *(f[..., None] for f in flags), jnp.ones_like(rel[..., :1])]
+    return (jnp.concatenate(cols, -1) * ok[..., None]).reshape(xy.shape[0], -1)
+
+
 def clipped_concat(parts, low, high, mask=None):
     """``clip(concatenate(parts, -1) * mask, low, high)`` as float32 (``mask`` an
     (N, 1) multiplier or None), with each part clipped to its own slice of

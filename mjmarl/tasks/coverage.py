@@ -95,6 +95,7 @@ from mjmarl.tasks.base import (
     mocap_ids,
     nearest_index,
     nearest_scored,
+    offset_slots,
     scene_spec,
     sq_dist,
     zero_ctrl,
@@ -410,10 +411,7 @@ class Coverage(Task):
             # select the nearest entities first, then build the features of the k picked
             # ones only (not of all M, which cost more than the selection at 64 drones)
             def picked(picked_xy, ok, *flags):
-                """Slots of the picked entities at ``picked_xy`` (N, k, 2): offset, flags, mask."""
-                rel = picked_xy - xy[:, None, :]
-                cols = [rel, *(f[..., None] for f in flags), jnp.ones_like(rel[..., :1])]
-                return (jnp.concatenate(cols, -1) * ok[..., None]).reshape(n, -1)
+                return offset_slots(xy, picked_xy, ok, *flags)
 
             # uncovered targets rank first: a known-covered one's score is offset by
             # more than the arena's squared diagonal (drones and targets stay inside

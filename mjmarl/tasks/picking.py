@@ -206,10 +206,7 @@ class Picking(Task):
         for i in range(cfg.n_agents):
             robot_spec, self.robot_kind = make_robot(cfg, i)
             attach(spec, robot_spec, f"robot{i}/")
-        item = load_part("item")
-        for j in range(cfg.n_items):
-            attach(spec, item, f"item{j}/", (0.0, 0.0, PARK_Z))
-        assert item.geom("ball").conaffinity == ITEM_BIT
+        attach_items(spec, cfg.n_items)
         return spec.compile()
 
     def _bounds(self) -> None:
@@ -245,60 +242,34 @@ class Picking(Task):
         k_pos, k_yaw, k_al, k_il = jax.random.split(key, 4)
         xy = self.grid.sample(k_pos, n + m)
         yaw = jax.random.uniform(k_yaw, (n,), minval=-jnp.pi, maxval=jnp.pi)
-        agent_level = jax.random.randint(k_al, (n,), 1, cfg.max_agent_level + 1)
-        team = jnp.sum(agent_level)
-        hi = jnp.minimum(cfg.max_item_level, team)
-        lo = jnp.max(agent_level) + 1 if cfg.force_coop else 1
-        u = jax.random.uniform(k_il, (m,))
-        item_level = (lo + jnp.floor(u * (hi - lo + 1))).astype(jnp.int32)
-        item_level = jnp.clip(item_level, lo, hi)
+        agent_level, item_level = lbf_levels(k_al, k_il, n, m, cfg)
         state = PickingState(
             item_xy=xy[n:],
             item_level=item_level,
             present=jnp.ones((m,), bool),
-            agent_level=agent_level.astype(jnp.int32),
+            agent_level=agent_level,
             total_level=jnp.sum(item_level).astype(jnp.float32),
         )
         qpos = self.robots.write_pose(jnp.asarray(self.qpos0), xy[:n], yaw)
         return state, qpos, self._mocap(state)
 
     def _mocap(self, state: PickingState):
-        m = self.cfg.n_items
-        # collected items wait under the middle of the floor, out of every camera's view
-        park = jnp.stack([jnp.zeros(m), jnp.zeros(m), jnp.full(m, PARK_Z)], -1)
-        here = jnp.concatenate([state.item_xy, jnp.full((m, 1), ITEM_Z)], -1)
-        pos = jnp.where(state.present[:, None], here, park)
-        return (
-            jnp.zeros((self.nmocap, 3), jnp.float32)
-            .at[self.item_mocap]
-            .set(pos.astype(jnp.float32))
-        )
+        return item_mocap(self.nmocap, self.item_mocap, state.item_xy, state.present)
 
     def act(self, state, action):
         return self.robots.command(self.cfg, zero_ctrl(self.model, action), action[..., :2])
 
     def collect(self, state: PickingState, xy, pick):
-        """Which items are collected and by whom, given positions and pick flags.
-
-        Returns (collected (M,) bool, collector (N, M) bool, level sums (M,)).
-        """
-        d2 = sq_dist(xy, state.item_xy)
-        reach = state.present[None, :] & (d2 <= self.cfg.pick_radius**2)
-        target = jnp.argmin(jnp.where(reach, d2, jnp.inf), axis=1)
-        active = pick & any_along(reach, 1)
-        contrib = jax.nn.one_hot(target, self.cfg.n_items, dtype=bool) & active[:, None]
-        lsum = sum_along(contrib * state.agent_level[:, None], 0)
-        collected = state.present & (lsum > 0) & (lsum >= state.item_level)
-        return collected, contrib & collected[None, :], lsum
+        """Which items are collected and by whom, given positions and pick flags
+        (:func:`lbf_collect`)."""
+        return lbf_collect(state, xy, pick, self.cfg.pick_radius)
 
     def update(self, state: PickingState, action, phys: Phys) -> Update:
         cfg = self.cfg
         xy, _ = self.robots.pose(phys.qpos)
         pick = action[:, 2] > 0
         collected, collector, lsum = self.collect(state, xy, pick)
-        share = jnp.where(collected, state.item_level / jnp.maximum(lsum, 1), 0.0)
-        share = share / state.total_level
-        r = sum_along(collector * share[None, :], 1) * state.agent_level
+        r = lbf_rewards(state, collected, collector, lsum)
         if cfg.reward == "shared":
             r = jnp.full_like(r, jnp.sum(r))
         n = cfg.n_agents
@@ -317,16 +288,7 @@ class Picking(Task):
         rgba = self.model.geom_rgba.copy()
         rgba[self.item_geom] = level_rgba(state.item_level)
         xy, _ = self.robots.pose(np.asarray(qpos))
-        xy = np.asarray(xy)
-        markers = [
-            disc(f"robot{i}/level", xy[i], 0.32, 0.05 + 0.02 * lv, level_rgba(lv))
-            for i, lv in enumerate(state.agent_level)
-        ]
-        markers += [
-            disc(f"item{j}/level", state.item_xy[j], 0.006, 0.12 + 0.04 * lv, level_rgba(lv), ok)
-            for j, (lv, ok) in enumerate(zip(state.item_level, state.present, strict=True))
-        ]
-        return Visual(rgba, tuple(markers))
+        return Visual(rgba, lbf_markers(state, np.asarray(xy)))
 
     def _slots(self, state: PickingState, xy, cos, sin, lvl):
         """The item and teammate slots of the observation (see the module docs)."""
@@ -384,3 +346,79 @@ class Picking(Task):
         )
         gs = jnp.concatenate([robots.reshape(-1), items.reshape(-1)]).astype(jnp.float32)
         return obs, gs
+
+
+# ------------------------------------------------------------ LBF rules, shared
+# with the tasks that collect items the same way (mjmarl.tasks.scout)
+
+
+def lbf_levels(key_agent, key_item, n: int, m: int, cfg, min_agent_level: int = 1):
+    """(n,) robot levels uniform in ``[min_agent_level, cfg.max_agent_level]`` and (m,)
+    item levels uniform in ``[lo, min(cfg.max_item_level, team level sum)]``, ``lo``
+    1 or, with ``cfg.force_coop``, one above the highest robot level (int32)."""
+    agent_level = jax.random.randint(key_agent, (n,), min_agent_level, cfg.max_agent_level + 1)
+    team = jnp.sum(agent_level)
+    hi = jnp.minimum(cfg.max_item_level, team)
+    lo = jnp.max(agent_level) + 1 if cfg.force_coop else 1
+    u = jax.random.uniform(key_item, (m,))
+    item_level = (lo + jnp.floor(u * (hi - lo + 1))).astype(jnp.int32)
+    return agent_level.astype(jnp.int32), jnp.clip(item_level, lo, hi)
+
+
+def lbf_collect(state, xy, pick, pick_radius: float):
+    """Which items are collected and by whom (the LBF rule of the module docs).
+
+    ``state`` has ``item_xy`` (M, 2), ``present`` (M,), ``item_level`` (M,) and
+    ``agent_level`` (N,); ``xy`` (N, 2) and ``pick`` (N,) are the robots' positions
+    and pick flags.  Returns (collected (M,) bool, collector (N, M) bool, level
+    sums (M,)).
+    """
+    d2 = sq_dist(xy, state.item_xy)
+    reach = state.present[None, :] & (d2 <= pick_radius**2)
+    target = jnp.argmin(jnp.where(reach, d2, jnp.inf), axis=1)
+    active = pick & any_along(reach, 1)
+    m = state.item_xy.shape[0]
+    contrib = jax.nn.one_hot(target, m, dtype=bool) & active[:, None]
+    lsum = sum_along(contrib * state.agent_level[:, None], 0)
+    collected = state.present & (lsum > 0) & (lsum >= state.item_level)
+    return collected, contrib & collected[None, :], lsum
+
+
+def lbf_rewards(state, collected, collector, lsum):
+    """(N,) LBF collect rewards: a robot helping collect item j gets
+    ``level_j * level_i / (lsum_j * total_level)`` (module docs)."""
+    share = jnp.where(collected, state.item_level / jnp.maximum(lsum, 1), 0.0)
+    share = share / state.total_level
+    return sum_along(collector * share[None, :], 1) * state.agent_level
+
+
+def item_mocap(nmocap: int, ids, item_xy, present):
+    """(nmocap, 3) mocap positions with the items (mocap ``ids``) on the floor, or
+    parked under the middle of the floor once collected (out of every camera's view)."""
+    m = item_xy.shape[0]
+    park = jnp.stack([jnp.zeros(m), jnp.zeros(m), jnp.full(m, PARK_Z)], -1)
+    here = jnp.concatenate([item_xy, jnp.full((m, 1), ITEM_Z)], -1)
+    pos = jnp.where(present[:, None], here, park)
+    return jnp.zeros((nmocap, 3), jnp.float32).at[ids].set(pos.astype(jnp.float32))
+
+
+def lbf_markers(state, robot_xy) -> tuple:
+    """Level discs (numpy, one env): on top of each robot at ``robot_xy`` (N, 2), and
+    on the floor under each present item, their radius growing with the level."""
+    markers = [
+        disc(f"robot{i}/level", robot_xy[i], 0.32, 0.05 + 0.02 * lv, level_rgba(lv))
+        for i, lv in enumerate(state.agent_level)
+    ]
+    markers += [
+        disc(f"item{j}/level", state.item_xy[j], 0.006, 0.12 + 0.04 * lv, level_rgba(lv), ok)
+        for j, (lv, ok) in enumerate(zip(state.item_level, state.present, strict=True))
+    ]
+    return tuple(markers)
+
+
+def attach_items(spec, m: int) -> None:
+    """Attach ``m`` item mocap bodies (``item{j}/``), parked below the floor."""
+    item = load_part("item")
+    for j in range(m):
+        attach(spec, item, f"item{j}/", (0.0, 0.0, PARK_Z))
+    assert item.geom("ball").conaffinity == ITEM_BIT
