@@ -70,12 +70,7 @@ class CoveragePolicy(ScriptedPolicy):
         self.half = (hw, hd)
         self.big = float(np.hypot(*cfg.arena_size)) + 1.0
         self.safe = cfg.hazard_radius + self.hazard_margin
-        e = self.explore_cell
-        xs = np.arange(-hw + e / 2, hw, e)
-        ys = np.arange(-hd + e / 2, hd, e)
-        gx, gy = np.meshgrid(xs, ys, indexing="ij")
-        self.cells = np.stack([gx.ravel(), gy.ravel()], -1)  # (G, 2)
-        self.seen_cell = np.zeros((b, len(self.cells)), bool)
+        self.sweep = FrontierSweep(cfg.arena_size, self.explore_cell, cfg.sight, b)
         self.assign = np.full((b, n), -1, np.int64)
         self.sig_open = np.zeros((b, t), bool)
         self.sig_alive = np.zeros((b, n), bool)
@@ -112,7 +107,7 @@ class CoveragePolicy(ScriptedPolicy):
         b, n = alive.shape
 
         new = self.new_episode(state) | ~self.started
-        self.seen_cell[new] = False
+        self.sweep.reset(new)
         open_t = known_t & ~known_cov
         redo = new | np.any(open_t != self.sig_open, 1) | np.any(alive != self.sig_alive, 1)
         for e in np.flatnonzero(redo):
@@ -185,19 +180,52 @@ class CoveragePolicy(ScriptedPolicy):
 
     def _explore_goals(self, xy, alive, explore, hz, known_h):
         """(B, N, 2) frontier goals of the exploring drones (see the module docs)."""
-        cfg = self.cfg
-        cells = self.cells
-        reach = (cfg.sight - self.explore_cell / 2) ** 2
-        d2 = np.sum((xy[:, :, None, :] - cells[None, None]) ** 2, -1)  # (B, N, G)
-        self.seen_cell |= np.any(alive[..., None] & (d2 <= reach), 1)
-        todo = ~self.seen_cell
+        self.sweep.mark(xy, alive)
+        blocked = None
         if hz.shape[1]:
-            dh = np.linalg.norm(cells[None, :, None, :] - hz[:, None, :, :], axis=-1)  # B,G,H
-            todo &= ~np.any(known_h[:, None, :] & (dh < self.safe + 0.1), -1)
+            dh = np.linalg.norm(self.sweep.cells[None, :, None, :] - hz[:, None, :, :], axis=-1)
+            blocked = np.any(known_h[:, None, :] & (dh < self.safe + 0.1), -1)
+        return self.sweep.goals(xy, explore, blocked)
+
+
+class FrontierSweep:
+    """Exploration by frontier cells, per env (host side, NumPy).
+
+    The arena is cut into square cells of ``cell`` metres; a cell is *seen* once its
+    centre came within ``sight`` minus half a cell of an active observer
+    (:meth:`mark`).  Each exploring agent's goal (:meth:`goals`) is the nearest unseen
+    cell among those it is the closest exploring agent to (a Voronoi split of the
+    frontier, so agents fan out), or else the nearest unseen cell at all; with no
+    unseen cell left it stays where it is.
+    """
+
+    def __init__(self, arena_size, cell: float, sight: float, num_envs: int):
+        hw, hd = arena_size[0] / 2, arena_size[1] / 2
+        gx, gy = np.meshgrid(
+            np.arange(-hw + cell / 2, hw, cell), np.arange(-hd + cell / 2, hd, cell), indexing="ij"
+        )
+        self.cells = np.stack([gx.ravel(), gy.ravel()], -1)  # (G, 2)
+        self.reach = (sight - cell / 2) ** 2
+        self.seen = np.zeros((num_envs, len(self.cells)), bool)
+
+    def reset(self, envs) -> None:
+        """Forget what the envs selected by ``envs`` (B,) bool have seen."""
+        self.seen[envs] = False
+
+    def mark(self, xy, active) -> None:
+        """Mark the cells seen from ``xy`` (B, N, 2) by the ``active`` (B, N) agents."""
+        d2 = np.sum((xy[:, :, None, :] - self.cells[None, None]) ** 2, -1)  # (B, N, G)
+        self.seen |= np.any(active[..., None] & (d2 <= self.reach), 1)
+
+    def goals(self, xy, explore, blocked=None):
+        """(B, N, 2) goals of the ``explore`` (B, N) agents; ``blocked`` (B, G) cells
+        are never goals."""
+        d2 = np.sum((xy[:, :, None, :] - self.cells[None, None]) ** 2, -1)
+        todo = ~self.seen if blocked is None else ~self.seen & ~blocked
         d = np.where(explore[..., None] & todo[:, None, :], d2, np.inf)
-        owner = np.argmin(d, 1)  # (B, G) closest exploring drone of each cell
+        owner = np.argmin(d, 1)  # (B, G) closest exploring agent of each cell
         mine = owner[:, None, :] == np.arange(xy.shape[1])[None, :, None]
         d_own = np.where(mine, d, np.inf)
         pick = np.where(np.isfinite(d_own.min(-1)), np.argmin(d_own, -1), np.argmin(d, -1))
         some = np.isfinite(d.min(-1))
-        return np.where(some[..., None], cells[pick], xy)
+        return np.where(some[..., None], self.cells[pick], xy)

@@ -50,7 +50,7 @@ class PickingPolicy(ScriptedPolicy):
     def __init__(self, env, allocator: str = "greedy", seed: int = 0):
         super().__init__(env, allocator, seed)
         cfg = self.cfg
-        b, n, m = self.num_envs, self.n_agents, cfg.n_items
+        b, n, m = self.num_envs, cfg.n_agents, cfg.n_items  # the robots
         self.half = (cfg.arena_size[0] / 2, cfg.arena_size[1] / 2)
         self.big = float(np.hypot(*cfg.arena_size)) + 1.0
         self.ctl = GroundController.for_config(cfg)
@@ -69,26 +69,38 @@ class PickingPolicy(ScriptedPolicy):
         if self.allocator == "hungarian":
             cap = 1
         else:
-            cap = np.minimum(req, self.n_agents)
+            cap = np.minimum(req, len(xy))
         alloc = self.solve(self.big - dist, capacity=cap, requirement=req, levels=agent_level)
         at = alloc.agent_task
         self.assign[env_i] = np.where(at >= 0, items[np.maximum(at, 0)], -1)
 
     # ------------------------------------------------------------ control
     def __call__(self, state, obs) -> np.ndarray:
-        cfg = self.cfg
         ts = state.task
-        item_xy = np.asarray(ts.item_xy, np.float64)
-        present = np.asarray(ts.present, bool)
-        item_level = np.asarray(ts.item_level)
-        agent_level = np.asarray(ts.agent_level)
         xy, yaw = ground_pose(self.task, self.env.qpos(state))
-        redo = self.new_episode(state) | ~self.solved | np.any(present != self.present, -1)
+        return self.lbf_actions(
+            self.new_episode(state), xy, yaw, ts.item_xy, ts.present, ts.item_level, ts.agent_level
+        )
+
+    def lbf_actions(
+        self, new, xy, yaw, item_xy, present, item_level, agent_level, explore=None
+    ) -> np.ndarray:
+        """(B, N, 3) robot actions (or (B, N) discrete) of the module docs from the
+        robots' poses and the items they may use (``present``: the items to work on).
+
+        Re-allocates the envs that start an episode (``new``) or whose ``present`` set
+        changed.  ``explore`` (B, N, 2): goals of the robots left without an item to
+        work on or wait at (default: they hold their position)."""
+        cfg = self.cfg
+        item_xy = np.asarray(item_xy, np.float64)
+        present = np.asarray(present, bool)
+        item_level, agent_level = np.asarray(item_level), np.asarray(agent_level)
+        redo = new | ~self.solved | np.any(present != self.present, -1)
         for e in np.flatnonzero(redo):
             self._allocate(e, xy[e], item_xy[e], present[e], item_level[e], agent_level[e])
         self.present = present.copy()
         self.solved[:] = True
-        goal = self._goals(xy, item_xy, present)
+        goal = self._goals(xy, item_xy, present, xy if explore is None else explore)
         v, w, alpha = self.ctl(
             xy,
             yaw,
@@ -134,8 +146,8 @@ class PickingPolicy(ScriptedPolicy):
         length = np.maximum(best - 1, 0) * (2 * np.pi / s)
         return full, start, np.where(best > 0, length, -1.0)
 
-    def _goals(self, xy, item_xy, present):
-        """(B, N, 2) goal of every robot: its slot, a staging point, or where it is."""
+    def _goals(self, xy, item_xy, present, rest):
+        """(B, N, 2) goal of every robot: its slot, a staging point, or ``rest``."""
         b, n = xy.shape[:2]
         m = item_xy.shape[1]
         task = self.assign
@@ -184,5 +196,5 @@ class PickingPolicy(ScriptedPolicy):
         dj = np.take_along_axis(d, j[..., None], -1)[..., 0]
         towards = (xy - it) / np.maximum(dj, 1e-9)[..., None]
         stage = np.where((dj > self.stage_radius)[..., None], it + self.stage_radius * towards, xy)
-        idle = np.where(has_free[..., None], stage, xy)
+        idle = np.where(has_free[..., None], stage, rest)
         return np.where(has[..., None], slot, idle)
