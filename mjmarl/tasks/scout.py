@@ -284,6 +284,7 @@ class ScoutPick(Task):
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
+        self.shaping_terms = ("spot",) if cfg.spot_reward > 0 else ()
         self._bounds()
 
     @property
