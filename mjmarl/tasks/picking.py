@@ -292,28 +292,20 @@ class Picking(Task):
 
     def _slots(self, state: PickingState, xy, cos, sin, lvl):
         """The item and teammate slots of the observation (see the module docs)."""
-        cfg = self.cfg
-        n = cfg.n_agents
-        # items: relative position in the robot frame, level, mask
-        sight2 = cfg.sight**2
-        rel, d2 = relative(xy, cos, sin, state.item_xy)
-        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
-        ones = jnp.ones_like(d2)
-        ilvl = state.item_level.astype(jnp.float32)
-        feats = jnp.stack([rel[..., 0], rel[..., 1], ones * ilvl[None, :], ones], -1)
-        vis = state.present[None, :] & (d2 <= sight2)
-        items, _ = nearest(d2, vis, feats, self.k_items)
-
-        # teammates: relative position, relative heading (cos, sin), level, mask
-        rel, d2 = relative(xy, cos, sin, xy)
-        rel = jnp.clip(rel, -cfg.sight, cfg.sight)
-        c_rel = cos[None, :] * cos[:, None] + sin[None, :] * sin[:, None]
-        s_rel = sin[None, :] * cos[:, None] - cos[None, :] * sin[:, None]
-        ones = jnp.ones_like(d2)
-        feats = jnp.stack([rel[..., 0], rel[..., 1], c_rel, s_rel, ones * lvl[None, :], ones], -1)
-        vis_ag = (d2 <= sight2) & ~jnp.eye(n, dtype=bool)
-        mates, _ = nearest(d2, vis_ag, feats, self.k_agents)
-        return [items.reshape(n, -1), mates.reshape(n, -1)]
+        sight2 = self.cfg.sight**2
+        n = self.cfg.n_agents
+        return robot_slots(
+            xy,
+            cos,
+            sin,
+            lvl,
+            state.item_xy,
+            state.item_level,
+            lambda d2: state.present[None, :] & (d2 <= sight2),
+            lambda d2: (d2 <= sight2) & ~jnp.eye(n, dtype=bool),
+            (self.k_items, self.k_agents),
+            self.cfg.sight,
+        )
 
     def observe(self, state: PickingState, phys: Phys):
         cfg = self.cfg
@@ -422,3 +414,29 @@ def attach_items(spec, m: int) -> None:
     for j in range(m):
         attach(spec, item, f"item{j}/", (0.0, 0.0, PARK_Z))
     assert item.geom("ball").conaffinity == ITEM_BIT
+
+
+def robot_slots(xy, cos, sin, lvl, item_xy, item_level, item_vis, mate_vis, k, reach):
+    """The item and teammate slots of ground robots' observations (module docs).
+
+    Items: relative x, y in the robot frame (clipped to +-``reach``), level, mask;
+    teammates: relative x, y, cos/sin of relative heading, level, mask; nearest
+    first.  ``item_vis`` / ``mate_vis`` map the (N, M) / (N, N) squared distances
+    to which entities may fill a slot; ``k`` = (item slots, teammate slots).
+    Returns the two (N, k * width) blocks."""
+    n = xy.shape[0]
+    rel, d2 = relative(xy, cos, sin, item_xy)
+    rel = jnp.clip(rel, -reach, reach)
+    ones = jnp.ones_like(d2)
+    ilvl = item_level.astype(jnp.float32)
+    feats = jnp.stack([rel[..., 0], rel[..., 1], ones * ilvl[None, :], ones], -1)
+    items, _ = nearest(d2, item_vis(d2), feats, k[0])
+
+    rel, d2 = relative(xy, cos, sin, xy)
+    rel = jnp.clip(rel, -reach, reach)
+    c_rel = cos[None, :] * cos[:, None] + sin[None, :] * sin[:, None]
+    s_rel = sin[None, :] * cos[:, None] - cos[None, :] * sin[:, None]
+    ones = jnp.ones_like(d2)
+    feats = jnp.stack([rel[..., 0], rel[..., 1], c_rel, s_rel, ones * lvl[None, :], ones], -1)
+    mates, _ = nearest(d2, mate_vis(d2), feats, k[1])
+    return [items.reshape(n, -1), mates.reshape(n, -1)]

@@ -111,10 +111,8 @@ from mjmarl.tasks.base import (
     clipped_concat,
     ground_action_bounds,
     mocap_ids,
-    nearest,
     nearest_index,
     offset_slots,
-    relative,
     scene_spec,
     sq_dist,
     warp_contact_slots,
@@ -128,6 +126,7 @@ from mjmarl.tasks.picking import (
     lbf_levels,
     lbf_markers,
     lbf_rewards,
+    robot_slots,
 )
 from mjmarl.tasks.visual import Visual, disc, level_rgba
 from mjmarl.util.arrays import array_namespace, clip, set_last
@@ -301,7 +300,9 @@ class ScoutPick(Task):
         return dataclasses.replace(self.cfg, n_agents=self.n_agents)
 
     def progress(self) -> Progress:
-        """Complete when every item is collected; ``spotted_fraction``: items a drone saw."""
+        """Complete when every item is collected; ``spotted_fraction``: the items a
+        drone saw first during the episode (those in a drone's sight at reset do not
+        count)."""
         m = self.cfg.n_items
         return Progress(
             "collected",
@@ -472,18 +473,20 @@ class ScoutPick(Task):
         own = [pos[:, 0], pos[:, 1], cos, sin, fwd, wz, lvl]
         own += [state.speed] if cfg.hetero_speed else []
         parts = [jnp.stack(own, -1)]
-        rel, d2 = relative(xy, cos, sin, state.item_xy)
-        ones = jnp.ones_like(d2)
-        feats = jnp.stack([rel[..., 0], rel[..., 1], ones * ilvl[None, :], ones], -1)
-        items, _ = nearest(d2, known_r & state.present[None, :], feats, self.k_items)
-        rel, d2 = relative(xy, cos, sin, xy)
-        c_rel = cos[None, :] * cos[:, None] + sin[None, :] * sin[:, None]
-        s_rel = sin[None, :] * cos[:, None] - cos[None, :] * sin[:, None]
-        ones = jnp.ones_like(d2)
-        feats = jnp.stack([rel[..., 0], rel[..., 1], c_rel, s_rel, ones * lvl[None, :], ones], -1)
-        vis = ~jnp.eye(r, dtype=bool) & ((d2 <= cfg.sight**2) | positions)
-        mates, _ = nearest(d2, vis, feats, self.k_mates)
-        parts += [items.reshape(r, -1), mates.reshape(r, -1)]
+        diag = float(np.hypot(*cfg.arena_size))
+        sight2 = cfg.sight**2
+        parts += robot_slots(
+            xy,
+            cos,
+            sin,
+            lvl,
+            state.item_xy,
+            state.item_level,
+            lambda d2: known_r & state.present[None, :],
+            lambda d2: ~jnp.eye(r, dtype=bool) & ((d2 <= sight2) | positions),
+            (self.k_items, self.k_mates),
+            diag,
+        )
         if cfg.agent_id_obs:
             parts.append(jnp.eye(r, dtype=jnp.float32))
         g_r, g_d = self.groups
