@@ -261,7 +261,7 @@ def test_cpu_and_mjx_agree_on_a_scripted_episode():
 
 @pytest.mark.slow
 def test_scripted_team_beats_random_on_the_default_preset():
-    env = cached_batch("scout-pick-2d4r", 8)
+    env = cached_batch("scout-pick-2d4r", 8, spot_reward=0.0)  # returns without shaping
     scripted = evaluate(env, scripted_policy(env), episodes=8, seed=0)
     rand = evaluate(env, "random", episodes=8, seed=0)
     assert scripted.max_return == 6.0
