@@ -44,8 +44,11 @@ from mjmarl.engine.registry import get_preset, list_tasks, make_task, register_t
 __version__ = "0.1.0"
 
 
-def parallel_env(name: str, render_mode: str | None = None, **overrides):
-    """PettingZoo ``ParallelEnv`` of preset ``name`` (B = 1 batched core)."""
+def parallel_env(name, render_mode: str | None = None, **overrides):
+    """PettingZoo ``ParallelEnv`` of preset ``name`` (B = 1 batched core); ``name``
+    may also be a :class:`~mjmarl.tasks.Task` instance (no overrides then).  Agents
+    of a task with several groups get their group's spaces
+    (:mod:`mjmarl.wrappers.pettingzoo`)."""
     from mjmarl.wrappers.pettingzoo import MjMarlParallelEnv
 
     return MjMarlParallelEnv(name, render_mode=render_mode, **overrides)

@@ -23,12 +23,16 @@ the path) and ``config`` holds overrides of the task's Config.
 
 **The env** BenchMARL builds is TorchRL's ``PettingZooWrapper`` over
 :func:`mjmarl.parallel_env` (``render_mode="rgb_array"``; frames are drawn only
-when asked for): one agent group per agent prefix (``"robot"``, ``"drone"``),
-``(group, "observation")``, the task's global state as ``"state"`` (MAPPO's
-critic and QMIX's mixer read it), a ``(group, "mask")`` of the agents still in
-the episode, and the episode done when *every* agent is (``done_on_any=False``):
-a coverage episode goes on after a drone dies; the dead drone's observation and
-reward are zero and the action TorchRL still sends for it is ignored by the env.
+when asked for): one TorchRL (and so BenchMARL) group per agent group of the
+task (:mod:`mjmarl.tasks.groups`: ``"robot"``, ``"drone"``, or both in a mixed
+team; ``group_map`` is the ParallelEnv's ``group_map``), each with its own
+observation and action specs, so BenchMARL gives every group its own policy
+(and, for MAPPO, critic); ``(group, "observation")``, the task's global state
+as ``"state"`` (MAPPO's critic and QMIX's mixer read it), a ``(group, "mask")``
+of the agents still in the episode, and the episode done when *every* agent is
+(``done_on_any=False``): a coverage episode goes on after a drone dies; the dead
+drone's observation and reward are zero and the action TorchRL still sends for
+it is ignored by the env.
 
 **Actions**: BenchMARL asks for continuous or discrete actions.  Continuous
 keeps the preset's ``action_mode``; discrete sets ``action_mode="discrete"``
@@ -73,8 +77,10 @@ def make_env(
     preset: str, *, seed: int | None = None, device: Any = "cpu", **overrides: Any
 ) -> PettingZooWrapper:
     """TorchRL env of one mjmarl env of ``preset``, as BenchMARL runs it (see module docs)."""
+    env = mjmarl.parallel_env(preset, render_mode="rgb_array", **overrides)
     return PettingZooWrapper(
-        mjmarl.parallel_env(preset, render_mode="rgb_array", **overrides),
+        env,
+        group_map=env.group_map,
         return_state=True,
         use_mask=True,
         categorical_actions=True,

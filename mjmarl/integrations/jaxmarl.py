@@ -6,15 +6,20 @@ code (``jax.vmap(env.reset)(keys)``, ``jax.jit(jax.vmap(env.step))``, batchify /
 unbatchify over ``env.agents``, ``dones["__all__"]``) runs on our tasks unmodified.
 Everything is pure JAX on the MJX backend (``mjmarl.make_batch(name, 1, "mjx")``).
 
-**Agents** are named as the PettingZoo wrapper names them:
-``f"{task.agent_prefix}_{i}"`` (``robot_0``, ``drone_3``, ...); ``agent_classes``
-is ``{agent_prefix: agents}`` (every team is homogeneous).
+**Agents** are named as the PettingZoo wrapper names them, the task's
+:attr:`~mjmarl.tasks.Task.agent_names` (``robot_0``, ``drone_3``, ...);
+``agent_classes`` is ``{group: its agents}`` of the task's agent groups
+(:mod:`mjmarl.tasks.groups`; one group, ``{agent_prefix: agents}``, for a team
+of one kind).
 
-**Spaces** (``jaxmarl.environments.spaces``, the same object for every agent):
-observations ``Box(task.obs_low, task.obs_high, (D,))`` float32; actions
-``Discrete(k)`` int32 for ``action_mode="discrete"`` presets, else
-``Box(task.action_low, task.action_high, (A,))`` float32; the global state
-``world_state_space = Box(task.state_low, task.state_high, (S,))``.
+**Spaces** (``jaxmarl.environments.spaces``, the same object for every agent of
+a group): observations ``Box(obs_low, obs_high, (D_g,))`` float32 of the agent's
+group; actions ``Discrete(n_g)`` int32 for ``action_mode="discrete"`` presets,
+else ``Box(action_low, action_high, (A_g,))`` float32; the global state
+``world_state_space = Box(task.state_low, task.state_high, (S,))``.  An agent's
+observation is its row of the padded (N, D) array cut to its group's ``D_g``
+entries, and its action fills the first ``A_g`` channels of the padded actions
+(``state.obs`` keeps the padded (N, D) array).
 
 **reset(key) -> (obs, state)**: a new episode drawn from ``key`` (a
 ``jax.random.PRNGKey`` or a typed ``jax.random.key``); it equals env ``i`` of
@@ -24,7 +29,7 @@ observations ``Box(task.obs_low, task.obs_high, (D,))`` float32; actions
 infos)**, JaxMARL's semantics:
 
 - ``actions``: a dict with an action for *every* agent (dead ones too: theirs are
-  ignored); discrete actions are cast to int32 and clipped into ``0..k-1``,
+  ignored); discrete actions are cast to int32 and clipped into ``0..n_g-1``,
   continuous ones clipped to the box by the task.  Nothing is checked for NaN
   under ``jit`` (a blown-up physics step is undone and truncates the episode).
 - ``rewards[agent]`` float32 scalars; ``dones[agent]`` is ``terminated |
@@ -81,7 +86,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from mjmarl.engine import EnvState, make_batch
+from mjmarl.engine import BatchEnv, EnvState, make_batch
+from mjmarl.tasks import Task
 
 # importing jaxmarl sets sys.stdout / sys.stderr back to sys.__stdout__ /
 # sys.__stderr__ (its MABrax module silences brax so); keep the caller's streams
@@ -132,29 +138,47 @@ def _batch1(tree):
 
 
 class JaxMarlEnv(MultiAgentEnv):
-    """One env of preset ``preset`` (Config ``overrides``) as a JaxMARL
-    ``MultiAgentEnv`` on the MJX backend (see the module docs for the semantics).
+    """One env of preset ``preset`` (Config ``overrides``), or of a
+    :class:`~mjmarl.tasks.Task` instance, as a JaxMARL ``MultiAgentEnv`` on the
+    MJX backend (see the module docs for the semantics).
 
     Attributes besides JaxMARL's: ``preset``, ``batch`` (the underlying one-env
     :class:`~mjmarl.engine.BatchEnv`), ``task``, ``max_steps``, ``sim`` and
     ``world_state_space``.
     """
 
-    def __init__(self, preset: str, **overrides):
-        self.batch = make_batch(preset, 1, backend="mjx", **overrides)
+    def __init__(self, preset: str | Task, **overrides):
+        if isinstance(preset, Task):
+            if overrides:
+                raise ValueError(
+                    f"config overrides {sorted(overrides)} need a preset name; a Task "
+                    "instance comes with its Config"
+                )
+            self.batch = BatchEnv(preset, 1, "mjx")
+            preset = preset.name
+        else:
+            self.batch = make_batch(preset, 1, backend="mjx", **overrides)
         task = self.task = self.batch.task
         super().__init__(num_agents=task.n_agents)
         self.preset = preset
         self.max_steps = task.max_steps
-        self.agents = [f"{task.agent_prefix}_{i}" for i in range(task.n_agents)]
+        self.agents = list(task.agent_names)
         self.a_to_i = {a: i for i, a in enumerate(self.agents)}
-        obs_space = Box(task.obs_low, task.obs_high, (task.obs_dim,), jnp.float32)
-        if self.batch.discrete:
-            act_space = Discrete(len(task.discrete_table))
-        else:
-            act_space = Box(task.action_low, task.action_high, (task.act_dim,), jnp.float32)
-        self.observation_spaces = {a: obs_space for a in self.agents}
-        self.action_spaces = {a: act_space for a in self.agents}
+        self.groups = self.batch.groups
+        self.observation_spaces, self.action_spaces = {}, {}
+        #: per agent: its group's observation entries and action size (shape, or n)
+        self._obs_cols, self._act_size = {}, {}
+        for g in self.groups:
+            obs_space = Box(g.obs_low, g.obs_high, (g.obs_dim,), jnp.float32)
+            if self.batch.discrete:
+                act_space = Discrete(g.n_discrete)
+            else:
+                act_space = Box(g.action_low, g.action_high, (g.act_dim,), jnp.float32)
+            for a in g.agents:
+                self.observation_spaces[a] = obs_space
+                self.action_spaces[a] = act_space
+                self._obs_cols[a] = g.obs_dim
+                self._act_size[a] = g.n_discrete if self.batch.discrete else g.act_dim
         self.world_state_space = Box(task.state_low, task.state_high, (task.state_dim,))
 
     @property
@@ -163,7 +187,8 @@ class JaxMarlEnv(MultiAgentEnv):
 
     @property
     def agent_classes(self) -> dict:
-        return {self.task.agent_prefix: list(self.agents)}
+        """``{group: its agents}`` (:mod:`mjmarl.tasks.groups`)."""
+        return {g.name: g.agents for g in self.groups}
 
     @property
     def sim(self):
@@ -188,17 +213,19 @@ class JaxMarlEnv(MultiAgentEnv):
         )
 
     def get_obs(self, state: JaxMarlState) -> dict:
-        return {a: state.obs[i] for i, a in enumerate(self.agents)}
+        """``{agent: (D_g,) observation}`` (the padded row cut to the agent's group)."""
+        cols = self._obs_cols
+        return {a: state.obs[i, : cols[a]] for i, a in enumerate(self.agents)}
 
     def get_avail_actions(self, state: JaxMarlState) -> dict:
-        """All-True (k,) masks: every discrete action is always available."""
-        space = self.action_spaces[self.agents[0]]
-        if not isinstance(space, Discrete):
+        """All-True (n_g,) masks: every discrete action of an agent's group is
+        always available."""
+        if not self.batch.discrete:
             raise ValueError(
                 f"get_avail_actions needs discrete actions; {self.preset} has Box actions "
                 "(pass action_mode='discrete' where the task has it)"
             )
-        return {a: jnp.ones((space.n,), bool) for a in self.agents}
+        return {a: jnp.ones((self.action_spaces[a].n,), bool) for a in self.agents}
 
     def world_state(self, state: JaxMarlState) -> jax.Array:
         """(S,) float32 global state of the current step, for centralised critics."""
@@ -239,8 +266,9 @@ class JaxMarlEnv(MultiAgentEnv):
 
     # ---------------------------------------------------------------- helpers
     def action_array(self, actions) -> jax.Array:
-        """JaxMARL's ``{agent: action}`` dict as the engine's (N,) int32 or (N, A)
-        float32 array; a missing agent or a wrong size raises ValueError."""
+        """JaxMARL's ``{agent: action}`` dict as the engine's (N,) int32 or padded
+        (N, A) float32 array (an agent's ``A_g`` channels first, zeros after); a
+        missing agent or a wrong size for the agent's group raises ValueError."""
         missing = [a for a in self.agents if a not in actions]
         unknown = [a for a in actions if a not in self.a_to_i]
         if missing or unknown:
@@ -249,15 +277,18 @@ class JaxMarlEnv(MultiAgentEnv):
                 f"ignored); missing {missing}, unknown {unknown}"
             )
         discrete = self.batch.discrete
-        shape = () if discrete else (self.task.act_dim,)
+        width = self.task.act_dim
         rows = []
         for a in self.agents:
             x = jnp.asarray(actions[a])
+            shape = () if discrete else (self._act_size[a],)
             if x.size != int(np.prod(shape)):
                 raise ValueError(f"action of {a!r} must have shape {shape}, got {x.shape}")
-            rows.append(x.reshape(shape))
+            x = x.reshape(shape)
+            if discrete:
+                x = jnp.clip(x.astype(jnp.int32), 0, self._act_size[a] - 1)
+            elif shape[0] < width:
+                x = jnp.concatenate([x.astype(jnp.float32), jnp.zeros(width - shape[0])])
+            rows.append(x)
         stacked = jnp.stack(rows)
-        if discrete:
-            k = len(self.task.discrete_table)
-            return jnp.clip(stacked.astype(jnp.int32), 0, k - 1)
-        return stacked.astype(jnp.float32)
+        return stacked.astype(jnp.int32 if discrete else jnp.float32)

@@ -62,7 +62,7 @@ class FrameRenderer:
         self.env = env
         self.model = model
         self.overlay = bool(overlay)
-        self.agent_names = [f"{env.task.agent_prefix}_{i}" for i in range(n)]
+        self.agent_names = list(env.task.agent_names)
         self.shape = (int(height), int(width), 3)
         self.data = mujoco.MjData(model)
         if camera == "overview":

@@ -558,8 +558,7 @@ class RerunSink:
             raise ValueError(f"buffer_steps must be a positive int, got {buffer_steps!r}")
         self.buffer_steps = int(buffer_steps)
         self.root = "world"
-        n = env.n_agents
-        self.agent_names = [f"{env.task.agent_prefix}_{i}" for i in range(n)]
+        self.agent_names = list(env.task.agent_names)
         self.dt = float(env.task.control_dt)
         if blueprint is True:
             bp = self.default_blueprint()

@@ -1,6 +1,20 @@
 """PettingZoo ``ParallelEnv`` over the batched core with B = 1.
 
-Agents are named ``robot_0 ... robot_{N-1}`` (``drone_i`` on coverage).
+Agents are named ``robot_0 ... robot_{N-1}`` (``drone_i`` on coverage): the
+task's :attr:`~mjmarl.tasks.Task.agent_names`.
+
+**Agent groups** (:mod:`mjmarl.tasks.groups`).  A task with agents of several
+kinds names them per group (``robot_0, robot_1, drone_0, ...``) and each agent
+gets its group's spaces: ``observation_space(agent)`` is the group's
+``Box(obs_low, obs_high)`` of ``D_g`` entries (the observation returned is the
+agent's row of the padded array cut to those ``D_g`` columns) and
+``action_space(agent)`` the group's ``Box`` of ``A_g`` channels or
+``Discrete(n_g)``; ``step`` writes each agent's action into the first ``A_g``
+channels of the padded array (the rest, which the task ignores, stay zero) and
+checks it against its own group's space.  :attr:`MjMarlParallelEnv.group_map`
+is ``{group: agents}`` (pass it to TorchRL's ``PettingZooWrapper(group_map=...)``)
+and ``state()`` stays the joint global state of the whole team.  A task of one
+group has every agent on the same space objects and no padding.
 ``step(actions)`` takes a dict with one action per live agent (every name in
 ``env.agents``).  A missing live agent, an unknown name, a wrong shape or a
 non-finite value raises ``ValueError`` naming the agent.  Actions outside the
@@ -24,9 +38,10 @@ from a generator owned by the env (seeded by the last seed given, never from
 global state).
 
 **Pickling and copies.**  ``pickle`` and ``copy.deepcopy`` carry the preset
-name, config overrides, ``render_mode``, ``render_size``, ``strict_actions``,
-the current episode (physics and task state, live agents), the seed generator
-and the ignored-action count; the copy rebuilds its simulator from the preset,
+name (or, for an env built from a Task, its class and Config), config
+overrides, ``render_mode``, ``render_size``, ``strict_actions``, the current
+episode (physics and task state, live agents), the seed generator and the
+ignored-action count; the copy rebuilds its simulator from the preset,
 so it steps on exactly as the original would (the same actions give the same
 observations and rewards) while the two stay independent.  One exception: an
 env that was never reset with a seed draws its episodes from fresh entropy, and
@@ -42,9 +57,11 @@ import warnings
 from collections.abc import Mapping
 
 import numpy as np
+from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from mjmarl.engine import check_seed, make_batch, seed_key
+from mjmarl.engine import BatchEnv, check_seed, make_batch, seed_key
+from mjmarl.tasks import Task
 
 
 class FinishedAgentActionWarning(UserWarning):
@@ -54,15 +71,17 @@ class FinishedAgentActionWarning(UserWarning):
 class MjMarlParallelEnv(ParallelEnv):
     """One env of an mjmarl preset as a PettingZoo ParallelEnv (see the module docs).
 
-    ``strict_actions=True`` refuses actions for finished agents instead of
-    ignoring them; ``overrides`` replace fields of the preset's Config.
+    ``name`` is a preset name (or ``.toml`` path), with ``overrides`` replacing
+    fields of its Config, or a :class:`~mjmarl.tasks.Task` instance (a task not
+    registered as a preset; no overrides then).  ``strict_actions=True`` refuses
+    actions for finished agents instead of ignoring them.
     """
 
     metadata = {"render_modes": ["rgb_array"], "name": "mjmarl", "is_parallelizable": True}
 
     def __init__(
         self,
-        name: str,
+        name: str | Task,
         render_mode: str | None = None,
         *,
         render_size=(480, 480),
@@ -74,7 +93,19 @@ class MjMarlParallelEnv(ParallelEnv):
         # the env keeps its state private and copies or converts what it returns,
         # so the core may write each step's outputs into reused buffers; it resets
         # by itself, so an ended episode stays at its last step (state(), render())
-        self.core = make_batch(name, 1, threads=1, autoreset=False, reuse_outputs=True, **overrides)
+        opts = {"threads": 1, "autoreset": False, "reuse_outputs": True}
+        if isinstance(name, Task):
+            if overrides:
+                raise ValueError(
+                    f"config overrides {sorted(overrides)} need a preset name; a Task "
+                    "instance comes with its Config"
+                )
+            self.core = BatchEnv(name, 1, **opts)
+            name = name.name
+        elif isinstance(name, str):
+            self.core = make_batch(name, 1, **opts, **overrides)
+        else:
+            raise ValueError(f"env must be a preset name or a Task, got {type(name).__name__}")
         task = self.core.task
         self.preset = name
         self.overrides = dict(overrides)
@@ -90,12 +121,32 @@ class MjMarlParallelEnv(ParallelEnv):
             "name": f"mjmarl_{name}",
             "render_fps": int(round(1.0 / task.control_dt)),
         }
-        prefix = task.agent_prefix
-        self.possible_agents = [f"{prefix}_{i}" for i in range(task.n_agents)]
+        self.possible_agents = list(task.agent_names)
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self.agents: list[str] = []
+        groups = self.core.groups
+        #: ``{group name: its agents}`` (one group unless the task declares several)
+        self.group_map = {g.name: g.agents for g in groups}
+        self._grouped = len(groups) > 1
         self._obs_space = self.core.observation_space
         self._act_space = self.core.action_space
+        if self._grouped:
+            obs_spaces, act_spaces = {}, {}
+            for g in groups:
+                obs_spaces[g.name] = spaces.Box(g.obs_low, g.obs_high, dtype=np.float32)
+                act_spaces[g.name] = (
+                    spaces.Box(g.action_low, g.action_high, dtype=np.float32)
+                    if g.n_discrete is None
+                    else spaces.Discrete(g.n_discrete)
+                )
+            group_of = {a: g for g in groups for a in g.agents}
+            self._obs_spaces = {a: obs_spaces[group_of[a].name] for a in self.possible_agents}
+            self._act_spaces = {a: act_spaces[group_of[a].name] for a in self.possible_agents}
+            self._obs_cols = {a: group_of[a].obs_dim for a in self.possible_agents}
+            self._groups = groups
+        else:
+            self._obs_spaces = dict.fromkeys(self.possible_agents, self._obs_space)
+            self._act_spaces = dict.fromkeys(self.possible_agents, self._act_space)
         self.state_space = self.core.global_state_space
         self._act_shape = self._act_space.shape
         self._state = None
@@ -108,11 +159,11 @@ class MjMarlParallelEnv(ParallelEnv):
     # method keeps every env that ever called it alive)
     def observation_space(self, agent):
         self._check_name(agent)
-        return self._obs_space
+        return self._obs_spaces[agent]
 
     def action_space(self, agent):
         self._check_name(agent)
-        return self._act_space
+        return self._act_spaces[agent]
 
     def _check_name(self, agent):
         if agent not in self._index:
@@ -133,7 +184,25 @@ class MjMarlParallelEnv(ParallelEnv):
         # index array made it a fancy-index assignment, 13 us of a 300 us step)
         self._alive_idx = slice(None)
         obs = np.array(obs)[0]
+        if self._grouped:
+            self._live_groups = self._live_by_group()
+            cols = self._obs_cols
+            out = {a: obs[i, : cols[a]] for i, a in enumerate(self.agents)}
+            return out, {a: {} for a in self.agents}
         return {a: obs[i] for i, a in enumerate(self.agents)}, {a: {} for a in self.agents}
+
+    def _live_by_group(self) -> list:
+        """``(group, live agents, their indices)`` of each group with a live agent
+        (a slice while the whole group lives: a plain copy when writing actions)."""
+        live = set(self.agents)
+        out = []
+        for g in self._groups:
+            names = [a for a in g.agents if a in live]
+            if len(names) == g.count:
+                out.append((g, names, slice(g.start, g.stop)))
+            elif names:
+                out.append((g, names, np.array([self._index[a] for a in names], np.intp)))
+        return out
 
     def _action_array(self, actions) -> np.ndarray:
         if self._state is None:
@@ -150,6 +219,8 @@ class MjMarlParallelEnv(ParallelEnv):
             self._ignored_now = []
         if len(actions) != len(agents) or any(a not in actions for a in agents):
             actions = self._live_actions(actions)
+        if self._grouped:
+            return self._grouped_action_array(actions)
         try:
             stacked = np.asarray([actions[a] for a in agents])
         except (ValueError, TypeError):  # ragged shapes
@@ -169,6 +240,34 @@ class MjMarlParallelEnv(ParallelEnv):
             self._bad_values(actions)
         arr = self._actions
         arr[0, self._alive_idx] = stacked
+        return arr
+
+    def _grouped_action_array(self, actions) -> np.ndarray:
+        """The padded (1, N, ...) action array of a task of several groups: each
+        group's live agents' actions, checked against the group's space, written
+        into its agents' rows (its first ``A_g`` channels when continuous)."""
+        arr = self._actions
+        for g, names, idx in self._live_groups:
+            try:
+                stacked = np.asarray([actions[a] for a in names])
+            except (ValueError, TypeError):  # ragged shapes
+                self._bad_values(actions)
+            if g.n_discrete is not None:
+                if (
+                    stacked.shape != (len(names),)
+                    or stacked.dtype.kind not in "iu"
+                    or not ((stacked >= 0) & (stacked < g.n_discrete)).all()
+                ):
+                    self._bad_values(actions)
+                arr[0, idx] = stacked
+            else:
+                if (
+                    stacked.shape != (len(names), g.act_dim)
+                    or stacked.dtype.kind not in "fiu"
+                    or np.count_nonzero(np.isfinite(stacked)) != stacked.size
+                ):
+                    self._bad_values(actions)
+                arr[0, idx, : g.act_dim] = stacked
         return arr
 
     def _live_actions(self, actions) -> dict:
@@ -212,16 +311,17 @@ class MjMarlParallelEnv(ParallelEnv):
         """ValueError naming the first agent whose action is malformed."""
         for agent, act in actions.items():
             a = np.asarray(act)
+            space = self._act_spaces[agent]  # the agent's group's space
             if self.core.discrete:
-                n = self._act_space.n
+                n = space.n
                 if a.shape != () or a.dtype.kind not in "iu" or not 0 <= int(a) < n:
                     raise ValueError(
                         f"action for {agent!r} must be an integer in 0..{n - 1}, got {act!r}"
                     )
                 continue
-            if a.shape != self._act_shape:
+            if a.shape != space.shape:
                 raise ValueError(
-                    f"action for {agent!r} must have shape {self._act_shape}, got {a.shape}"
+                    f"action for {agent!r} must have shape {space.shape}, got {a.shape}"
                 )
             if a.dtype.kind not in "fiu":
                 raise ValueError(f"action for {agent!r} must be numeric, got dtype {a.dtype}")
@@ -238,7 +338,11 @@ class MjMarlParallelEnv(ParallelEnv):
         terms = {k: v[0] for k, v in info["reward_terms"].items()}
         agents = self.agents
         idx = self._index
-        observations = {a: obs[idx[a]] for a in agents}
+        if self._grouped:
+            cols = self._obs_cols
+            observations = {a: obs[idx[a], : cols[a]] for a in agents}
+        else:
+            observations = {a: obs[idx[a]] for a in agents}
         rewards = {a: float(rew[idx[a]]) for a in agents}
         terminations = {a: bool(term[idx[a]]) for a in agents}
         truncations = {a: trunc for a in agents}
@@ -258,6 +362,8 @@ class MjMarlParallelEnv(ParallelEnv):
             if np.count_nonzero(term):
                 self.agents = [a for a in agents if not terminations[a]]
                 self._alive_idx = np.array([idx[a] for a in self.agents], np.intp)
+                if self._grouped:
+                    self._live_groups = self._live_by_group()
         return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:

@@ -12,7 +12,35 @@ carries its one-hot id when ``agent_id_obs`` is on).
 actions ``(B * N, A)`` float32 for Box tasks or ``(B * N,)`` integers for
 ``action_mode="discrete"`` presets (``Discrete(k)``; ``(B * N, 1)`` is accepted
 too).  ``num_envs`` (SB3's name) is the number of slots; the number of batched
-envs is :attr:`MjMarlVecEnv.num_batch_envs`.
+envs is :attr:`MjMarlVecEnv.num_batch_envs`, the agents per env that have slots
+:attr:`MjMarlVecEnv.n_agents`.
+
+**Agent groups** (:mod:`mjmarl.tasks.groups`).  One SB3 policy has one
+observation and one action space, so a task with several agent groups (a team
+of robots and drones) needs one of two choices, else ``ValueError`` naming the
+groups:
+
+- ``group="robot"`` serves one group: ``N = N_g`` slots per env, slot ``b * N_g
+  + j`` is agent ``j`` of the group in env ``b``, with the group's own spaces
+  (``D_g`` observation entries, ``A_g`` action channels or ``Discrete(n_g)``).
+  The other groups' actions come from ``others``: a callable ``others(obs) ->
+  {group: actions}`` given ``{group: (B, N_h, D_h)}`` observations of every
+  *other* group (the current step's, dead agents' all zero) and returning their
+  ``(B, N_h, A_h)`` float (or ``(B, N_h)`` int) actions, checked like the slots'
+  own.  The default ``others=None`` gives them zeros (discrete: action 0), the
+  no-op of the shipped tasks (no motion, no task action).  Rewards, dones and
+  infos are those of the served agents; ``global_state()`` is still the whole
+  team's.
+- ``pad=True`` gives every agent a slot with the task's padded spaces: an agent
+  of group ``g`` sees its ``D_g`` entries followed by zeros and only its first
+  ``A_g`` action channels act (the rest are ignored by the task), so one shared
+  policy must tell the kinds apart from the observation (e.g. ``agent_id_obs``
+  or the zero padding) and its outputs in another group's channels have no
+  effect on (and get no gradient signal from) the env.  Discrete tasks whose
+  groups have different numbers of actions cannot be padded (a shared
+  ``Discrete`` policy would pick actions a group lacks): use ``group=``.
+
+A task of one group needs neither (``group=`` may name its one group).
 
 **Dones.**  The core resets an env inside ``step`` when its episode ends (all
 agents terminated, or ``max_steps`` reached).  A slot reports ``done=True``
@@ -119,7 +147,7 @@ class _Slot:
         object.__setattr__(self, "_vec", vec)
         object.__setattr__(self, "env_index", env_index)
         object.__setattr__(self, "agent_index", agent_index)
-        object.__setattr__(self, "agent", f"{vec.core.task.agent_prefix}_{agent_index}")
+        object.__setattr__(self, "agent", vec.core.agent_names[agent_index])
 
     @property
     def observation_space(self) -> spaces.Space:
@@ -173,7 +201,8 @@ class _SlotVecEnv:
     existing :class:`~mjmarl.engine.BatchEnv` (then ``num_envs`` must be None or
     match it).  ``threads`` is the MuJoCo thread count of a new BatchEnv;
     ``render_mode`` is None or ``"rgb_array"``, ``render_size`` the frame
-    ``(width, height)``.
+    ``(width, height)``.  ``group`` / ``others`` / ``pad`` choose how a task of
+    several agent groups is served (module docs, "Agent groups").
     """
 
     def __init__(
@@ -185,6 +214,9 @@ class _SlotVecEnv:
         render_mode: str | None = None,
         render_size: tuple[int, int] = (240, 240),
         threads: int | None = None,
+        group: str | None = None,
+        others=None,
+        pad: bool = False,
         **overrides,
     ):
         if render_mode not in (None, "rgb_array"):
@@ -210,20 +242,67 @@ class _SlotVecEnv:
         self.core = core
         self.overrides = dict(overrides)
         self.num_batch_envs = core.num_envs
-        self.n_agents = core.n_agents
         self.discrete = core.discrete
+        obs_space, act_space = self._served(group, others, pad)
+        #: agents per env that have slots (the served group's, else the task's)
+        self.n_agents = self._stop - self._first
         self._render_mode = render_mode
         self.render_size = tuple(int(v) for v in render_size)
         self._seed = check_seed(seed)
         self._rng = np.random.default_rng(self._seed)
         self._pending_seed: int | None = self._seed
         self.state: EnvState | None = None
-        self._dead = np.zeros((self.num_batch_envs, self.n_agents), bool)
+        self._dead = np.zeros((self.num_batch_envs, self.core.n_agents), bool)
         self._actions: np.ndarray | None = None
         self._renderer = None
         self._frames: dict[int, np.ndarray] = {}
         self._slots = self._make_slots()
-        super().__init__(len(self._slots), core.observation_space, core.action_space)
+        super().__init__(len(self._slots), obs_space, act_space)
+
+    def _served(self, group, others, pad) -> tuple[spaces.Space, spaces.Space]:
+        """Check the group choice (module docs) and set the served agents; returns
+        the slots' observation and action spaces."""
+        core = self.core
+        groups = core.groups
+        names = [g.name for g in groups]
+        if others is not None and not callable(others):
+            raise ValueError(f"others must be a callable obs -> {{group: actions}}, got {others!r}")
+        #: the served group (None: every agent has a slot)
+        self.group = None
+        self._others = others
+        self._first, self._stop, self._obs_cols = 0, core.n_agents, core.task.obs_dim
+        if group is not None:
+            if pad:
+                raise ValueError("choose group=... (one group's agents) or pad=True, not both")
+            if group not in names:
+                raise ValueError(f"unknown agent group {group!r}; this env's groups are {names}")
+        if len(groups) == 1:
+            if others is not None:
+                raise ValueError("others= needs a task of several agent groups")
+            return core.observation_space, core.action_space
+        if group is None and not pad:
+            raise ValueError(
+                f"this task has agent groups {names} with their own spaces: pass group=<one "
+                "of them> to serve one group (the others act through others=) or pad=True "
+                "for every agent on the padded spaces (see mjmarl.wrappers.sb3)"
+            )
+        if pad:
+            if others is not None:
+                raise ValueError("others= needs group=...: with pad=True every agent has a slot")
+            counts = {g.name: g.n_discrete for g in groups}
+            if self.discrete and len(set(counts.values())) > 1:
+                raise ValueError(
+                    f"pad=True cannot serve discrete groups with different numbers of actions "
+                    f"{counts}: pass group=<one of {names}>"
+                )
+            return core.observation_space, core.action_space
+        g = groups[names.index(group)]
+        self.group = group
+        self._first, self._stop, self._obs_cols = g.start, g.stop, g.obs_dim
+        obs_space = spaces.Box(g.obs_low, g.obs_high, dtype=np.float32)
+        if self.discrete:
+            return obs_space, spaces.Discrete(g.n_discrete)
+        return obs_space, spaces.Box(g.action_low, g.action_high, dtype=np.float32)
 
     # -------------------------------------------------------------- pickling
     _SLOT_FIELDS = ("_vec", "env_index", "agent_index", "agent")
@@ -250,22 +329,29 @@ class _SlotVecEnv:
 
     def _make_slots(self) -> list[_Slot]:
         b, n = np.divmod(np.arange(self.num_batch_envs * self.n_agents), self.n_agents)
-        return [_Slot(self, int(i), int(j)) for i, j in zip(b, n, strict=True)]
+        return [_Slot(self, int(i), self._first + int(j)) for i, j in zip(b, n, strict=True)]
 
     # ---------------------------------------------------------------- layout
     def slot(self, env_index: int, agent_index: int) -> int:
-        """Slot of agent ``agent_index`` of env ``env_index`` (``b * N + n``)."""
-        return int(env_index) * self.n_agents + int(agent_index)
+        """Slot of agent ``agent_index`` (on the task's agent axis) of env
+        ``env_index``: ``b * N + n`` (``n`` counted within the served group)."""
+        j = int(agent_index) - self._first
+        if not 0 <= j < self.n_agents:
+            raise ValueError(
+                f"agent {agent_index} has no slot: this VecEnv serves agents "
+                f"{self._first}..{self._stop - 1} (group {self.group!r})"
+            )
+        return int(env_index) * self.n_agents + j
 
     def env_agent(self, slot: int) -> tuple[int, int]:
-        """``(env_index, agent_index)`` of ``slot``."""
+        """``(env_index, agent_index)`` of ``slot`` (the agent on the task's axis)."""
         b, n = divmod(int(slot), self.n_agents)
-        return b, n
+        return b, self._first + n
 
     @property
     def alive(self) -> np.ndarray:
-        """(B, N) bool: which agents are alive (not dead, see the module docs)."""
-        return ~self._dead
+        """(B, N) bool: which agents with slots are alive (not dead, see the module docs)."""
+        return ~self._dead[:, self._first : self._stop]
 
     def _where(self, slot: int) -> str:
         b, n = self.env_agent(slot)
@@ -285,18 +371,58 @@ class _SlotVecEnv:
         self._reset_seeds()
         self._reset_options()
         self.state, obs = self.core.reset(seed_key(seed))
-        self._dead[:] = False
+        obs = np.array(obs, np.float32)
+        self._dead = np.zeros((self.num_batch_envs, self.core.n_agents), bool)
         self._actions = None
         self._frames.clear()
         self.reset_infos = [
             {"env_index": s.env_index, "agent_index": s.agent_index, "seed": seed}
             for s in self._slots
         ]
-        return np.array(obs, np.float32).reshape(self.num_envs, -1)
+        return self._slot_obs(obs)
+
+    def _slot_obs(self, obs: np.ndarray) -> np.ndarray:
+        """The slots' (num_slots, D) observations of the (B, N, D) padded ones (the
+        other groups' kept for ``others``)."""
+        if self.group is None:
+            return obs.reshape(self.num_envs, -1)
+        self._obs = obs
+        return obs[:, self._first : self._stop, : self._obs_cols].reshape(self.num_envs, -1)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._need_reset()
-        self._actions = self._check(actions)
+        acts = self._check(actions)
+        if self.group is not None:
+            acts = self._with_others(acts)
+        self._actions = acts
+
+    def _with_others(self, acts: np.ndarray) -> np.ndarray:
+        """The padded (B, N, ...) actions: the slots' ``acts`` and the other groups'
+        (from ``others``, or zeros; module docs)."""
+        core = self.core
+        split = core.split_obs(self._obs)
+        other = {g: o for g, o in split.items() if g != self.group}
+        if self._others is None:
+            b = self.num_batch_envs
+            theirs = {
+                g.name: np.zeros((b, g.count), np.int32)
+                if self.discrete
+                else np.zeros((b, g.count, g.act_dim), np.float32)
+                for g in core.groups
+                if g.name in other
+            }
+        else:
+            theirs = self._others(other)
+            if not isinstance(theirs, dict) or set(theirs) != set(other):
+                raise ValueError(
+                    f"others(obs) must return a dict of actions of the groups {sorted(other)}, "
+                    f"got {type(theirs).__name__}"
+                    + (f" with keys {sorted(theirs)}" if isinstance(theirs, dict) else "")
+                )
+        padded = core.check_actions(core.join_actions({**theirs, self.group: acts}))
+        if self._dead.any():
+            padded[self._dead] = 0  # as for the slots: dead agents' actions are ignored
+        return padded
 
     def step_wait(self):
         if self._actions is None:
@@ -316,11 +442,16 @@ class _SlotVecEnv:
         dead = (was_dead | term) & ~env_done[:, None]
         obs[dead] = 0.0
         self._dead = dead
+        first, stop, cols = self._first, self._stop, self._obs_cols
+        if self.group is not None:  # the served group's agents only
+            rew, done, term = rew[:, first:stop], done[:, first:stop], term[:, first:stop]
+            dead = dead[:, first:stop]
         infos: list[dict[str, Any]] = [{"alive": not d} for d in dead.reshape(-1)]
         if done.any() or env_done.any():
-            final_obs = np.asarray(info["final_obs"], np.float32)
+            final_obs = np.asarray(info["final_obs"], np.float32)[:, first:stop, :cols]
             ret = np.asarray(info["episode_return"], np.float32)
             team = ret.sum(-1)
+            ret = ret[:, first:stop]
             n_ag = self.n_agents
             for b in np.flatnonzero(env_done):
                 for n in range(n_ag):
@@ -331,7 +462,7 @@ class _SlotVecEnv:
                     **{"TimeLimit.truncated": bool(trunc[b] and not term[b, n])},
                     agent_return=float(ret[b, n]),
                 )
-        return obs.reshape(self.num_envs, -1), rew.reshape(-1), done.reshape(-1), infos
+        return self._slot_obs(obs), rew.reshape(-1), done.reshape(-1), infos
 
     def _need_reset(self) -> None:
         if self.state is None:
@@ -359,6 +490,7 @@ class _SlotVecEnv:
                     f"discrete action {a[i]} of {self._where(i)} is outside 0..{k - 1}"
                 )
             out = a.astype(np.int32).reshape(self.num_batch_envs, self.n_agents)
+            dead = self._dead[:, self._first : self._stop]
         else:
             shape = (s,) + self.action_space.shape
             if a.shape != shape:
@@ -375,8 +507,9 @@ class _SlotVecEnv:
                     f"action of {self._where(i)} is not finite (NaN or inf) in channel {c}: {a[i]}"
                 )
             out = a.astype(np.float32).reshape((self.num_batch_envs, self.n_agents, -1))
-        if self._dead.any():
-            out[self._dead] = 0  # dead agents' actions are ignored (out is a fresh copy)
+            dead = self._dead[:, self._first : self._stop]
+        if dead.any():
+            out[dead] = 0  # dead agents' actions are ignored (out is a fresh copy)
         return out
 
     # ----------------------------------------------------------------- seeding
@@ -510,9 +643,21 @@ def sb3_vec_env(
     *,
     render_mode: str | None = None,
     threads: int | None = None,
+    group: str | None = None,
+    others=None,
+    pad: bool = False,
     **overrides,
 ) -> _SlotVecEnv:
-    """:class:`MjMarlVecEnv` of preset ``name`` with ``num_envs`` envs (slots: module docs)."""
+    """:class:`MjMarlVecEnv` of preset ``name`` with ``num_envs`` envs (slots and
+    ``group`` / ``others`` / ``pad`` for agent groups: module docs)."""
     return _vec_env_class()(
-        name, num_envs, seed=seed, render_mode=render_mode, threads=threads, **overrides
+        name,
+        num_envs,
+        seed=seed,
+        render_mode=render_mode,
+        threads=threads,
+        group=group,
+        others=others,
+        pad=pad,
+        **overrides,
     )
