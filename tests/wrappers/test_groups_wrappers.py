@@ -170,3 +170,126 @@ def test_recorders_name_agents_per_group():
         assert renderer.agent_names == SCOUTS + PICKERS
     finally:
         renderer.close()
+
+
+# ------------------------------------------------------------------------ SB3
+def vec(b=2, max_steps=30, mode="unicycle", **kw):
+    from mjmarl.wrappers.sb3 import MjMarlVecEnv
+
+    return MjMarlVecEnv(mjmarl.BatchEnv(toy(mode, max_steps), b), **kw)
+
+
+def test_sb3_a_multi_group_task_needs_a_choice():
+    with pytest.raises(ValueError, match=r"agent groups \['scout', 'picker'\].*group=.*pad=True"):
+        vec()
+    with pytest.raises(ValueError, match=r"unknown agent group 'robot'.*\['scout', 'picker'\]"):
+        vec(group="robot")
+    with pytest.raises(ValueError, match="not both"):
+        vec(group="scout", pad=True)
+    with pytest.raises(ValueError, match="different numbers of actions"):
+        vec(mode="discrete", pad=True)
+    with pytest.raises(ValueError, match="several agent groups"):
+        mjmarl.sb3_vec_env("picking-2ag-easy", 1, others=lambda obs: {})
+    single = mjmarl.sb3_vec_env("picking-2ag-easy", 2, group="robot")  # its one group
+    assert single.num_envs == 4 and single.observation_space == single.core.observation_space
+
+
+@pytest.mark.slow
+def test_sb3_serves_one_group_with_the_others_from_a_policy_or_no_ops():
+    """Slots are the pickers' (their spaces, observations, rewards); the scouts act
+    through others= (given their own observations) or zeros, as the engine stepped
+    with join_actions of the same actions shows, across an auto-reset."""
+    seen = []
+
+    def scouts_forward(obs):
+        seen.append(obs["scout"].copy())
+        return {"scout": np.tile(np.float32([0.3, 0.5]), (2, 2, 1))}
+
+    for others in (None, scouts_forward):
+        v = vec(group="picker", others=others, seed=3)
+        assert v.num_envs == 4 and v.n_agents == 2 and v.group == "picker"
+        assert v.observation_space.shape == (v.core.task.obs_dim,)
+        assert [(v.get_attr("agent", i)[0], v.env_agent(i)) for i in (0, 3)] == [
+            ("picker_0", (0, 2)),
+            ("picker_1", (1, 3)),
+        ]
+        ref = mjmarl.BatchEnv(toy(max_steps=30), 2)
+        state, robs = ref.reset(seed_key(3))
+        obs = v.reset()
+        rng = np.random.default_rng(0)
+        done_seen = False
+        for _ in range(35):
+            split = ref.split_obs(np.asarray(robs))
+            np.testing.assert_array_equal(obs, split["picker"].reshape(4, -1))
+            acts = rng.uniform(-1, 1, (4, 3)).astype(np.float32)
+            if others is None:
+                theirs = np.zeros((2, 2, 2), np.float32)
+            else:
+                theirs = others({"scout": split["scout"]})["scout"]
+            obs, rew, done, infos = v.step(acts)
+            if others is not None:  # the env called others on the scouts' obs, as we did
+                np.testing.assert_array_equal(seen.pop(), seen.pop())
+            joined = ref.join_actions({"scout": theirs, "picker": acts.reshape(2, 2, 3)})
+            state, robs, rrew, *_ = ref.step(state, joined)
+            np.testing.assert_array_equal(rew, np.asarray(rrew)[:, 2:].reshape(-1))
+            if done.any():
+                done_seen = True
+                assert infos[0]["terminal_observation"].shape == (v.core.task.obs_dim,)
+        assert done_seen
+    assert seen == []  # others was called once a step, on the scouts' current obs
+    bad = vec(group="picker", others=lambda obs: {"picker": obs})
+    bad.reset()
+    with pytest.raises(ValueError, match=r"actions of the groups \['scout'\]"):
+        bad.step(np.zeros((4, 3), np.float32))
+    with pytest.raises(ValueError, match=r"shape \(num_slots, act_dim\) = \(4, 3\)"):
+        v.step(np.zeros((4, 2), np.float32))
+
+
+def test_sb3_scout_slots_and_padded_slots():
+    v = vec(group="scout", mode="discrete")
+    assert v.action_space == spaces.Discrete(5) and v.observation_space.shape[0] == 42
+    v.reset()
+    with pytest.raises(ValueError, match=r"discrete action 5 of slot 1 .*'scout_1'.* 0\.\.4"):
+        v.step(np.array([0, 5, 0, 0]))
+    v.step(np.array([0, 4, 1, 2]))
+    p = vec(pad=True, seed=1)
+    assert p.num_envs == 8 and p.observation_space == p.core.observation_space
+    obs = p.reset()
+    _, ref = mjmarl.BatchEnv(toy(max_steps=30), 2).reset(seed_key(1))
+    np.testing.assert_array_equal(obs, np.asarray(ref).reshape(8, -1))
+    assert (obs.reshape(2, 4, -1)[:, :2, -SCOUT_DROP:] == 0).all()  # the scouts' padding
+
+
+def test_sb3_group_env_copy_continues():
+    v = vec(group="picker", seed=2)
+    v.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        v.step(rng.uniform(-1, 1, (4, 3)).astype(np.float32))
+    twin = pickle.loads(pickle.dumps(v))
+    assert twin.group == "picker" and twin.num_envs == 4
+    acts = np.random.default_rng(1).uniform(-1, 1, (30, 4, 3)).astype(np.float32)
+    for a in acts:
+        o1, r1, d1, _ = v.step(a)
+        o2, r2, d2, _ = twin.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
+        np.testing.assert_array_equal(d1, d2)
+
+
+def test_sb3_ppo_updates_the_pickers_policy():
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    env = VecMonitor(vec(group="picker", max_steps=16))
+    model = PPO("MlpPolicy", env, n_steps=32, batch_size=64, n_epochs=2, seed=0, device="cpu")
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(256)
+    assert model.num_timesteps == 256
+    assert model.policy.observation_space.shape == (45,)  # the pickers' full observation
+    assert model.policy.action_space.shape == (3,)
+    after = list(model.policy.parameters())
+    assert all(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
+    assert len(model.ep_info_buffer) > 0  # whole picker episodes were reported
+    assert all(np.isfinite(e["r"]) for e in model.ep_info_buffer)
