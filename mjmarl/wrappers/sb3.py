@@ -114,7 +114,8 @@ by the core.
 
 **Pickling.**  ``pickle`` and ``copy.deepcopy`` carry the preset (or the
 BatchEnv's own recipe), overrides, seeds and seed generator, the current states
-of all envs, the dead-agent mask, render settings and attributes set on slots;
+of all envs, the dead-agent mask, render settings, attributes set on slots and
+the served group (with ``others``, which must then be picklable itself);
 the copy rebuilds its simulator and steps on exactly as the original would.  So
 the env can be sent to SB3's ``SubprocVecEnv`` workers or saved with a model's
 training state.
