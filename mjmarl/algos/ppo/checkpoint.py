@@ -180,15 +180,34 @@ def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
         "action": {
             "discrete": pol.discrete,
             "n": pol.n,
-            "low": list(pol.low),
-            "high": list(pol.high),
+            "low": list(getattr(pol, "low", ())),
+            "high": list(getattr(pol, "high", ())),
         },
+        **({"groups": group_meta(setup.groups)} if setup.grouped else {}),
         "num_seeds": runner.k,
         "update": update,
         "env_steps": update * runner.args.num_envs * runner.args.num_steps,
         "wall_time": wall_time,
         "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+
+
+def group_meta(groups) -> list[dict]:
+    """What a checkpoint records of a task's agent groups (several groups only): each
+    group's name, agents and spaces, which a policy loaded for an env must match."""
+    return [
+        {
+            "name": g.name,
+            "start": int(g.start),
+            "count": int(g.count),
+            "obs_dim": int(g.obs_dim),
+            "act_dim": int(g.act_dim),
+            "n_discrete": None if g.n_discrete is None else int(g.n_discrete),
+            "action_low": [float(x) for x in g.action_low],
+            "action_high": [float(x) for x in g.action_high],
+        }
+        for g in groups
+    ]
 
 
 def save(path, runner, ts, carry, wall_time: float, extra: dict | None = None) -> None:
@@ -258,19 +277,34 @@ def load_policy(path, env, seed_index: int = 0):
     if n_act != act["n"]:
         raise CheckpointError(f"{p}: the policy has {act['n']} actions; this env has {n_act}")
     args = args_from_dict(meta["args"])
-    policy = Policy(
-        act["discrete"],
-        act["n"],
-        tuple(args.hidden),
-        args.init_log_std,
-        tuple(act["low"]),
-        tuple(act["high"]),
-        args.recurrent,
-    )
+    saved_groups = meta.get("groups")
+    env_groups = tuple(env.groups) if len(env.groups) > 1 else ()
+    if (saved_groups or []) != (group_meta(env_groups) if env_groups else []):
+        have = [g.name for g in env_groups] or "one group"
+        want = [g["name"] for g in saved_groups] if saved_groups else "one group"
+        raise CheckpointError(
+            f"{p}: the policy was trained on agent groups {want}; this env has {have} "
+            "(or the groups' agents or spaces differ)"
+        )
+    if env_groups:
+        from mjmarl.algos.ppo.networks import GroupPolicy
+
+        policy = GroupPolicy.for_groups(env_groups, args.hidden, args.init_log_std, args.recurrent)
+    else:
+        policy = Policy(
+            act["discrete"],
+            act["n"],
+            tuple(args.hidden),
+            args.init_log_std,
+            tuple(act["low"]),
+            tuple(act["high"]),
+            args.recurrent,
+        )
     cols = tuple(meta.get("critic_obs_columns", ()))
     setup = Setup.build(
-        args, policy, meta["n_agents"], meta["obs_dim"], meta["state_dim"], critic_obs_columns=cols
-    )
+        args, policy, meta["n_agents"], meta["obs_dim"], meta["state_dim"],
+        critic_obs_columns=cols, groups=env_groups,
+    )  # fmt: skip
     k = int(meta["num_seeds"])
     if not 0 <= seed_index < k:
         raise ValueError(f"seed_index {seed_index} out of range: {p} holds {k} seed(s)")

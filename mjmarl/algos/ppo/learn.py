@@ -25,6 +25,7 @@ from mjmarl.algos.ppo.state import (
     Transition,
     critic_input,
     normalized_inputs,
+    updated_stats,
 )
 from mjmarl.engine import multidevice as md
 
@@ -72,9 +73,11 @@ def _gradient_step(setup: Setup, carry, loss_fn, *loss_args):
 
 def _sequence_epochs(setup: Setup, ts: TrainState, samples: Minibatch, reset, rnn0, key):
     """``update_epochs`` epochs of minibatches of whole agent sequences (recurrent runs):
-    the B * N sequences of T steps are shuffled and split into ``num_minibatches``."""
+    the B * N sequences of T steps are shuffled and split into ``num_minibatches``
+    (agent groups: the B env sequences, each of every agent)."""
     a = setup.args
-    t, lead = reset.shape[0], reset.shape[1:]
+    t = reset.shape[0]
+    lead = reset.shape[1:-1] if setup.grouped else reset.shape[1:]
     n_seq = math.prod(lead)
 
     def seqs(x):  # (T, B, N, ...) -> (T, B * N, ...)
@@ -110,11 +113,13 @@ def _sequence_epochs(setup: Setup, ts: TrainState, samples: Minibatch, reset, rn
 
 
 def _sample_epochs(setup: Setup, ts: TrainState, samples: Minibatch, key):
-    """``update_epochs`` epochs of ``num_minibatches`` shuffled minibatches of samples."""
+    """``update_epochs`` epochs of ``num_minibatches`` shuffled minibatches of samples
+    (agent groups: a sample is one env step of every agent, the agent axis kept)."""
     a = setup.args
     mask = samples.mask
-    n = math.prod(mask.shape)
-    samples = jax.tree.map(lambda x: x.reshape((n,) + x.shape[mask.ndim :]), samples)
+    lead = mask.ndim - 1 if setup.grouped else mask.ndim
+    n = math.prod(mask.shape[:lead])
+    samples = jax.tree.map(lambda x: x.reshape((n,) + x.shape[lead:]), samples)
     mb_size = n // a.num_minibatches
 
     def minibatch_step(carry, mb: Minibatch):
@@ -194,8 +199,8 @@ def learn(setup: Setup, ts: TrainState, traj: Transition, rnn0: RNNCarry | None 
     # statistics of the inputs, for the next rollout (live agents only)
     obs_stats, critic_stats = ts.obs_stats, ts.critic_stats
     if a.norm_obs:
-        obs_stats = norm.update(obs_stats, traj.obs, mask)
-        critic_stats = norm.update(critic_stats, c_raw, mask)
+        obs_stats = updated_stats(setup, obs_stats, traj.obs, mask)
+        critic_stats = updated_stats(setup, critic_stats, c_raw, mask)
 
     team = jnp.sum(traj.episode_return, -1)
     episodes = jnp.sum(traj.done)
@@ -204,6 +209,15 @@ def learn(setup: Setup, ts: TrainState, traj: Transition, rnn0: RNNCarry | None 
         metrics["charts/task_return"] = jnp.sum(jnp.where(traj.done, task_team, 0.0)) / (
             jnp.maximum(episodes, 1)
         )
+    kinds = [("return", traj.episode_return)]
+    if setup.shaping_terms:
+        kinds.append(("task_return", traj.episode_task_return))
+    for g in setup.groups:  # each group's part of the team return
+        for name, ret in kinds:
+            part = jnp.sum(ret[..., g.start : g.stop], -1)
+            metrics[f"{name}/{g.name}"] = jnp.sum(jnp.where(traj.done, part, 0.0)) / (
+                jnp.maximum(episodes, 1)
+            )
     frac = 1.0 - ts.update.astype(jnp.float32) / a.num_updates
     metrics.update(
         {

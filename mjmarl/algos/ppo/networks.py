@@ -269,3 +269,205 @@ class Policy:
         low, high = np.asarray(self.low, np.float32), np.asarray(self.high, np.float32)
         u = jnp.clip(raw, -1.0, 1.0)
         return (0.5 * (high + low) + 0.5 * (high - low) * u).astype(jnp.float32)
+
+
+# ------------------------------------------------------------------ agent groups
+
+
+def _pad(x, width: int):
+    """``x`` with zeros appended on its last axis up to ``width`` entries."""
+    extra = width - x.shape[-1]
+    if extra == 0:
+        return x
+    return jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (extra,), x.dtype)], -1)
+
+
+class _Apply:
+    """A module-like view of a group network: ``apply(params, *inputs)`` as a flax
+    module's (what :func:`unroll` and the losses call)."""
+
+    def __init__(self, net):
+        self.net = net
+
+    def apply(self, params, *inputs):
+        if len(inputs) == 1:
+            return self.net.apply(params, inputs[0])
+        return self.net.step(params, *inputs)
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupPolicy:
+    """One actor per agent group (:mod:`mjmarl.tasks.groups`): parameters shared by the
+    agents of a group, not across groups.
+
+    Methods take the padded arrays of the whole agent axis, as :class:`Policy`'s do
+    (observations (..., N, D), raw actions (..., N, A) or (..., N)), with the agent
+    axis second to last (last for discrete raw actions).  The actor of group ``g``
+    sees its agents' first ``D_g`` observation columns and samples its own action
+    space: ``A_g`` Gaussian channels (the raw action is padded with zeros up to
+    ``A``, and so is the env action: the env ignores those channels) or ``n_g``
+    Categorical logits (env actions ``0 .. n_g - 1``).  Log-probabilities and
+    entropies of an agent come from its group's distribution.  Parameters are
+    ``{group name: that actor's parameters}``.
+    """
+
+    #: per group: (name, first agent, agent after the last, observation columns D_g)
+    slices: tuple[tuple[str, int, int, int], ...]
+    policies: tuple[Policy, ...]  # the group's own actor (its action space)
+    n: int  # padded width: action channels A, or the largest n_g (discrete)
+
+    @classmethod
+    def for_groups(
+        cls, groups, hidden: Sequence[int], init_log_std: float, recurrent: bool = False
+    ) -> GroupPolicy:
+        """The policy of a task's :class:`~mjmarl.tasks.groups.AgentGroup` tuple."""
+        pols = []
+        for g in groups:
+            if g.n_discrete is not None:
+                pols.append(Policy(True, int(g.n_discrete), tuple(hidden), init_log_std,
+                                   recurrent=recurrent))  # fmt: skip
+            else:
+                low = tuple(float(x) for x in g.action_low)
+                high = tuple(float(x) for x in g.action_high)
+                pols.append(Policy(False, len(low), tuple(hidden), init_log_std, low, high,
+                                   recurrent))  # fmt: skip
+        slices = tuple((g.name, int(g.start), int(g.stop), int(g.obs_dim)) for g in groups)
+        return cls(slices, tuple(pols), max(p.n for p in pols))
+
+    @property
+    def discrete(self) -> bool:
+        return self.policies[0].discrete
+
+    @property
+    def recurrent(self) -> bool:
+        return self.policies[0].recurrent
+
+    @property
+    def hidden(self) -> tuple[int, ...]:
+        return self.policies[0].hidden
+
+    @property
+    def hidden_size(self) -> int:
+        return self.policies[0].hidden_size
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(s[0] for s in self.slices)
+
+    @property
+    def module(self) -> _Apply:
+        return _Apply(self)
+
+    def _each(self):
+        return zip(self.slices, self.policies, strict=True)
+
+    def init(self, key, obs_dim: int = 0):
+        """``{group: actor parameters}`` (``obs_dim`` is unused: each group has its own)."""
+        keys = jax.random.split(key, len(self.policies))
+        return {s[0]: p.init(k, s[3]) for (s, p), k in zip(self._each(), keys, strict=True)}
+
+    def apply(self, params, obs):
+        """Each group's distribution parameters for its agents (a tuple, group order)."""
+        return tuple(
+            p.module.apply(params[name], obs[..., a:b, :d]) for (name, a, b, d), p in self._each()
+        )
+
+    def step(self, params, carry, obs, reset):
+        """Recurrent: ``(carry (..., N, H), per-group distribution parameters)``."""
+        carries, outs = [], []
+        for (name, a, b, d), p in self._each():
+            c, out = p.step(params[name], carry[..., a:b, :], obs[..., a:b, :d], reset[..., a:b])
+            carries.append(c)
+            outs.append(out)
+        return jnp.concatenate(carries, -2), tuple(outs)
+
+    def _join_raw(self, raws):
+        if self.discrete:
+            return jnp.concatenate(raws, -1)
+        return jnp.concatenate([_pad(r, self.n) for r in raws], -2)
+
+    def _raw(self, raw, i: int):
+        _, a, b, _ = self.slices[i]
+        if self.discrete:
+            return raw[..., a:b]
+        return raw[..., a:b, : self.policies[i].n]
+
+    def sample_from(self, outs, key):
+        keys = jax.random.split(key, len(self.policies))
+        return self._join_raw(
+            [p.sample_from(o, k) for p, o, k in zip(self.policies, outs, keys, strict=True)]
+        )
+
+    def sample(self, params, obs, key):
+        return self.sample_from(self.apply(params, obs), key)
+
+    def mode_from(self, outs):
+        return self._join_raw([p.mode_from(o) for p, o in zip(self.policies, outs, strict=True)])
+
+    def mode(self, params, obs):
+        return self.mode_from(self.apply(params, obs))
+
+    def log_prob_entropy_from(self, outs, raw):
+        pairs = [
+            p.log_prob_entropy_from(o, self._raw(raw, i))
+            for i, (p, o) in enumerate(zip(self.policies, outs, strict=True))
+        ]
+        return (
+            jnp.concatenate([lp for lp, _ in pairs], -1),
+            jnp.concatenate([e for _, e in pairs], -1),
+        )
+
+    def log_prob_entropy(self, params, obs, raw):
+        return self.log_prob_entropy_from(self.apply(params, obs), raw)
+
+    def to_env(self, raw):
+        """Padded env actions: each group's own (zeros in the channels it does not own)."""
+        if self.discrete:
+            return raw.astype(jnp.int32)
+        acts = [_pad(p.to_env(self._raw(raw, i)), self.n) for i, p in enumerate(self.policies)]
+        return jnp.concatenate(acts, -2)
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupCritic:
+    """IPPO with agent groups: one critic per group on its agents' own observation
+    columns (inputs (..., N, D) padded, values (..., N)); parameters
+    ``{group name: that critic's parameters}``.  Called as a flax critic module is:
+    ``apply(params, x)``, or ``apply(params, carry, x, reset)`` when recurrent."""
+
+    slices: tuple[tuple[str, int, int, int], ...]  # as GroupPolicy's: D_g = input width
+    hidden: tuple[int, ...]
+    recurrent: bool = False
+
+    @property
+    def net(self) -> nn.Module:
+        return RecurrentCritic(self.hidden) if self.recurrent else Critic(self.hidden)
+
+    def init(self, key, *inputs):
+        """``{group: critic parameters}`` (``inputs`` as a flax init's: only their
+        leading shape matters, each group has its own input width)."""
+        keys = jax.random.split(key, len(self.slices))
+        out = {}
+        for (name, _, _, d), k in zip(self.slices, keys, strict=True):
+            x = jnp.zeros((1, d), jnp.float32)
+            if self.recurrent:
+                h = jnp.zeros((1, self.hidden[-1]), jnp.float32)
+                out[name] = self.net.init(k, h, x, jnp.zeros((1,), bool))
+            else:
+                out[name] = self.net.init(k, x)
+        return out
+
+    def apply(self, params, *inputs):
+        net = self.net
+        if not self.recurrent:
+            (x,) = inputs
+            return jnp.concatenate(
+                [net.apply(params[n], x[..., a:b, :d]) for n, a, b, d in self.slices], -1
+            )
+        carry, x, reset = inputs
+        carries, values = [], []
+        for n, a, b, d in self.slices:
+            c, v = net.apply(params[n], carry[..., a:b, :], x[..., a:b, :d], reset[..., a:b])
+            carries.append(c)
+            values.append(v)
+        return jnp.concatenate(carries, -2), jnp.concatenate(values, -1)

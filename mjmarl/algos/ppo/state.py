@@ -1,4 +1,17 @@
-"""The static setup of a PPO run, its training state, and acting (sampled and greedy)."""
+"""The static setup of a PPO run, its training state, and acting (sampled and greedy).
+
+**Agent groups** (a task with more than one :class:`~mjmarl.tasks.groups.AgentGroup`):
+the actor is a :class:`~.networks.GroupPolicy` (one shared actor per group), the
+actor's input statistics are kept per group over each group's own columns, and
+minibatches keep the agent axis (a sample is one env step of every agent, so that
+each group's actor takes its agents' slice).  MAPPO keeps **one** centralised
+critic on the global state and the one-hot agent id: the state is the same joint
+state for every agent, the id already tells the critic whose value (hence which
+group's) it predicts, and one critic learns from every agent's samples.  IPPO's
+critic sees the agent's own observation, whose columns mean different things per
+group: one critic per group (:class:`~.networks.GroupCritic`).  A task of one
+group trains exactly as before (same parameters, same numbers).
+"""
 
 from __future__ import annotations
 
@@ -15,7 +28,7 @@ from jax.sharding import Mesh
 from mjmarl.algos.ppo import normalize as norm
 from mjmarl.algos.ppo.args import Args
 from mjmarl.algos.ppo.losses import LossConfig
-from mjmarl.algos.ppo.networks import Critic, Policy, RecurrentCritic
+from mjmarl.algos.ppo.networks import Critic, GroupCritic, GroupPolicy, Policy, RecurrentCritic
 from mjmarl.engine import seed_key
 
 OBS_CLIP = 10.0  # normalised inputs are clipped to +-OBS_CLIP
@@ -38,6 +51,13 @@ class Setup:
     shaping_terms: tuple[str, ...] = ()
     #: --critic-input agent-specific: the observation columns the critic input keeps
     critic_obs_columns: tuple[int, ...] = ()
+    #: the task's AgentGroup tuple when it has more than one group (else empty)
+    groups: tuple = ()
+
+    @property
+    def grouped(self) -> bool:
+        """One actor per agent group (the task has several groups)."""
+        return bool(self.groups)
 
     @property
     def recurrent(self) -> bool:
@@ -61,15 +81,19 @@ class Setup:
 
         ``critic_task``: the task whose observation columns an agent-specific critic
         input keeps (default the env's; a curriculum's stages take the target's)."""
-        policy = Policy.for_env(env, args.hidden, args.init_log_std, args.recurrent)
+        groups = tuple(env.groups) if len(env.groups) > 1 else ()
+        if groups:
+            policy = GroupPolicy.for_groups(groups, args.hidden, args.init_log_std, args.recurrent)
+        else:
+            policy = Policy.for_env(env, args.hidden, args.init_log_std, args.recurrent)
         obs_dim = int(env.observation_space.shape[0])
         state_dim = int(env.global_state_space.shape[0])
         cols = ()
-        if args.algo != "ippo" and args.critic_input == "agent-specific":
+        if args.algo != "ippo" and args.critic_input == "agent-specific" and not groups:
             from mjmarl.algos.ppo.critic_state import kept_columns
 
             cols = kept_columns(env.task if critic_task is None else critic_task)
-        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh, cols)
+        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh, cols, groups)
         return dataclasses.replace(setup, shaping_terms=tuple(env.task.shaping_terms))
 
     @classmethod
@@ -82,12 +106,16 @@ class Setup:
         state_dim: int,
         mesh=None,
         critic_obs_columns: tuple[int, ...] = (),
+        groups: tuple = (),
     ) -> Setup:
         """The setup of ``args`` for ``n`` agents with the given policy and input sizes.
 
         ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.engine.multidevice`;
         ``critic_obs_columns``: the observation columns of an agent-specific critic input
-        (:func:`mjmarl.algos.ppo.critic_state.kept_columns`)."""
+        (:func:`mjmarl.algos.ppo.critic_state.kept_columns`); ``groups``: the task's
+        agent groups when it has several (``policy`` is then a GroupPolicy)."""
+        if groups:
+            check_group_args(args, groups)
         samples = args.num_envs * args.num_steps * n
         if args.recurrent and (args.num_envs * n) % args.num_minibatches:
             raise ValueError(
@@ -116,10 +144,36 @@ class Setup:
         critic = (
             RecurrentCritic(tuple(args.hidden)) if args.recurrent else Critic(tuple(args.hidden))
         )
+        if groups and args.algo == "ippo":
+            critic = GroupCritic(policy.slices, tuple(args.hidden), args.recurrent)
         return cls(
             args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh,
-            critic_obs_columns=cols,
+            critic_obs_columns=cols, groups=tuple(groups),
         )  # fmt: skip
+
+
+def check_group_args(args: Args, groups) -> None:
+    """ValueError for the options a run with agent groups does not support, naming them."""
+    names = [g.name for g in groups]
+    if args.algo == "cppo-cfb":
+        raise ValueError(
+            f"--algo cppo-cfb does not support agent groups (this task has groups {names}): "
+            "its counterfactual baseline enumerates one action space for every agent; "
+            "use --algo mappo or ippo"
+        )
+    if args.critic_input == "agent-specific":
+        raise ValueError(
+            f"--critic-input agent-specific does not support agent groups (this task has "
+            f"groups {names}): the kept observation columns mean different things per "
+            "group; use --critic-input global"
+        )
+    lead = args.num_envs if args.recurrent else args.num_envs * args.num_steps
+    if lead % args.num_minibatches:
+        what = "num_envs" if args.recurrent else "num_envs * num_steps"
+        raise ValueError(
+            f"with agent groups a minibatch holds every agent of its env steps: {what} = "
+            f"{lead} does not split into --num-minibatches {args.num_minibatches}"
+        )
 
 
 class TrainState(NamedTuple):
@@ -184,11 +238,17 @@ def init_train_state(setup: Setup, key) -> TrainState:
     else:
         critic = setup.critic.init(k_critic, c0)
     params = {"actor": setup.policy.init(k_actor, setup.obs_dim), "critic": critic}
+    obs_stats = norm.init((setup.obs_dim,))
+    if setup.grouped:  # each group's own columns
+        obs_stats = {g.name: norm.init((g.obs_dim,)) for g in setup.groups}
+    critic_stats = norm.init((setup.critic_dim,))
+    if setup.grouped and setup.args.algo == "ippo":  # the critic sees the observation
+        critic_stats = {g.name: norm.init((g.obs_dim,)) for g in setup.groups}
     return TrainState(
         params=params,
         opt_state=setup.optimizer.init(params),
-        obs_stats=norm.init((setup.obs_dim,)),
-        critic_stats=norm.init((setup.critic_dim,)),
+        obs_stats=obs_stats,
+        critic_stats=critic_stats,
         value_stats=norm.init(()),
         key=key,
         update=jnp.zeros((), jnp.int32),
@@ -229,8 +289,33 @@ def critic_input(setup: Setup, obs, global_state):
     return jnp.concatenate([gs, ids], -1)
 
 
-def normalized_inputs(setup: Setup, stats: norm.RunningStats, x):
-    return norm.normalize(stats, x, OBS_CLIP) if setup.args.norm_obs else x
+def normalized_inputs(setup: Setup, stats, x):
+    """``x`` standardised by ``stats`` (with ``--norm-obs``): one RunningStats, or a dict
+    of them per agent group, each over its group's agents and own columns of the padded
+    (..., N, D) ``x`` (the padding stays 0)."""
+    if not setup.args.norm_obs:
+        return x
+    if not isinstance(stats, dict):
+        return norm.normalize(stats, x, OBS_CLIP)
+    d = x.shape[-1]
+    parts = []
+    for g in setup.groups:
+        y = norm.normalize(stats[g.name], x[..., g.start : g.stop, : g.obs_dim], OBS_CLIP)
+        parts.append(jnp.pad(y, [(0, 0)] * (y.ndim - 1) + [(0, d - g.obs_dim)]))
+    return jnp.concatenate(parts, -2)
+
+
+def updated_stats(setup: Setup, stats, x, mask):
+    """``stats`` (one RunningStats or a dict per group, as :func:`normalized_inputs`)
+    merged with the rows of ``x`` (..., N, D) where ``mask`` (..., N)."""
+    if not isinstance(stats, dict):
+        return norm.update(stats, x, mask)
+    return {
+        g.name: norm.update(
+            stats[g.name], x[..., g.start : g.stop, : g.obs_dim], mask[..., g.start : g.stop]
+        )
+        for g in setup.groups
+    }
 
 
 def act(setup: Setup, ts: TrainState, obs):

@@ -260,12 +260,13 @@ def update_metrics(m: dict, sps: float, wall: float, k: int) -> dict[str, float]
     """The logged values of one update's (K,) metrics: means over seeds, and per seed."""
     values = {}
     for name, v in m.items():
-        if name in ("charts/episode_return", "charts/task_return"):
+        per_group = name.startswith(("return/", "task_return/"))  # agent groups' returns
+        if per_group or name in ("charts/episode_return", "charts/task_return"):
             has = m["charts/episodes"] > 0
             if has.any():
                 values[name] = float(v[has].mean())
             if k > 1:
-                short = name.split("/")[1]
+                short = name if per_group else name.split("/")[1]
                 values.update({f"seed{i}/{short}": float(v[i]) for i in range(k) if has[i]})
         else:
             values[name] = float(np.mean(v))
