@@ -5,7 +5,9 @@ of ``B = episodes`` envs (or ``B = num_envs``; env ``i`` then plays episodes ``i
 i + B, ...`` so every env plays its share and early-finishing envs do not bias the
 sample) and returns an :class:`EvalResult` with, per episode:
 
-- the **team return**: the sum over agents of the episode's return;
+- the **team return**: the sum over agents of the episode's return, and for a task
+  of several agent groups (:mod:`mjmarl.tasks.groups`) each group's part of it
+  (``group_returns``; ``mean_return/<group>`` in the summary);
 - **completion**, as the task's :meth:`~mjmarl.tasks.Task.progress` declares it:
   the episode's total of one event reaches a goal (picking: every item
   collected; delivery: ``n_agents`` shelves delivered, one per agent on average;
@@ -74,6 +76,8 @@ class EvalResult:
     solve_time_s: float  # total allocation time of the run
     n_solves: int
     wall_s: float
+    #: per agent group (tasks of several groups only): (E,) the group's agents' summed return
+    group_returns: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
     @property
     def episodes(self) -> int:
@@ -124,6 +128,8 @@ class EvalResult:
             "seed": self.seed,
             "wall_s": self.wall_s,
         }
+        for g, v in self.group_returns.items():
+            out[f"mean_return/{g}"] = float(np.mean(v))
         for k, v in self.metrics.items():
             out[k] = float(np.mean(v))
         return out
@@ -246,6 +252,7 @@ def evaluate(
     tracker = _Tracker(env.task, b)
     steps = np.zeros(b, np.int64)
     start = time.perf_counter()
+    groups = env.groups if len(env.groups) > 1 else ()
     state, obs = env.reset(seed_key(seed))
     while np.any(played < quota):
         actions = act(state, obs)
@@ -264,6 +271,7 @@ def evaluate(
                             float(tracker.done_at[i]),
                             int(steps[i]),
                             tracker.metrics(i),
+                            [float(ret[i, g.start : g.stop].sum()) for g in groups],
                         )
                     )
                     played[i] += 1
@@ -288,4 +296,7 @@ def evaluate(
         solve_time_s=float(getattr(act, "solve_time_s", 0.0)) - solve0,
         n_solves=int(getattr(act, "n_solves", 0)) - nsolve0,
         wall_s=wall,
+        group_returns={
+            g.name: np.array([r[5][j] for r in rows], np.float64) for j, g in enumerate(groups)
+        },
     )

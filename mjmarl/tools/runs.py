@@ -370,14 +370,22 @@ def train(
             say(f"random policy: team return {rand.mean():.3f}")
         out = spec.run(preset, args, given, logger.log, eval_fn, say)
         returns = out.final_returns
+        group_eval: dict[str, float] = {}
         if returns is None and out.evaluate:
             env = out.eval_env
             if env is None or env.num_envs < s.eval_episodes:
                 env = eval_env()
-            returns = np.stack(
-                [evaluate(env, p, s.eval_episodes, seed=seed).returns for p in out.policies]
-            )
-            logger.log(out.step, {"eval/team_return": float(returns.mean())})
+            results = [evaluate(env, p, s.eval_episodes, seed=seed) for p in out.policies]
+            returns = np.stack([e.returns for e in results])
+            # tasks of several agent groups: each group's part, mean over seeds and episodes
+            group_eval = {
+                g: float(np.mean([e.group_returns[g] for e in results]))
+                for g in results[0].group_returns
+            }
+            logger.log(out.step, {
+                "eval/team_return": float(returns.mean()),
+                **{f"eval/return/{g}": v for g, v in group_eval.items()},
+            })  # fmt: skip
         if out.evaluate and out.policies and s.video and s.record_episodes:
             env1 = make_batch(preset, 1, threads=1, **extra)
             _record(env1, out.policies[0], s, seed, say)
@@ -396,6 +404,8 @@ def train(
     if returns is not None:
         summary["eval_team_return_mean"] = float(returns.mean())
         summary["eval_team_return_per_seed"] = returns.mean(-1).tolist()
+        for g, v in group_eval.items():
+            summary[f"eval_return_mean/{g}"] = v
     if primary:
         write_json(s.out / SUMMARY_NAME, summary)
     return RunResult(s.out, out.checkpoint, out.finished, returns, summary, out.result)
