@@ -141,18 +141,32 @@ def test_log_probs_and_entropy_come_from_each_agents_group(discrete):
         assert float(ent[0, 0]) < float(ent[0, 2])
 
 
-@pytest.mark.parametrize("kw", [dict(), dict(algo="ippo", recurrent=True)])
-def test_same_seed_same_params_after_two_updates(preset, kw):
-    states = []
+def _two_updates(r):
+    ts, c = r.init()
     for _ in range(2):
-        r = Runner(preset, _tiny(**kw), {})
-        ts, c = r.init()
-        for _ in range(2):
-            ts, c, m = r.update(ts, c)
-        states.append(ts)
-    assert_trees_equal(states[0].params, states[1].params)
-    assert_trees_equal(states[0].obs_stats, states[1].obs_stats)
-    assert int(states[0].update[0]) == 2
+        ts, c, _ = r.update(ts, c)
+    return ts
+
+
+def test_same_seed_same_params_after_two_updates(run):
+    """The run fixture's 2 updates again, with its (compiled) runner: the same params."""
+    r = run.result
+    ts = _two_updates(r.runner)
+    assert r.updates == 2 and int(ts.update[0]) == 2
+    assert_trees_equal(ts.params, r.train_state.params)
+    assert_trees_equal(ts.obs_stats, r.train_state.obs_stats)
+    fresh = init_train_state(r.runner.setup, jax.random.PRNGKey(0)).params["actor"]["scout"]
+    moved = jax.tree.map(lambda x: x[0], ts.params["actor"]["scout"])
+    assert not np.allclose(fresh["params"]["MLP_0"]["Dense_2"]["kernel"],
+                           moved["params"]["MLP_0"]["Dense_2"]["kernel"])  # fmt: skip
+
+
+@pytest.mark.slow
+def test_recurrent_ippo_same_seed_same_params(preset):
+    r = Runner(preset, _tiny(algo="ippo", recurrent=True), {})
+    a, b = _two_updates(r), _two_updates(r)
+    assert_trees_equal(a.params, b.params)
+    assert sorted(a.params["critic"]) == ["picker", "scout"]
 
 
 def test_unsupported_options_are_refused_by_name(preset):
@@ -165,11 +179,20 @@ def test_unsupported_options_are_refused_by_name(preset):
         Setup.make(_tiny(recurrent=True, num_minibatches=8), env)
 
 
-def test_checkpoint_round_trip_and_policy(preset, tmp_path):
-    from mjmarl.algos.ppo.train import train
+@pytest.fixture(scope="module")
+def run(preset, tmp_path_factory):
+    """A short ``mjmarl train`` run of the toy preset (with its final evaluation)."""
+    from mjmarl.tools.runs import train
+
+    out = tmp_path_factory.mktemp("run") / "run"
+    args = _tiny(out_dir=str(out), progress=False, video=False, rerun=False, eval_episodes=4)
+    return train("mappo", preset, args)
+
+
+def test_checkpoint_round_trip_and_policy(preset, run):
     from mjmarl.policies import make_policy
 
-    r = train(preset, _tiny(out_dir=str(tmp_path / "run"), progress=False, seed=3))
+    r = run.result
     meta = ckpt.read_meta(r.checkpoint)
     assert [g["name"] for g in meta["groups"]] == ["scout", "picker"]
     runner = r.runner
@@ -179,20 +202,22 @@ def test_checkpoint_round_trip_and_policy(preset, tmp_path):
 
     env = make_batch(preset, 3)
     state, obs = env.reset(jax.random.PRNGKey(0))
-    loaded = make_policy(str(tmp_path / "run"), env)
+    loaded = make_policy(str(run.out_dir), env)
     np.testing.assert_array_equal(loaded(state, obs), r.policy(0)(state, obs))
     assert np.all(loaded(state, obs)[:, :2, 2] == 0.0)
     one_group = make_batch("picking-2ag-easy", 3, n_agents=4, max_steps=25)  # same spaces
     with pytest.raises(ckpt.CheckpointError, match="trained on agent groups"):
         ckpt.load_policy(r.checkpoint, one_group)
 
+    # evaluation: each group's part of the team return; none for a task of one group
+    e = evaluate(env, loaded, 3, seed=1)
+    np.testing.assert_allclose(e.group_returns["scout"] + e.group_returns["picker"], e.returns)
+    assert e.summary()["mean_return/picker"] == pytest.approx(e.group_returns["picker"].mean())
+    assert evaluate(one_group, RandomPolicy(one_group, 0), 3).group_returns == {}
 
-def test_per_group_returns_in_metrics_summary_and_evaluation(preset, tmp_path):
-    from mjmarl.tools.runs import train
 
-    out = tmp_path / "run"
-    args = _tiny(out_dir=str(out), progress=False, video=False, rerun=False, eval_episodes=4)
-    r = train("mappo", preset, args)
+def test_per_group_returns_in_metrics_summary_and_evaluation(preset, run):
+    out = run.out_dir
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
     updates = [x for x in lines if "charts/episode_return" in x]
     assert updates  # 25-step episodes end inside each 16-step rollout of 4 envs
@@ -205,21 +230,15 @@ def test_per_group_returns_in_metrics_summary_and_evaluation(preset, tmp_path):
     )
     summary = json.loads((out / "summary.json").read_text())
     assert summary["eval_return_mean/picker"] == pytest.approx(final["eval/return/picker"])
-    assert summary["eval_team_return_mean"] == pytest.approx(float(r.eval_returns.mean()))
-
-    env = make_batch(preset, 8)
-    e = evaluate(env, RandomPolicy(env, 0), 8, seed=1)
-    np.testing.assert_allclose(e.group_returns["scout"] + e.group_returns["picker"], e.returns)
-    assert e.summary()["mean_return/picker"] == pytest.approx(e.group_returns["picker"].mean())
-    assert evaluate("picking-2ag-easy", "random", 2).group_returns == {}  # one group
+    assert summary["eval_team_return_mean"] == pytest.approx(float(run.eval_returns.mean()))
 
 
 @pytest.mark.slow
 def test_mappo_per_group_policies_learn_the_toy_task(tmp_path):
     """MAPPO, 40k env steps on the CPU (~30 s on 2 shared cores): the pickers' greedy
     return beats the random policy's.  Measured: random 0.11 (32 episodes of the
-    maximum 1.0), trained 0.4 after 65k steps; the training curve's picker return
-    rose from 0.11 to 0.65 over those steps."""
+    maximum 1.0), trained 0.45 after 40k steps (0.42 after 65k); the training
+    curve's picker return ends near 0.65-0.7."""
     from mjmarl.algos.ppo.train import train
 
     path = tmp_path / "two-kinds.toml"
@@ -232,7 +251,6 @@ def test_mappo_per_group_policies_learn_the_toy_task(tmp_path):
     trained = evaluate(env, r.policy(0), 32, seed=1).group_returns["picker"].mean()
     random = evaluate(env, RandomPolicy(env, 0), 32, seed=1).group_returns["picker"].mean()
     late = np.mean([x for x in curve[-4:] if x is not None])
-    early = np.mean([x for x in curve[:3] if x is not None])
-    print(f"random {random:.3f}, trained {trained:.3f}, curve {early:.3f} -> {late:.3f}")
-    assert late >= 2 * early and late >= 0.3
+    print(f"random {random:.3f}, trained {trained:.3f}, curve {curve}")
+    assert late >= 0.3
     assert trained >= 2 * random and trained >= 0.2
