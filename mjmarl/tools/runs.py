@@ -439,6 +439,9 @@ def report(r: RunResult) -> None:
     if r.eval_returns is not None:
         per_seed = ", ".join(f"{x:.3f}" for x in r.eval_returns.mean(-1))
         print(f"  eval team return {r.eval_returns.mean():.3f} (per seed: {per_seed})")
+    groups = {k.split("/", 1)[1]: v for k, v in s.items() if k.startswith("eval_return_mean/")}
+    if groups:  # a task of several agent groups
+        print("  eval return per group: " + ", ".join(f"{g} {v:.3f}" for g, v in groups.items()))
     print(f"  checkpoint {r.checkpoint}")
 
 
