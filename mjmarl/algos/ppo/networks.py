@@ -2,7 +2,8 @@
 
 **Actor** (shared by every agent: one set of parameters, applied to each
 agent's own observation; the agent id is part of the observation when the task
-has ``agent_id_obs``):
+has ``agent_id_obs``; a task of several agent groups gets one such actor per
+group, :class:`GroupPolicy`, and IPPO one critic per group, :class:`GroupCritic`):
 
 - continuous action boxes: a diagonal **Gaussian** in *normalised* action
   units with a state-independent, learned ``log_std``.  A raw sample ``u`` is
