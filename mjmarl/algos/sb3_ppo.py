@@ -2,8 +2,11 @@
 
 Every agent of ``num_envs`` batched envs is one SB3 slot
 (:class:`mjmarl.wrappers.sb3.MjMarlVecEnv`), so one policy is shared by all
-agents; ``VecMonitor`` and ``VecNormalize`` wrap it.  :func:`train` evaluates
-through an ``eval_fn`` callback every ``eval_every`` agent-steps, reports
+agents; ``VecMonitor`` and ``VecNormalize`` wrap it.  A task of several agent
+groups (robots and drones) trains that one policy over the padded spaces
+(``pad=True`` of the VecEnv: an agent sees its own entries then zeros, and only its
+own action channels act); one policy per group is ``--algo mappo`` / ``ippo``.
+:func:`train` evaluates through an ``eval_fn`` callback every ``eval_every`` agent-steps, reports
 metrics to ``progress_fn`` and writes ``checkpoint.zip`` (periodic and final)
 and ``best.zip`` (best evaluation), SB3 zips with ``mjmarl.json`` inside.
 Outputs, defaults per preset and checkpoints: ``docs/training.md``.
@@ -522,7 +525,9 @@ def train(
     batch_size = max(rollout // cfg.n_minibatches, 1)
     info = {"slots": n_slots, "rollout": rollout, "batch_size": batch_size}
 
-    base = MjMarlVecEnv(core, seed=cfg.seed)
+    # a task of several agent groups trains one SB3 policy over the padded spaces
+    # (every agent a slot; see mjmarl.wrappers.sb3); per-group policies: --algo mappo/ippo
+    base = MjMarlVecEnv(core, seed=cfg.seed, pad=len(core.groups) > 1)
     venv = VecMonitor(base)
     normalizer = None
     if cfg.normalize_obs or cfg.normalize_reward:

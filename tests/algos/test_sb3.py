@@ -442,6 +442,26 @@ def test_main_writes_metrics_checkpoints_and_recordings(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_mixed_team_trains_one_policy_over_the_padded_spaces(tmp_path):
+    """scout-pick-1d2r (2 robots, 1 drone): every agent is a slot of the padded
+    spaces, and the run folder evaluates like any other."""
+    out = tmp_path / "run"
+    argv = [
+        "--total-timesteps", "384", "--num-envs", "2", "--n-steps", "32",
+        "--eval-episodes", "1", "--out-dir", str(out), "--no-progress", "--no-video",
+        "--no-rerun", "--record-episodes", "0", "--set", "max_steps=16",
+    ]  # fmt: skip
+    assert runs.main("sb3-ppo", "scout-pick-1d2r", argv) == 0
+    env = mjmarl.make_batch("scout-pick-1d2r", 1, max_steps=16)
+    policy = sb3_ppo.load_sb3_policy(out / "checkpoint.zip", env)
+    assert policy.model.observation_space.shape == (env.task.obs_dim,)
+    assert policy.model.action_space.shape == (env.task.act_dim,)
+    assert json.loads((out / "summary.json").read_text())["slots"] == 2 * 3
+    ev = ["eval", "scout-pick-1d2r", "--policy", str(out), "--episodes", "1"]
+    assert cli.main([*ev, "--set", "max_steps=16"]) == 0
+
+
+@pytest.mark.slow
 def test_shaped_training_is_evaluated_and_loaded_without_shaping(tmp_path):
     out = tmp_path / "run"
     argv = [

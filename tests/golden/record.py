@@ -52,6 +52,8 @@ def actions(env, n_steps: int, seed: int) -> np.ndarray:
 
 
 def _checksum(x) -> np.float64:
+    if isinstance(x, list) and len({np.shape(a) for a in x}) > 1:  # agents of several groups
+        x = np.concatenate([np.ravel(a) for a in x])
     return np.abs(np.asarray(x, np.float64)).sum()
 
 
@@ -83,7 +85,6 @@ def batch_trajectory(preset: str, backend: str) -> dict[str, np.ndarray]:
 
 def pettingzoo_trajectory(preset: str) -> dict[str, np.ndarray]:
     env = mjmarl.parallel_env(preset)
-    space = env.action_space(env.possible_agents[0])
     rng = np.random.default_rng(len(preset) + 1)
     obs, _ = env.reset(seed=SEED)
     sums = [[_checksum([obs[a] for a in env.possible_agents]), _checksum(env.state())]]
@@ -97,6 +98,7 @@ def pettingzoo_trajectory(preset: str) -> dict[str, np.ndarray]:
             continue
         acts = {}
         for a in env.agents:
+            space = env.action_space(a)  # its group's
             acts[a] = (
                 np.int64(rng.integers(space.n))
                 if hasattr(space, "n")
