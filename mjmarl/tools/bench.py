@@ -195,17 +195,20 @@ def pettingzoo_stepper(env):
     """``step()`` of ``mjmarl bench``'s PettingZoo loop on ``env`` (a reset
     ``parallel_env``): one step with the next of a fixed pool of random actions
     (a reset at each episode end); returns the agent-steps it took."""
-    space = env.action_space(env.possible_agents[0])
-    pool = _random_actions(
-        space, (len(env.possible_agents),) + space.shape, np.random.default_rng(0)
-    )
+    rng = np.random.default_rng(0)
+    # one pool per agent, of its own (its group's) space
+    agents = env.possible_agents
+    per_agent = [
+        _random_actions(env.action_space(a), env.action_space(a).shape, rng) for a in agents
+    ]
+    pool = [dict(zip(agents, acts, strict=True)) for acts in zip(*per_agent, strict=True)]
     holder = {"i": 0}
 
     def step() -> int:
         a = pool[holder["i"] % len(pool)]
         holder["i"] += 1
         n = len(env.agents)
-        env.step({ag: a[j] for j, ag in enumerate(env.agents)})
+        env.step({ag: a[ag] for ag in env.agents})
         if not env.agents:
             env.reset()
         return n

@@ -12,19 +12,23 @@ from ..conftest import key, random_actions
 def rollout(env, seed, steps, action_seed):
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(action_seed)
-    space = env.action_space(env.possible_agents[0])
-    traj = [np.stack([obs[a] for a in env.possible_agents])]
+    space = {a: env.action_space(a) for a in env.possible_agents}  # its group's
+
+    def flat(obs, agents):  # agents of several groups see vectors of different lengths
+        return np.concatenate([np.ravel(obs[a]) for a in agents])
+
+    traj = [flat(obs, env.possible_agents)]
     for _ in range(steps):
         if not env.agents:
             obs, _ = env.reset()
-            traj.append(np.stack([obs[a] for a in env.possible_agents]))
+            traj.append(flat(obs, env.possible_agents))
             continue
-        acts = {a: rng.uniform(space.low, space.high).astype(np.float32) for a in env.agents}
+        acts = {a: rng.uniform(space[a].low, space[a].high).astype(np.float32) for a in env.agents}
         obs, rew, term, trunc, _ = env.step(acts)
         traj.append(
             np.concatenate(
                 [
-                    np.stack([obs[a] for a in sorted(obs)]).ravel(),
+                    flat(obs, sorted(obs)),
                     [rew[a] for a in sorted(rew)],
                     [term[a] for a in sorted(term)],
                     [trunc[a] for a in sorted(trunc)],
