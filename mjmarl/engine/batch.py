@@ -20,6 +20,7 @@ from mjmarl.engine.core import EnvState, TaskCore
 from mjmarl.engine.registry import make_task
 from mjmarl.tasks import Task
 from mjmarl.tasks.groups import check_groups
+from mjmarl.util.arrays import pad_last
 from mjmarl.util.forking import check_not_forked
 
 
@@ -408,11 +409,7 @@ class BatchEnv:
                 raise ValueError(
                     f"actions of agent group {g.name!r} must have shape {want}, got {a.shape}"
                 )
-            if not self.discrete and g.act_dim < self.task.act_dim:
-                a = xp.concatenate(
-                    [a, xp.zeros((b, g.count, self.task.act_dim - g.act_dim), a.dtype)], axis=-1
-                )
-            parts.append(a)
+            parts.append(a if self.discrete else pad_last(a, self.task.act_dim))
         return xp.concatenate(parts, axis=1)
 
     def replace_phys(self, state: EnvState, env, *, qpos=None, qvel=None) -> EnvState:

@@ -88,6 +88,7 @@ from flax import struct
 
 from mjmarl.engine import BatchEnv, EnvState, make_batch
 from mjmarl.tasks import Task
+from mjmarl.util.arrays import pad_last
 
 # importing jaxmarl sets sys.stdout / sys.stderr back to sys.__stdout__ /
 # sys.__stderr__ (its MABrax module silences brax so); keep the caller's streams
@@ -287,8 +288,8 @@ class JaxMarlEnv(MultiAgentEnv):
             x = x.reshape(shape)
             if discrete:
                 x = jnp.clip(x.astype(jnp.int32), 0, self._act_size[a] - 1)
-            elif shape[0] < width:
-                x = jnp.concatenate([x.astype(jnp.float32), jnp.zeros(width - shape[0])])
+            else:
+                x = pad_last(x.astype(jnp.float32), width)
             rows.append(x)
         stacked = jnp.stack(rows)
         return stacked.astype(jnp.int32 if discrete else jnp.float32)

@@ -47,6 +47,17 @@ def array_namespace(x):
     return np if isinstance(x, np.ndarray) else jnp
 
 
+def pad_last(x, width: int):
+    """``x`` with zeros (of its dtype) appended on its last axis up to ``width``
+    entries (NumPy or JAX, like ``x``): a group's entries in the padded layout of
+    :mod:`mjmarl.tasks.groups`."""
+    extra = width - x.shape[-1]
+    if extra == 0:
+        return x
+    xp = array_namespace(x)
+    return xp.concatenate([x, xp.zeros(x.shape[:-1] + (extra,), x.dtype)], -1)
+
+
 def set_last(arr, idx, val):
     """``arr`` with ``arr[..., idx] = val`` cast to ``arr``'s dtype: in place for a
     NumPy ``arr`` (which the caller owns), a new array under JAX."""

@@ -44,6 +44,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjmarl.util.arrays import pad_last
+
 _LOG_2PI_E = math.log(2 * math.pi * math.e)
 
 
@@ -275,14 +277,6 @@ class Policy:
 # ------------------------------------------------------------------ agent groups
 
 
-def _pad(x, width: int):
-    """``x`` with zeros appended on its last axis up to ``width`` entries."""
-    extra = width - x.shape[-1]
-    if extra == 0:
-        return x
-    return jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (extra,), x.dtype)], -1)
-
-
 class _Apply:
     """A module-like view of a group network: ``apply(params, *inputs)`` as a flax
     module's (what :func:`unroll` and the losses call)."""
@@ -385,7 +379,7 @@ class GroupPolicy:
     def _join_raw(self, raws):
         if self.discrete:
             return jnp.concatenate(raws, -1)
-        return jnp.concatenate([_pad(r, self.n) for r in raws], -2)
+        return jnp.concatenate([pad_last(r, self.n) for r in raws], -2)
 
     def _raw(self, raw, i: int):
         _, a, b, _ = self.slices[i]
@@ -425,7 +419,7 @@ class GroupPolicy:
         """Padded env actions: each group's own (zeros in the channels it does not own)."""
         if self.discrete:
             return raw.astype(jnp.int32)
-        acts = [_pad(p.to_env(self._raw(raw, i)), self.n) for i, p in enumerate(self.policies)]
+        acts = [pad_last(p.to_env(self._raw(raw, i)), self.n) for i, p in enumerate(self.policies)]
         return jnp.concatenate(acts, -2)
 
 

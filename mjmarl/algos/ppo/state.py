@@ -30,6 +30,7 @@ from mjmarl.algos.ppo.args import Args
 from mjmarl.algos.ppo.losses import LossConfig
 from mjmarl.algos.ppo.networks import Critic, GroupCritic, GroupPolicy, Policy, RecurrentCritic
 from mjmarl.engine import seed_key
+from mjmarl.util.arrays import pad_last
 
 OBS_CLIP = 10.0  # normalised inputs are clipped to +-OBS_CLIP
 
@@ -301,7 +302,7 @@ def normalized_inputs(setup: Setup, stats, x):
     parts = []
     for g in setup.groups:
         y = norm.normalize(stats[g.name], x[..., g.start : g.stop, : g.obs_dim], OBS_CLIP)
-        parts.append(jnp.pad(y, [(0, 0)] * (y.ndim - 1) + [(0, d - g.obs_dim)]))
+        parts.append(pad_last(y, d))
     return jnp.concatenate(parts, -2)
 
 
