@@ -148,6 +148,22 @@ class BatchEnv:
         check_groups(self.groups, self.n_agents, self.discrete)
         #: every agent's name along the agent axis
         self.agent_names = task.agent_names
+        #: ``{group name: (observation space, action space)}`` of its agents: the
+        #: group's own (D_g entries, A_g channels or Discrete(n_g)); the env's
+        #: spaces themselves for a task of one group
+        self.group_spaces = {
+            g.name: (
+                (self.observation_space, self.action_space)
+                if len(self.groups) == 1
+                else (
+                    gymnasium.spaces.Box(g.obs_low, g.obs_high, dtype=np.float32),
+                    gymnasium.spaces.Discrete(g.n_discrete)
+                    if self.discrete
+                    else gymnasium.spaces.Box(g.action_low, g.action_high, dtype=np.float32),
+                )
+            )
+            for g in self.groups
+        }
         #: (N,) number of discrete actions of each agent (its group's), if discrete
         self._n_discrete = (
             np.concatenate([np.full(g.count, g.n_discrete, np.int64) for g in self.groups])

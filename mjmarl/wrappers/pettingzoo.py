@@ -57,7 +57,6 @@ import warnings
 from collections.abc import Mapping
 
 import numpy as np
-from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from mjmarl.engine import BatchEnv, check_seed, make_batch, seed_key
@@ -131,17 +130,10 @@ class MjMarlParallelEnv(ParallelEnv):
         self._obs_space = self.core.observation_space
         self._act_space = self.core.action_space
         if self._grouped:
-            obs_spaces, act_spaces = {}, {}
-            for g in groups:
-                obs_spaces[g.name] = spaces.Box(g.obs_low, g.obs_high, dtype=np.float32)
-                act_spaces[g.name] = (
-                    spaces.Box(g.action_low, g.action_high, dtype=np.float32)
-                    if g.n_discrete is None
-                    else spaces.Discrete(g.n_discrete)
-                )
             group_of = {a: g for g in groups for a in g.agents}
-            self._obs_spaces = {a: obs_spaces[group_of[a].name] for a in self.possible_agents}
-            self._act_spaces = {a: act_spaces[group_of[a].name] for a in self.possible_agents}
+            space = self.core.group_spaces
+            self._obs_spaces = {a: space[group_of[a].name][0] for a in self.possible_agents}
+            self._act_spaces = {a: space[group_of[a].name][1] for a in self.possible_agents}
             self._obs_cols = {a: group_of[a].obs_dim for a in self.possible_agents}
             self._groups = groups
         else:

@@ -300,10 +300,7 @@ class _SlotVecEnv:
         g = groups[names.index(group)]
         self.group = group
         self._first, self._stop, self._obs_cols = g.start, g.stop, g.obs_dim
-        obs_space = spaces.Box(g.obs_low, g.obs_high, dtype=np.float32)
-        if self.discrete:
-            return obs_space, spaces.Discrete(g.n_discrete)
-        return obs_space, spaces.Box(g.action_low, g.action_high, dtype=np.float32)
+        return core.group_spaces[group]
 
     # -------------------------------------------------------------- pickling
     _SLOT_FIELDS = ("_vec", "env_index", "agent_index", "agent")
