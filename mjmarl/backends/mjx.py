@@ -193,8 +193,9 @@ class MjxBackend(Backend):
         obs, gs = core.first_obs(ts, qpos, physics.frames(self.lidar, d))
         return (key, ts, qpos, mocap, obs, gs), d
 
-    def _fused_one(self, m, data0, d, ts, t, key, ret, div, action):
-        """One control step of one env: actions, substeps, task logic, auto-reset."""
+    def _fused_one(self, m, data0, d, ts, t, key, ret, div, action, keep_end=False):
+        """One control step of one env: actions, substeps, task logic, auto-reset
+        (``keep_end``: also the data the step ended in, before any reset)."""
         core, physics = self.core, self.physics
         d1 = physics.step_one(m, d, core.controls(ts, action))
         bad = core.unstable(d1.qpos, d1.qvel) | physics.failed(d1)
@@ -213,7 +214,8 @@ class MjxBackend(Backend):
         div = (div + bad).astype(jnp.int32)
         state = core.state_from(d_new, r["key"], r, div)
         info = core.step_info(out, bad)
-        return state, r["obs"], out["reward"], out["terminated"], out["truncated"], info
+        outs = (state, r["obs"], out["reward"], out["terminated"], out["truncated"], info)
+        return (*outs, d_end) if keep_end else outs
 
     @staticmethod
     def _carry(state):

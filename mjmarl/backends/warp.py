@@ -34,15 +34,30 @@ addresses XLA hands in.  Training loops donate and reallocate buffers every
 update, so the default ``WARP`` mode (replay only on matching addresses) would
 re-capture, and cache, a graph per new address set.  On the CPU Warp captures no
 graphs (``JAX``, MJX's CPU default, is the mode that runs there).
+
+**Cameras.**  With ``task.camera`` set (capability ``camera``), the jitted step
+and reset also render every agent's camera of all B envs with MuJoCo Warp's
+batched ray tracer (:class:`~mjmarl.backends.warp_camera.WarpCameras`: one render
+context of ``nworld = B``, made with the backend) from the final data of the step
+(after any auto-reset), and ``obs`` is the camera contract's dict:
+``{"state": (B, N, D), "rgb": uint8 (B, N, H, W, 3), "depth": ..., ...}``;
+``info["final_obs"]`` too, its images of an env that ended those of the pose it
+ended in (a second render of the batch, in the steps where any env ended:
+``lax.cond``).  The engine passes these through (:attr:`renders_in_step`).
+Without a camera nothing of this runs: the step is :class:`MjxBackend`'s.
 """
 
 from __future__ import annotations
 
+from functools import partial
+
+import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
 
 from mjmarl.backends.mjx import MjxBackend, MjxPhysics
+from mjmarl.backends.warp_camera import WarpCameras
 
 #: constraint rows of one equality constraint, by type (a flex equality: 6 per
 #: vertex, not used by mjmarl's scenes)
@@ -69,6 +84,11 @@ def constraint_rows(model: mujoco.MjModel, contacts: int) -> int:
     limits = int(np.sum(model.jnt_limited)) + int(np.sum(model.tendon_limited))
     friction = int(np.sum(model.dof_frictionloss > 0)) + int(np.sum(model.tendon_frictionloss > 0))
     return per_contact * contacts + eq + limits + friction
+
+
+def _lead(flags, like):
+    """(B,) ``flags`` shaped to broadcast against ``like`` (B, ...)."""
+    return flags.reshape(flags.shape + (1,) * (like.ndim - 1))
 
 
 def _warp():
@@ -162,7 +182,84 @@ class WarpBackend(MjxBackend):
     """
 
     name = "warp"
-    capabilities = frozenset({"pure"})
+    capabilities = frozenset({"pure", "camera"})
+    #: with a camera, reset / step / pure functions / rollout return the images
+    #: themselves (rendered inside the jitted step), for the engine to pass through
+    renders_in_step = True
+
+    def __init__(self, core, num_envs: int, *, threads=None, autoreset=True, reuse_outputs=False):
+        super().__init__(
+            core, num_envs, threads=threads, autoreset=autoreset, reuse_outputs=reuse_outputs
+        )
+        camera = self.task.camera
+        #: the agents' cameras on Warp's renderer, or None (no camera: MJX's step as is)
+        self.cameras = None
+        if camera is not None:
+            physics = self.physics
+            self.cameras = WarpCameras(physics.mjx, self.task.model, camera, num_envs)
+            self._fused = jax.jit(self._seen_step)
+            self._seen_reset = jax.jit(self.pure_reset)
+            self._images = jax.jit(lambda m, d: self.cameras.images(m, d)[0])
+            self.obs_keys = ("state", *camera.keys)
+
+    def _seen_step(self, m, data0, d, ts, t, key, ret, div, action):
+        """:class:`MjxBackend`'s step of the batch, then every agent's camera image of
+        its final data: ``obs`` is ``{"state": ..., "rgb": ..., ...}``, and so is
+        ``info["final_obs"]``, whose images of the envs that ended are a second
+        render of the data they ended in (only in a step where some env ended)."""
+        in_axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
+        fused = jax.vmap(partial(self._fused_one, keep_end=True), in_axes=in_axes)
+        state, obs, rew, term, trunc, info, d_end = fused(m, data0, d, ts, t, key, ret, div, action)
+        cams = self.cameras
+        images, phys = cams.images(m, state.phys)
+        done = info["done"]
+
+        def final(phys):
+            # after the first render (its token), so that Warp's BVH is refit in order
+            end = d_end.replace(_impl=d_end._impl.replace(_jax_token=phys._impl._jax_token))
+            last, end = cams.images(m, end)
+            token = end._impl._jax_token
+            phys = phys.replace(_impl=phys._impl.replace(_jax_token=token))
+            pick = {k: jnp.where(_lead(done, v), last[k], v) for k, v in images.items()}
+            return pick, phys
+
+        final_images, phys = jax.lax.cond(jnp.any(done), final, lambda p: (images, p), phys)
+        info = {**info, "final_obs": {"state": info["final_obs"], **final_images}}
+        return state._replace(phys=phys), {"state": obs, **images}, rew, term, trunc, info
+
+    def images(self, phys, envs=None) -> dict:
+        """Camera images ``{key: (B', N, H, W, C)}`` (NumPy) of the envs ``envs``
+        (default: all) of the batched data ``phys`` (a render of the whole batch:
+        the render context fixes ``nworld``)."""
+        out = self._images(self.physics.mjx_model, phys)
+        sel = slice(None) if envs is None else np.asarray(envs, np.int64)
+        return {k: np.asarray(v)[sel] for k, v in out.items()}
+
+    def _ordered(self, obs: dict) -> dict:
+        """``obs`` with its keys in the contract's order ("state", then the images';
+        a jitted call returns a dict's keys sorted)."""
+        return {k: obs[k] for k in self.obs_keys}
+
+    def reset(self, keys):
+        if self.cameras is None:
+            return super().reset(keys)
+        state, obs = jax.device_put(self._seen_reset(self.sim, keys), self.physics.device)
+        return state, self._ordered(obs)
+
+    def step(self, state, actions):
+        out = super().step(state, actions)
+        if self.cameras is None:
+            return out
+        state, obs, rew, term, trunc, info = out
+        info = {**info, "final_obs": self._ordered(info["final_obs"])}
+        return state, self._ordered(obs), rew, term, trunc, info
+
+    def pure_reset(self, sim, keys):
+        state, obs = super().pure_reset(sim, keys)
+        if self.cameras is None:
+            return state, obs
+        images, phys = self.cameras.images(sim[0], state.phys)
+        return state._replace(phys=phys), {"state": obs, **images}
 
     def make_physics(self, task, num_envs: int) -> WarpPhysics:
         cfg = task.cfg
