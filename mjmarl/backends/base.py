@@ -16,8 +16,9 @@ import numpy as np
 #: optional features: ``pure`` (``sim``, ``pure_step``, ``pure_reset`` and a
 #: jitted rollout, for use inside the user's own ``jit``), ``sharded`` (a batch
 #: split over several devices: :mod:`mjmarl.engine.multidevice`, ``--devices``),
-#: ``no_autoreset`` (``autoreset=False``), ``reuse_outputs`` (``reuse_outputs=True``)
-CAPABILITIES = ("pure", "sharded", "no_autoreset", "reuse_outputs")
+#: ``no_autoreset`` (``autoreset=False``), ``reuse_outputs`` (``reuse_outputs=True``),
+#: ``camera`` (a task with cameras: :meth:`Backend.images`)
+CAPABILITIES = ("pure", "sharded", "no_autoreset", "reuse_outputs", "camera")
 
 
 class Backend:
@@ -60,6 +61,13 @@ class Backend:
 
     def compile_counts(self) -> dict[str, int]:
         """Compiled variants of each jitted piece, by name."""
+        raise NotImplementedError
+
+    # capability "camera"
+    def images(self, phys, envs=None) -> dict:
+        """The agents' camera images ``{key: (B', N, H, W, C)}`` (keys and layout of
+        :attr:`mjmarl.sensors.Camera.spaces`) of the envs ``envs`` (default: all) of
+        the physics state ``phys``."""
         raise NotImplementedError
 
     # capability "pure"

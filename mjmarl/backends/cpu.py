@@ -266,7 +266,7 @@ class CpuBackend(Backend):
     """
 
     name = "cpu"
-    capabilities = frozenset({"no_autoreset", "reuse_outputs"})
+    capabilities = frozenset({"no_autoreset", "reuse_outputs", "camera"})
 
     def __init__(self, core, num_envs: int, *, threads=None, autoreset=True, reuse_outputs=False):
         task = core.task
@@ -313,6 +313,7 @@ class CpuBackend(Backend):
                 at += size
             self._frame_views = views
         self._last = None  # (task, t, ret, blobs) of the state the last step returned
+        self._renderer = None  # the camera renderer, made at the first images()
         self._zero_out = None  # zero outputs, the fill of a state packed on the host
         self._out_buffers = None
         if reuse_outputs:
@@ -387,6 +388,16 @@ class CpuBackend(Backend):
         self._last = (new.task, new.t, new.ret, out_blobs)  # views of out_blobs
         info["final_state"] = new if final is None else final
         return new, obs, out["reward"], out["terminated"], out["truncated"], info
+
+    def images(self, phys, envs=None) -> dict:
+        """Camera images of the rows ``phys`` (:class:`~mjmarl.sensors.camera.CpuCameraRenderer`:
+        one GL context for the batch, made at the first call, in the calling thread's
+        process; an unpickled env makes its own)."""
+        if self._renderer is None:
+            from mjmarl.sensors.camera import CpuCameraRenderer
+
+            self._renderer = CpuCameraRenderer(self.task.model, self.task.camera, self.num_envs)
+        return self._renderer.render(np.asarray(phys), _SPEC, envs)
 
     def controls(self, state, actions) -> np.ndarray:
         """Controls (B, nu) of ``actions``: the task's act on the host, under NumPy

@@ -16,7 +16,7 @@ import numpy as np
 
 from mjmarl.backends import BACKENDS, supporting
 from mjmarl.config import suggest
-from mjmarl.engine.core import EnvState, TaskCore
+from mjmarl.engine.core import EnvState, TaskCore, loop_rollout
 from mjmarl.engine.registry import make_task
 from mjmarl.tasks import Task
 from mjmarl.tasks.groups import check_groups
@@ -117,6 +117,11 @@ class BatchEnv:
                 raise UnsupportedError(self._needs(cap, what))
         self.autoreset = bool(autoreset)
         self.reuse_outputs = bool(reuse_outputs)
+        #: the agents' cameras (:class:`mjmarl.sensors.Camera`), or None; with them,
+        #: ``reset``/``step`` return observations as a dict (:meth:`step`)
+        self.camera = task.camera
+        if self.camera is not None and "camera" not in cls.capabilities:
+            raise UnsupportedError(self._needs("camera", "camera (config camera != 'none')"))
         self.backend = cls(
             TaskCore(task),
             self.num_envs,
@@ -214,20 +219,48 @@ class BatchEnv:
     # ------------------------------------------------------------------ API
     def reset(self, key) -> tuple[EnvState, jax.Array]:
         """New episodes of every env from ``key`` (see :meth:`env_keys`)."""
-        return self.backend.reset(self.env_keys(key))
+        out = self.backend.reset(self.env_keys(key))
+        if self.camera is None:
+            return out
+        state, obs = out
+        return state, {"state": obs, **self.backend.images(state.phys)}
 
     def step(self, state: EnvState, actions):
-        """Validated step: raises ValueError on a bad action array."""
+        """Validated step: raises ValueError on a bad action array.
+
+        Returns ``(state, obs, reward, terminated, truncated, info)``.  With a camera
+        (:attr:`camera`), ``obs`` and ``info["final_obs"]`` are dicts: ``"state"``
+        (B, N, D) float32 and the images of :attr:`mjmarl.sensors.Camera.spaces`
+        with leading (B, N), rendered from the physics state that the returned state
+        holds (after an auto-reset, the new episode's first pose) or, for
+        ``final_obs``, the one the episode ended in."""
         if self._device_actions and isinstance(actions, jax.Array):
-            return self.backend.step(state, self._check_device_actions(actions))
-        return self.backend.step(state, self.check_actions(actions))
+            out = self.backend.step(state, self._check_device_actions(actions))
+        else:
+            out = self.backend.step(state, self.check_actions(actions))
+        return out if self.camera is None else self._with_images(out)
 
     def step_unchecked(self, state: EnvState, actions):
         """Fast path: a finite float32 (B, N, A) array, or int32 (B, N) in range if discrete.
 
         Nothing is checked; NaN actions would reach the physics.
         """
-        return self.backend.step(state, actions)
+        out = self.backend.step(state, actions)
+        return out if self.camera is None else self._with_images(out)
+
+    def _with_images(self, out):
+        """A step's outputs with the observations made dicts holding the images."""
+        new, obs, reward, terminated, truncated, info = out
+        images = self.backend.images(new.phys)
+        final = info["final_state"]
+        final_images = images
+        if final is not new:  # an auto-reset: the ended envs' final frames differ
+            ended = np.flatnonzero(np.asarray(info["done"]))
+            final_images = {k: v.copy() for k, v in images.items()}
+            for k, v in self.backend.images(final.phys, ended).items():
+                final_images[k][ended] = v
+        info = {**info, "final_obs": {"state": info["final_obs"], **final_images}}
+        return new, {"state": obs, **images}, reward, terminated, truncated, info
 
     def controls(self, state: EnvState, actions):
         """Controls (B, nu) that ``actions`` give at ``state`` (the task's act; on
@@ -246,7 +279,10 @@ class BatchEnv:
         pass the same function object to reuse the compiled rollout); on CPU it is
         a Python loop over :meth:`step_unchecked` with the same outputs.
         """
-        return self.backend.rollout(state, obs, policy, check_n_steps(n_steps), key)
+        n_steps = check_n_steps(n_steps)
+        if self.camera is not None:  # images render on the host, step by step
+            return loop_rollout(self.step_unchecked, state, obs, policy, n_steps, key)
+        return self.backend.rollout(state, obs, policy, n_steps, key)
 
     @property
     def sim(self):

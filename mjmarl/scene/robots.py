@@ -20,6 +20,8 @@ Action modes (``action_mode`` config field):
 from __future__ import annotations
 
 import functools
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -298,3 +300,43 @@ class DroneIds:
         for k in range(3):
             qpos = qpos.at[self.qpos[:, k]].set(xyz[:, k].astype(qpos.dtype))
         return qpos
+
+
+# ---------------------------------------------------------------- cameras
+def camera_name(i: int) -> str:
+    """Name of agent ``i``'s egocentric camera in a scene (:mod:`mjmarl.sensors.camera`)."""
+    return f"agent{i}_cam"
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """Where an agent's camera sits on its base body: ``pos`` in the body frame (m)
+    and ``tilt`` (degrees below the body's +x axis, along which it looks)."""
+
+    pos: tuple[float, float, float]
+    tilt: float
+
+    def xyaxes(self) -> list[float]:
+        """MuJoCo's ``xyaxes`` of the camera (a camera looks along its own -z, with
+        +x to the right of the picture and +y up)."""
+        a = math.radians(self.tilt)
+        return [0.0, -1.0, 0.0, math.sin(a), 0.0, math.cos(a)]
+
+
+#: ground robots: just ahead of the nose, at 0.17 m, looking forward 10 degrees down
+GROUND_CAMERA = CameraMount((0.16, 0.0, 0.17), 10.0)
+#: drones: under the front of the hull, looking forward 45 degrees down
+DRONE_CAMERA = CameraMount((0.13, 0.0, -0.03), 45.0)
+
+
+def mount_cameras(spec: mujoco.MjSpec, bodies: Sequence[str], mount: CameraMount, fovy: float):
+    """Add a fixed camera ``agent{i}_cam`` (:func:`camera_name`) with vertical field of
+    view ``fovy`` degrees to each body of ``bodies`` (names in ``spec``), in order."""
+    for i, name in enumerate(bodies):
+        spec.body(name).add_camera(
+            name=camera_name(i),
+            mode=mujoco.mjtCamLight.mjCAMLIGHT_FIXED,
+            pos=list(mount.pos),
+            xyaxes=mount.xyaxes(),
+            fovy=float(fovy),
+        )

@@ -40,8 +40,8 @@ import numpy as np
 
 from mjmarl.config import field
 from mjmarl.scene.arena import SOLVERS
-from mjmarl.scene.robots import ROBOT_RADIUS, DriveLimits, motion_bounds
-from mjmarl.sensors import Lidar
+from mjmarl.scene.robots import ROBOT_RADIUS, CameraMount, DriveLimits, motion_bounds, mount_cameras
+from mjmarl.sensors import Camera, Lidar
 from mjmarl.tasks.groups import AgentGroup, agent_names, single_group
 from mjmarl.tasks.visual import Visual
 from mjmarl.util.arrays import any_along, array_namespace, min_along, sum_along
@@ -159,6 +159,8 @@ class CommonConfig:
 
 #: observation modes (``SensorConfig.obs``)
 OBS_MODES = ("state", "sensors", "state+sensors")
+#: camera modes (``SensorConfig.camera``)
+CAMERA_MODES = ("none", "rgb", "depth", "rgb+depth")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,16 +190,46 @@ class SensorConfig:
         "state",
         'Observation mode: "state" (the task\'s state vector), "sensors" (own state '
         "and sensors only: no slots of items, teammates or other entities) or "
-        '"state+sensors" (both).  The sensor modes need lidar_rays > 0.',
+        '"state+sensors" (both).  The sensor modes need a sensor: lidar_rays > 0 '
+        'and/or camera != "none".',
         choices=OBS_MODES,
+    )
+    camera: str = field(
+        "none",
+        'Egocentric camera on each agent (mjmarl.sensors.camera): "none", "rgb", '
+        '"depth" or "rgb+depth".  With a camera, observations are dicts: "state" '
+        '(the vector above) and the images ("rgb" uint8 (H, W, 3), "depth" float32 '
+        "(H, W, 1) in [0, 1]), row 0 at the top.",
+        choices=CAMERA_MODES,
+    )
+    camera_width: int = field(64, "Camera image width in pixels.", ge=1, le=512)
+    camera_height: int = field(64, "Camera image height in pixels.", ge=1, le=512)
+    camera_fov: float = field(90.0, "Camera vertical field of view in degrees.", gt=0.0, le=170.0)
+    camera_segmentation: bool = field(
+        False,
+        'Also observe a "segmentation" image: uint8 (H, W, 1) class id per pixel '
+        "(0 = nothing / floor, then the task's classes as the lidar's).",
+    )
+    camera_far: float = field(
+        10.0,
+        "Depth range in metres: depth = min(distance along the optical axis, "
+        "camera_far) / camera_far.",
+        gt=0.0,
+        le=100.0,
     )
 
     def validate_sensors(self) -> None:
         """Relations between the sensor fields (each task's ``validate`` calls it)."""
         name = type(self).__qualname__
-        if self.obs != "state" and self.lidar_rays == 0:
+        if self.obs != "state" and self.lidar_rays == 0 and self.camera == "none":
             raise ValueError(
-                f'{name}.obs="{self.obs}" needs a sensor: set lidar_rays > 0 (or obs="state")'
+                f'{name}.obs="{self.obs}" needs a sensor: set lidar_rays > 0 and/or '
+                f'camera to one of {CAMERA_MODES[1:]} (or obs="state")'
+            )
+        if self.camera_segmentation and self.camera == "none":
+            raise ValueError(
+                f"{name}.camera_segmentation=True needs a camera: set camera to one of "
+                f"{CAMERA_MODES[1:]}"
             )
         if self.lidar_classes and self.lidar_rays == 0:
             raise ValueError(f"{name}.lidar_classes=True needs lidar_rays > 0")
@@ -221,6 +253,32 @@ def make_lidar(cfg: SensorConfig, model, bodies, seen, height=None) -> Lidar | N
         max_range=cfg.lidar_range,
         classes=cfg.lidar_classes,
         height=height,
+        seen=seen,
+    )
+
+
+def add_cameras(spec: mujoco.MjSpec, cfg: SensorConfig, bodies, mount: CameraMount) -> None:
+    """Mount ``cfg``'s camera on each of ``bodies`` (body names in ``spec``, agent
+    order) when ``cfg.camera`` is on; the scene is left as it is otherwise."""
+    if cfg.camera != "none":
+        mount_cameras(spec, bodies, mount, cfg.camera_fov)
+
+
+def make_camera(cfg: SensorConfig, model, n_agents: int, seen) -> Camera | None:
+    """The cameras of ``cfg`` (mounted by :func:`add_cameras`) whose segmentation
+    classes are ``seen`` (as :func:`make_lidar` takes them), or None when
+    ``cfg.camera`` is "none"."""
+    if cfg.camera == "none":
+        return None
+    return Camera.make(
+        model,
+        n_agents,
+        mode=cfg.camera,
+        width=cfg.camera_width,
+        height=cfg.camera_height,
+        fovy=cfg.camera_fov,
+        segmentation=cfg.camera_segmentation,
+        far=cfg.camera_far,
         seen=seen,
     )
 
@@ -295,6 +353,9 @@ class Task:
     discrete_table: np.ndarray | None = None
     #: the agents' lidar (its readings arrive as ``Phys.lidar``), or None
     lidar: Lidar | None = None
+    #: the agents' cameras, or None: the engine renders their images beside the
+    #: observations (``obs`` becomes a dict, see :mod:`mjmarl.sensors.camera`)
+    camera: Camera | None = None
     #: agent names are f"{agent_prefix}_{i}" (a task of one group, see :attr:`groups`)
     agent_prefix: ClassVar[str] = "robot"
     #: reward terms that only shape training (trainers report returns without them)

@@ -80,7 +80,7 @@ import numpy as np
 
 from mjmarl.config import field
 from mjmarl.scene.arena import PARK_Z, WALL_GEOMS, attach, load_part
-from mjmarl.scene.robots import DRONE_PARK_Z, DroneIds, drone_spec
+from mjmarl.scene.robots import DRONE_CAMERA, DRONE_PARK_Z, DroneIds, drone_spec
 from mjmarl.tasks.base import (
     ArenaConfig,
     CommonConfig,
@@ -90,7 +90,9 @@ from mjmarl.tasks.base import (
     SpawnGrid,
     Task,
     Update,
+    add_cameras,
     clipped_concat,
+    make_camera,
     make_lidar,
     mocap_ids,
     nearest_index,
@@ -226,15 +228,20 @@ class Coverage(Task):
         self.grid = SpawnGrid.make(cfg.arena_size, cfg.spawn_clearance)
         self.model = self._build()
         self.drones = DroneIds.resolve(self.model, [f"drone{i}/" for i in range(n)])
-        self.lidar = make_lidar(
-            cfg,
-            self.model,
-            self.drones.body,
-            [
-                ("wall", self.geom_ids(WALL_GEOMS)),
-                ("drone", self.geom_ids([f"drone{i}/hull" for i in range(n)])),
-            ],
-        )
+        seen = [
+            ("wall", self.geom_ids(WALL_GEOMS)),
+            ("drone", self.geom_ids([f"drone{i}/hull" for i in range(n)])),
+        ]
+        self.lidar = make_lidar(cfg, self.model, self.drones.body, seen)
+        markers = [
+            (kind, self.geom_ids([f"{kind}{j}/disc" for j in range(count)]))
+            for kind, count in (
+                ("target", cfg.n_targets),
+                ("covered", cfg.n_targets),
+                ("hazard", cfg.n_hazards),
+            )
+        ]
+        self.camera = make_camera(cfg, self.model, n, seen + markers)
 
         def mids(prefix, count):
             return mocap_ids(self.model, [f"{prefix}{j}/marker" for j in range(count)])
@@ -258,6 +265,7 @@ class Coverage(Task):
         for i in range(cfg.n_agents):
             rgba = _DRONE_COLOURS[i % len(_DRONE_COLOURS)]
             attach(spec, drone_spec(cfg.max_speed, cfg.cruise_altitude, rgba), f"drone{i}/")
+        add_cameras(spec, cfg, [f"drone{i}/base" for i in range(cfg.n_agents)], DRONE_CAMERA)
         marker = load_part("marker")
         for prefix, count, radius, rgba in (
             ("target", cfg.n_targets, cfg.cover_radius * 0.4, TARGET_RGBA),

@@ -95,16 +95,18 @@ import numpy as np
 
 from mjmarl.config import field
 from mjmarl.scene.arena import PARK_Z, WALL_GEOMS, attach, load_part
-from mjmarl.scene.robots import make_robot
+from mjmarl.scene.robots import GROUND_CAMERA, make_robot
 from mjmarl.tasks.base import (
     GroundConfig,
     Phys,
     Progress,
     Task,
     Update,
+    add_cameras,
     clipped_concat,
     ground_action_bounds,
     ground_discrete_table,
+    make_camera,
     make_lidar,
     mocap_ids,
     nearest,
@@ -279,17 +281,14 @@ class Delivery(Task):
         self.board_geom = self.geom_ids([f"shelf{j}/board" for j in range(self.n_slots)])
         self.crate_geom = self.geom_ids([f"shelf{j}/crate" for j in range(self.n_slots)])
         robot_geoms = [f"robot{i}/{g}" for i in range(n) for g in ("chassis", "lift/plate")]
-        self.lidar = make_lidar(
-            cfg,
-            self.model,
-            self.robots.body,
-            [
-                ("wall", self.geom_ids(WALL_GEOMS)),
-                ("robot", self.geom_ids(robot_geoms)),
-                ("shelf", self.board_geom),
-            ],
-            height=cfg.lidar_height,
-        )
+        seen = [
+            ("wall", self.geom_ids(WALL_GEOMS)),
+            ("robot", self.geom_ids(robot_geoms)),
+            ("shelf", self.board_geom),
+        ]
+        self.lidar = make_lidar(cfg, self.model, self.robots.body, seen, height=cfg.lidar_height)
+        stations = [f"station{g}" for g in range(len(self.layout.stations))]
+        self.camera = make_camera(cfg, self.model, n, seen + [("station", self.geom_ids(stations))])
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
@@ -308,6 +307,7 @@ class Delivery(Task):
             frame = robot_spec.body("base").add_frame()
             robot_spec.attach(lift, prefix="lift/", frame=frame)
             attach(spec, robot_spec, f"robot{i}/")
+        add_cameras(spec, cfg, [f"robot{i}/base" for i in range(cfg.n_agents)], GROUND_CAMERA)
         shelf = load_part("shelf")
         for j in range(len(self.layout.slots)):
             attach(spec, shelf, f"shelf{j}/", (0.0, 0.0, PARK_Z))

@@ -72,7 +72,7 @@ import numpy as np
 
 from mjmarl.config import field
 from mjmarl.scene.arena import PARK_Z, WALL_GEOMS, attach, load_part
-from mjmarl.scene.robots import ITEM_BIT, make_robot
+from mjmarl.scene.robots import GROUND_CAMERA, ITEM_BIT, make_robot
 from mjmarl.tasks.base import (
     ArenaConfig,
     GroundConfig,
@@ -81,8 +81,10 @@ from mjmarl.tasks.base import (
     SpawnGrid,
     Task,
     Update,
+    add_cameras,
     ground_action_bounds,
     ground_discrete_table,
+    make_camera,
     make_lidar,
     mocap_ids,
     nearest,
@@ -171,17 +173,13 @@ class Picking(Task):
         )
         self.item_mocap = mocap_ids(self.model, [f"item{j}/item" for j in range(m)])
         self.item_geom = self.geom_ids([f"item{j}/ball" for j in range(m)])
-        self.lidar = make_lidar(
-            cfg,
-            self.model,
-            self.robots.body,
-            [
-                ("wall", self.geom_ids(WALL_GEOMS)),
-                ("robot", self.geom_ids([f"robot{i}/chassis" for i in range(n)])),
-                ("item", self.item_geom),
-            ],
-            height=cfg.lidar_height,
-        )
+        seen = [
+            ("wall", self.geom_ids(WALL_GEOMS)),
+            ("robot", self.geom_ids([f"robot{i}/chassis" for i in range(n)])),
+            ("item", self.item_geom),
+        ]
+        self.lidar = make_lidar(cfg, self.model, self.robots.body, seen, height=cfg.lidar_height)
+        self.camera = make_camera(cfg, self.model, n, seen)
         self.nmocap = int(self.model.nmocap)
         self.qpos0 = np.asarray(self.model.qpos0, np.float32)
         self.act_dim = 3
@@ -206,6 +204,7 @@ class Picking(Task):
         for i in range(cfg.n_agents):
             robot_spec, self.robot_kind = make_robot(cfg, i)
             attach(spec, robot_spec, f"robot{i}/")
+        add_cameras(spec, cfg, [f"robot{i}/base" for i in range(cfg.n_agents)], GROUND_CAMERA)
         attach_items(spec, cfg.n_items)
         return spec.compile()
 

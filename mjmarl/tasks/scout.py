@@ -146,7 +146,7 @@ class ScoutPickConfig(GroundConfig, ArenaConfig):
     """Configuration of the scout-and-pick task (all fields validated).
 
     Robot fields (``robot``, ``action_mode``, ``max_speed``, ...) are those of the
-    ground tasks; the lidar fields must stay off (this task has no lidar)."""
+    ground tasks; the lidar and camera fields must stay off (this task has neither)."""
 
     n_agents: int = field(
         4, "Number of ground robots (agents 0 .. n_agents - 1, group 'robot').", ge=1, le=32
@@ -197,6 +197,11 @@ class ScoutPickConfig(GroundConfig, ArenaConfig):
         name = "ScoutPickConfig"
         if self.lidar_rays or self.obs != "state":
             raise ValueError(f'{name} has no lidar: keep lidar_rays=0 and obs="state"')
+        if self.camera != "none" or self.camera_segmentation:
+            raise ValueError(
+                f"{name} has no camera: cameras are not offered on a task of mixed agent "
+                f'groups (robots and drones) yet; keep camera="none"'
+            )
         if self.action_mode == "discrete":
             raise ValueError(f'{name}.action_mode="discrete" is not offered; use unicycle/wheels')
         if self.min_agent_level > self.max_agent_level:
