@@ -27,12 +27,16 @@ class Backend:
     ``physics`` is the physics object (``to_mjdata``, ``qpos``, ``replace``, ...);
     ``xp`` the array module of the engine's host-side arrays (keys, zeros of a
     reset); ``device_actions``: a ``jax.Array`` of actions is validated on the
-    device, without a copy to the host.
+    device, without a copy to the host; ``renders_in_step`` (with capability
+    ``camera``): ``reset`` / ``step`` / the pure functions / ``rollout`` return the
+    camera dicts themselves (rendered inside the backend's jitted step), else the
+    engine adds :meth:`images` to the backend's plain outputs.
     """
 
     name: ClassVar[str]
     capabilities: ClassVar[frozenset[str]] = frozenset()
     device_actions: ClassVar[bool] = False
+    renders_in_step: ClassVar[bool] = False
     xp: ClassVar[Any] = np
     physics: Any
 

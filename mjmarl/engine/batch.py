@@ -122,6 +122,9 @@ class BatchEnv:
         self.camera = task.camera
         if self.camera is not None and "camera" not in cls.capabilities:
             raise UnsupportedError(self._needs("camera", "camera (config camera != 'none')"))
+        #: the images are added here to the backend's outputs (the CPU's); a backend
+        #: that ``renders_in_step`` (warp) returns them itself
+        self._host_images = self.camera is not None and not cls.renders_in_step
         self.backend = cls(
             TaskCore(task),
             self.num_envs,
@@ -220,7 +223,7 @@ class BatchEnv:
     def reset(self, key) -> tuple[EnvState, jax.Array]:
         """New episodes of every env from ``key`` (see :meth:`env_keys`)."""
         out = self.backend.reset(self.env_keys(key))
-        if self.camera is None:
+        if not self._host_images:
             return out
         state, obs = out
         return state, {"state": obs, **self.backend.images(state.phys)}
@@ -238,7 +241,7 @@ class BatchEnv:
             out = self.backend.step(state, self._check_device_actions(actions))
         else:
             out = self.backend.step(state, self.check_actions(actions))
-        return out if self.camera is None else self._with_images(out)
+        return self._with_images(out) if self._host_images else out
 
     def step_unchecked(self, state: EnvState, actions):
         """Fast path: a finite float32 (B, N, A) array, or int32 (B, N) in range if discrete.
@@ -246,7 +249,7 @@ class BatchEnv:
         Nothing is checked; NaN actions would reach the physics.
         """
         out = self.backend.step(state, actions)
-        return out if self.camera is None else self._with_images(out)
+        return self._with_images(out) if self._host_images else out
 
     def _with_images(self, out):
         """A step's outputs with the observations made dicts holding the images."""
@@ -280,7 +283,7 @@ class BatchEnv:
         a Python loop over :meth:`step_unchecked` with the same outputs.
         """
         n_steps = check_n_steps(n_steps)
-        if self.camera is not None:  # images render on the host, step by step
+        if self._host_images:  # images render on the host, step by step
             return loop_rollout(self.step_unchecked, state, obs, policy, n_steps, key)
         return self.backend.rollout(state, obs, policy, n_steps, key)
 

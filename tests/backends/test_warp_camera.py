@@ -1,0 +1,121 @@
+"""Agent cameras on the warp backend (:mod:`mjmarl.backends.warp_camera`) against
+the CPU backend's OpenGL renderer, through the public API.
+
+The two envs (picking-4ag, B = 2, rgb + depth + segmentation at 16 x 12) start
+from the same seed and take the same actions; their physics agree to ~1e-5 m
+over these steps, so each observation shows the same scene twice: once ray
+traced by MuJoCo Warp, once rasterised by OpenGL (Mesa's llvmpipe here).  They
+shade differently (texture filtering at the floor's checker edges, lighting), so
+the test compares what matters, with tolerances about 3-10x what was measured:
+
+- segmentation (what each pixel shows): the same class on >= 99 % of the pixels
+  (a pixel whose centre lies on an edge may go either way; measured: all but one
+  of 1,536 in a frame);
+- depth (where it is): within 0.005 of ``far`` (5 cm at 10 m) on >= 99 % of the
+  pixels (measured: <= 2.4e-4, but for that edge pixel);
+- rgb (what it looks like): the mean colour of each class's pixels within 10 of
+  255 per channel (measured: <= 1) and the mean absolute difference of all
+  pixels below 6 (measured: <= 1.4; the floor's checker edges differ most);
+
+at the first frame, at each step, and at an auto-reset (``max_steps = 2``): the
+new episode's first frame in ``obs`` and, in ``info["final_obs"]``, the frame the
+episode ended in.  One Warp scene is compiled (~70 s on 2 CPU cores): slow.
+"""
+
+from __future__ import annotations
+
+import types
+
+import jax
+import mujoco
+import numpy as np
+import pytest
+
+import mjmarl
+
+B = 2
+CAMERA = dict(
+    camera="rgb+depth", camera_width=16, camera_height=12, camera_segmentation=True, max_steps=2
+)
+KEYS = ("state", "rgb", "depth", "segmentation")
+
+
+def agreement(warp: dict, cpu: dict) -> dict:
+    """Measures of how two image dicts ``{key: (B, N, H, W, C)}`` agree."""
+    seg_w, seg_c = np.asarray(warp["segmentation"]), np.asarray(cpu["segmentation"])
+    dw, dc = np.asarray(warp["depth"]), np.asarray(cpu["depth"])
+    rw, rc = np.asarray(warp["rgb"]).astype(float), np.asarray(cpu["rgb"]).astype(float)
+    same = seg_w == seg_c
+    colour = 0.0
+    for k in np.unique(seg_c):
+        both = (same & (seg_c == k))[..., 0]
+        if both.sum() >= 4:
+            colour = max(colour, np.abs(rw[both].mean(0) - rc[both].mean(0)).max())
+    return dict(
+        seg=same.mean(),
+        depth=(np.abs(dw - dc) <= 0.005).mean(),
+        depth_max=np.abs(dw - dc).max(),
+        colour=colour,
+        rgb=np.abs(rw - rc).mean(),
+    )
+
+
+def assert_agree(warp: dict, cpu: dict, what: str):
+    a = agreement(warp, cpu)
+    assert a["seg"] >= 0.99 and a["depth"] >= 0.99, (what, a)
+    assert a["colour"] <= 10 and a["rgb"] <= 6, (what, a)
+    np.testing.assert_allclose(
+        np.asarray(warp["state"]), np.asarray(cpu["state"]), atol=1e-3, err_msg=what
+    )
+
+
+@pytest.mark.slow
+def test_warp_images_agree_with_the_cpu_renderer_through_steps_and_resets():
+    cpu = mjmarl.make_batch("picking-4ag", B, backend="cpu", **CAMERA)
+    warp = mjmarl.make_batch("picking-4ag", B, backend="warp", **CAMERA)
+    cs, co = cpu.reset(jax.random.PRNGKey(3))
+    ws, wo = warp.reset(jax.random.PRNGKey(3))
+    assert tuple(wo) == KEYS
+    n, seg_max = warp.n_agents, len(warp.camera.class_names) - 1
+    shapes = {"rgb": (12, 16, 3), "depth": (12, 16, 1), "segmentation": (12, 16, 1)}
+    for k, s in shapes.items():
+        assert wo[k].shape == (B, n, *s) and wo[k].dtype == co[k].dtype, k
+    assert wo["rgb"].dtype == np.uint8 and wo["segmentation"].dtype == np.uint8
+    depth = np.asarray(wo["depth"])
+    assert depth.dtype == np.float32 and 0 <= depth.min() and depth.max() <= 1
+    assert depth.max() == 1.0  # the sky: nothing nearer than far
+    assert 0 < np.asarray(wo["segmentation"]).max() <= seg_max  # robots / items in view
+    assert_agree(wo, co, "first frame")
+    rng = np.random.default_rng(0)
+    ended = []
+    for i in range(3):
+        a = rng.uniform(-1, 1, warp.action_shape).astype(np.float32)
+        cs, co, *_, ci = cpu.step(cs, a)
+        ws, wo, *_, wi = warp.step(ws, a)
+        done = np.asarray(wi["done"])
+        np.testing.assert_array_equal(done, ci["done"])
+        ended.append(bool(done.all()))
+        assert_agree(wo, co, f"step {i}")
+        assert_agree(wi["final_obs"], ci["final_obs"], f"final frame of step {i}")
+        for k in shapes:  # an ended episode's last frame is not the new one's first
+            same = np.array_equal(wi["final_obs"][k], wo[k])
+            assert same != done.all(), (k, i)
+    assert ended == [False, True, False]  # max_steps = 2
+    # the render context is made for B worlds
+    with pytest.raises(ValueError, match="nworld"):
+        warp.pure_reset(warp.sim, warp.env_keys(jax.random.PRNGKey(3))[:1])
+
+
+def test_warp_cameras_refuse_moving_cameras_and_lights():
+    from mujoco import mjx
+
+    from mjmarl.backends.warp_camera import WarpCameras
+
+    m = mujoco.MjModel.from_xml_string(
+        """<mujoco><worldbody><light pos="0 0 3" mode="trackcom"/>
+        <body name="a"><freejoint/><geom size=".1"/>
+        <camera name="c" mode="trackcom"/></body></worldbody></mujoco>"""
+    )
+    cam = types.SimpleNamespace(cam_ids=np.array([0]), geom_class=np.zeros(1, np.uint8))
+    with pytest.raises(ValueError, match='mode="fixed" only; cameras \\[0\\] and lights \\[0\\]'):
+        WarpCameras(mjx, m, cam, 1)
