@@ -30,6 +30,17 @@ backends in where things are and what they are, not pixel for pixel (see
 ``tests/backends/test_warp_camera.py`` for the tolerances).
 
 The render context fixes ``nworld``: a batch of another size is refused.
+
+**MJX's API as used here** (mujoco-mjx 4.2.0; checked on the CPU):
+``mjx.create_render_context(model, nworld, cam_active=[ids], cam_res=(W, H),
+render_rgb=, render_depth=, render_seg=, ...)`` (host side; ``.pytree()`` is the
+handle ``jit`` takes), then ``mjx.refit_bvh(m, d, handle)`` and ``mjx.render(m, d,
+handle) -> (rgb, depth, d)`` (``render_with_segmentation``: also ``seg``) on data
+with a leading world axis: ``rgb`` uint32 (B, P) packed ``0xAARRGGBB``, ``depth``
+float32 (B, P), ``seg`` int32 (B, P, 2) of (geom id, object type), P the pixels of
+all cameras, camera i's block at the context's ``rgb_adr[i]`` (here ``i * H * W``:
+every camera renders the same images).  MJX's ``get_rgb`` gives float32 in [0, 1]
+and ``get_depth`` keeps a miss at 0, so this module unpacks the buffers itself.
 """
 
 from __future__ import annotations

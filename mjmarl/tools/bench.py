@@ -24,6 +24,12 @@ the run (B values are measured in increasing order) and the device name.
 ``impl="warp"``) against the same vmapped raw rollout of Warp's physics.
 ``benchmarks/gpu.py --native`` adds MuJoCo Warp's own CUDA-graph loop of the
 scene (:func:`raw_warp_native`), upstream's speed without JAX.
+
+A camera preset (or ``--set camera=rgb``) on ``--backend warp`` is timed by
+:func:`timed_steps` instead (``--steps`` pure steps per jitted call keeping only
+the last observation: a rollout's trajectory of every step's images does not
+fit on a card at large B); its rows add ``frames_per_s`` (B x N cameras x
+steps/s, the agent-steps/s of one camera per agent).
 """
 
 from __future__ import annotations
@@ -62,6 +68,7 @@ class Row:
     )
     peer_ratios: dict | None = None  # pettingzoo rows with --peers: ours / peer, same turns
     raw_native_agent_steps_per_s: float | None = None  # warp: MuJoCo Warp's own graph loop
+    frames_per_s: float | None = None  # camera envs: agent camera images rendered per second
     n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
 
     def as_dict(self) -> dict:
@@ -389,6 +396,39 @@ def timed_rollouts(sim, policy, steps: int, min_seconds: float) -> tuple[float, 
     return rate, max(first - 1.0 / rate, 0.0)
 
 
+def timed_steps(env, policy, steps: int, min_seconds: float):
+    """``(calls/s, compile s, compiled versions)`` of a jitted ``lax.scan`` of ``steps``
+    ``env.pure_step`` calls under ``policy(obs, key) -> actions`` that carries the
+    state and the last observation only (no trajectory), the first call (compile +
+    one run) timed apart, as :func:`timed_rollouts` does.  For camera envs, whose
+    images of every step a rollout's trajectory would hold."""
+    sim = env.sim
+
+    @jax.jit
+    def run(sim, state, obs, key):
+        def body(carry, k):
+            st, ob = carry
+            st, ob, *_ = env.pure_step(sim, st, policy(ob, k))
+            return (st, ob), None
+
+        (state, obs), _ = jax.lax.scan(body, (state, obs), jax.random.split(key, steps))
+        return state, obs
+
+    state, obs = env.reset(jax.random.PRNGKey(1))
+    t0 = time.perf_counter()
+    holder = {"c": jax.block_until_ready(run(sim, state, obs, jax.random.PRNGKey(2)))}
+    first = time.perf_counter() - t0
+    keys = {"k": jax.random.PRNGKey(3)}
+
+    def call():
+        keys["k"], sub = jax.random.split(keys["k"])
+        holder["c"] = run(sim, *holder["c"], sub)
+        return holder["c"][1]
+
+    rate = timed_calls(call, min_seconds)
+    return rate, max(first - 1.0 / rate, 0.0), run._cache_size()
+
+
 def native_warp(env, chunk: int):
     """``run()``: ``chunk`` control steps of the env's scene under MuJoCo Warp itself,
     same B (set ctrl, then ``substeps`` x ``mujoco_warp.step``), without JAX, MJX's
@@ -463,7 +503,12 @@ def bench_device(
     ``vmap(step)`` (:func:`raw_mjx`); ``native`` (Warp only) adds upstream's own
     loop (:func:`raw_warp_native`) as ``raw_native_agent_steps_per_s``."""
     env = make_batch(preset, num_envs, backend=backend, **overrides)
-    rate, compile_s = timed_rollouts(env, jax_random_policy(env), steps, min_seconds)
+    camera = env.task.camera
+    if camera is None:
+        rate, compile_s = timed_rollouts(env, jax_random_policy(env), steps, min_seconds)
+        compiles = env.compile_counts()["rollout"]
+    else:
+        rate, compile_s, compiles = timed_steps(env, jax_random_policy(env), steps, min_seconds)
     ours = rate * steps * num_envs * env.n_agents
     raw = raw_mjx(env, steps, min_seconds)
     native_rate = raw_warp_native(env, steps, min_seconds) if native else None
@@ -478,8 +523,9 @@ def bench_device(
         compile_s=compile_s,
         peak_gpu_mem_mb=peak_mb(),
         device=_device_name(),
-        compiles=env.compile_counts()["rollout"],
+        compiles=compiles,
         raw_native_agent_steps_per_s=native_rate,
+        frames_per_s=None if camera is None else ours,
         n_agents=env.n_agents,
     )
 
