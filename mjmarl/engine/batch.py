@@ -148,6 +148,12 @@ class BatchEnv:
         self.global_state_space = gymnasium.spaces.Box(
             task.state_low, task.state_high, dtype=np.float32
         )
+        #: ``{key: Box}`` of one agent's camera images (:attr:`camera`'s spaces; empty
+        #: without a camera): beside ``observation_space``, the "state" entry
+        self.image_spaces = {
+            k: gymnasium.spaces.Box(lo, hi, shape, dtype)
+            for k, (shape, dtype, lo, hi) in (self.camera.spaces if self.camera else {}).items()
+        }
         #: the task's agent groups (:mod:`mjmarl.tasks.groups`); one for most tasks
         self.groups = task.groups
         check_groups(self.groups, self.n_agents, self.discrete)

@@ -24,7 +24,9 @@ offscreen context per env batch (EGL: on a machine without a GPU, Mesa's llvmpip
 software rasteriser).  Every image of every env and agent is a tile of one
 offscreen buffer: one ``mjr_render`` per tile into its viewport, then one
 ``mjr_readPixels`` of the whole buffer.  Shadows, reflections and multisampling
-are off (on llvmpipe they cost 4-20x the rest of a frame).
+are off (on llvmpipe they cost 4-20x the rest of a frame) and curved geoms are
+coarsely tessellated (:data:`QUALITY`).  A frame's cost is per draw call and per
+vertex, hardly per pixel: a 256x64 tile costs what a 64x64 one does.
 """
 
 from __future__ import annotations
@@ -40,6 +42,11 @@ from mjmarl.scene.robots import camera_name
 
 #: the camera modes and the images each gives
 MODES = {"rgb": ("rgb",), "depth": ("depth",), "rgb+depth": ("rgb", "depth")}
+
+#: tessellation of the renderer's spheres, cylinders, capsules (slices, stacks) and
+#: planes (quads): llvmpipe transforms every vertex on the CPU, and MuJoCo's default
+#: (28, 16, 4) costs about 3x this per frame with no visible difference at 64x64
+QUALITY = (8, 4, 1)
 
 #: the largest offscreen buffer side (pixels) the renderer allocates; more tiles
 #: than fit are rendered in several pages
@@ -176,6 +183,8 @@ class CpuCameraRenderer:
         model.vis.global_.offwidth = max(buf_w, 1)
         model.vis.global_.offheight = max(buf_h, 1)
         model.vis.quality.offsamples = 0  # no multisampling
+        q = model.vis.quality
+        q.numslices, q.numstacks, q.numquads = QUALITY
         self.data = mujoco.MjData(model)
         self.option = mujoco.MjvOption()
         self.scene = mujoco.MjvScene(model, maxgeom=max(model.ngeom + 64, 1000))

@@ -39,6 +39,12 @@ class TeamEnv(gymnasium.Env):
     def __init__(self, name: str, render_mode: str | None = None, **overrides):
         self.parallel = MjMarlParallelEnv(name, render_mode=render_mode, **overrides)
         par = self.parallel
+        if par.core.camera is not None:
+            raise ValueError(
+                "TeamEnv concatenates vector observations, and this env has cameras "
+                f"(camera={par.core.task.cfg.camera!r}: dict observations with images); use "
+                "mjmarl.parallel_env or the batched env, or camera='none'"
+            )
         self.metadata = par.metadata
         self.render_mode = par.render_mode
         self.agents = list(par.possible_agents)

@@ -30,6 +30,14 @@ the finished agents whose actions were dropped, :attr:`ignored_actions` counts
 them over the env's life, and a ``FinishedAgentActionWarning`` is issued once
 per env.  ``strict_actions=True`` raises ``ValueError`` instead.
 
+**Cameras** (a preset with ``camera`` on, :mod:`mjmarl.sensors.camera`).
+``observation_space(agent)`` is ``gymnasium.spaces.Dict({"state": Box(float32, (D,)),
+"rgb": Box(0, 255, (H, W, 3), uint8), "depth": Box(0, 1, (H, W, 1), float32),
+"segmentation": Box(0, C, (H, W, 1), uint8)})`` with the entries the config turns
+on, and each agent's observation is a dict of NumPy arrays of those shapes (its own
+camera's images, rendered from the step's physics state).  Tasks of several agent
+groups have no camera.
+
 When an episode ends, the returned observations are the terminal ones and
 ``agents`` becomes empty; ``state()`` and ``render()`` then show that last step
 until ``reset()`` starts the next episode.  ``reset(seed=s)``
@@ -56,6 +64,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Mapping
 
+import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
@@ -139,6 +148,11 @@ class MjMarlParallelEnv(ParallelEnv):
         else:
             self._obs_spaces = dict.fromkeys(self.possible_agents, self._obs_space)
             self._act_spaces = dict.fromkeys(self.possible_agents, self._act_space)
+        #: the image keys of a camera env (empty without a camera)
+        self._images = tuple(self.core.image_spaces)
+        if self._images:
+            space = gymnasium.spaces.Dict({"state": self._obs_space, **self.core.image_spaces})
+            self._obs_spaces = dict.fromkeys(self.possible_agents, space)
         self.state_space = self.core.global_state_space
         self._act_shape = self._act_space.shape
         self._state = None
@@ -175,6 +189,8 @@ class MjMarlParallelEnv(ParallelEnv):
         # every agent alive: a slice, so writing their actions is a plain copy (an
         # index array made it a fancy-index assignment, 13 us of a 300 us step)
         self._alive_idx = slice(None)
+        if self._images:
+            return self._agent_dicts(obs), {a: {} for a in self.agents}
         obs = np.array(obs)[0]
         if self._grouped:
             self._live_groups = self._live_by_group()
@@ -325,16 +341,38 @@ class MjMarlParallelEnv(ParallelEnv):
         self._state, obs, rew, term, trunc, info = self.core.step_unchecked(self._state, arr)
         # convert to NumPy before indexing: indexing a jax.Array dispatches an op
         done = bool(info["done"][0])
+        if self._images:
+            return self._step_dicts(info["final_obs"] if done else obs, rew, term, trunc, info)
         obs = (info["final_obs"] if done else obs)[0].copy()
+        if self._grouped:
+            cols, idx = self._obs_cols, self._index
+            observations = {a: obs[idx[a], : cols[a]] for a in self.agents}
+        else:
+            observations = {a: obs[self._index[a]] for a in self.agents}
+        return self._step_out(observations, rew, term, trunc, info)
+
+    def _agent_dicts(self, obs) -> dict:
+        """Each live agent's dict observation of a camera env's batched ``obs``
+        (``{"state": (1, N, D), key: (1, N, H, W, C)}``): copies of the state rows,
+        the images as they are (each step renders new arrays)."""
+        state = np.array(obs["state"][0])
+        images = [(k, obs[k][0]) for k in self._images]
+        idx = self._index
+        return {
+            a: {"state": state[idx[a]], **{k: v[idx[a]] for k, v in images}} for a in self.agents
+        }
+
+    def _step_dicts(self, obs, rew, term, trunc, info):
+        return self._step_out(self._agent_dicts(obs), rew, term, trunc, info)
+
+    def _step_out(self, observations, rew, term, trunc, info):
+        """The step's five dicts from the live agents' ``observations`` (and the
+        episode bookkeeping: agents that finished leave ``agents``)."""
+        done = bool(info["done"][0])
         rew, term, trunc = rew[0], term[0], bool(trunc[0])
         terms = {k: v[0] for k, v in info["reward_terms"].items()}
         agents = self.agents
         idx = self._index
-        if self._grouped:
-            cols = self._obs_cols
-            observations = {a: obs[idx[a], : cols[a]] for a in agents}
-        else:
-            observations = {a: obs[idx[a]] for a in agents}
         rewards = {a: float(rew[idx[a]]) for a in agents}
         terminations = {a: bool(term[idx[a]]) for a in agents}
         truncations = {a: trunc for a in agents}

@@ -240,6 +240,12 @@ class _SlotVecEnv:
             self.preset = env
         else:
             raise ValueError(f"env must be a preset name or a BatchEnv, got {type(env).__name__}")
+        if core.camera is not None:
+            raise ValueError(
+                "the SB3 adapter takes vector observations only, and this env has cameras "
+                f"(camera={core.task.cfg.camera!r}: dict observations with images); use "
+                "mjmarl.parallel_env or the batched env, or camera='none'"
+            )
         self.core = core
         self.overrides = dict(overrides)
         self.num_batch_envs = core.num_envs
