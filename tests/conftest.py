@@ -60,6 +60,24 @@ def presets():
     return mjmarl.list_tasks()
 
 
+def camera_presets() -> list[str]:
+    """Presets with agent cameras (dict observations with images, CPU backend only)."""
+    from mjmarl.engine.registry import presets as table
+
+    return sorted(n for n, p in table().items() if p.config.get("camera", "none") != "none")
+
+
+def vector_presets() -> list[str]:
+    """Presets without cameras (plain (N, D) observations)."""
+    cams = set(camera_presets())
+    return [p for p in presets() if p not in cams]
+
+
+def state_obs(obs):
+    """The "state" entry of a camera env's dict observations, else ``obs`` itself."""
+    return obs["state"] if isinstance(obs, dict) else obs
+
+
 def pytest_addoption(parser):
     parser.addoption(
         "--all-presets",

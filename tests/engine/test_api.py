@@ -6,7 +6,7 @@ from pettingzoo.test import parallel_api_test
 
 import mjmarl
 
-from ..conftest import key, random_actions
+from ..conftest import key, random_actions, state_obs
 
 
 def test_parallel_api(preset):
@@ -28,8 +28,9 @@ def test_spaces_are_fixed_objects(preset):
     a = env.possible_agents[0]
     assert env.observation_space(a) is env.observation_space(a)
     assert env.action_space(a) is env.action_space(a)
-    assert np.all(np.isfinite(env.observation_space(a).low))
-    assert np.all(np.isfinite(env.observation_space(a).high))
+    space = env.observation_space(a)
+    for box in space.values() if hasattr(space, "spaces") else [space]:
+        assert np.all(np.isfinite(box.low)) and np.all(np.isfinite(box.high))
 
 
 def test_batched_shapes_and_bounds(preset):
@@ -39,6 +40,9 @@ def test_batched_shapes_and_bounds(preset):
     rng = np.random.default_rng(0)
     for _ in range(30):
         state, obs, rew, term, trunc, info = env.step(state, random_actions(env, rng))
+        if env.camera is not None:  # images: tests/sensors/test_camera.py
+            assert list(obs) == list(info["final_obs"]) == ["state", *env.image_spaces]
+        obs, final = state_obs(obs), state_obs(info["final_obs"])
         assert obs.shape == (B, N, env.observation_space.shape[0])
         assert obs.dtype == np.float32
         assert rew.shape == (B, N) and term.shape == (B, N) and trunc.shape == (B,)
@@ -46,7 +50,7 @@ def test_batched_shapes_and_bounds(preset):
         gs = np.asarray(env.global_state(state))
         assert gs.shape == (B,) + env.global_state_space.shape
         assert all(env.global_state_space.contains(g) for g in gs)
-        assert info["final_obs"].shape == obs.shape
+        assert final.shape == obs.shape
 
 
 @pytest.mark.parametrize("mode", ["unicycle", "wheels"])

@@ -15,7 +15,8 @@ def rollout(env, seed, steps, action_seed):
     space = {a: env.action_space(a) for a in env.possible_agents}  # its group's
 
     def flat(obs, agents):  # agents of several groups see vectors of different lengths
-        return np.concatenate([np.ravel(obs[a]) for a in agents])
+        # (a camera env's dict observations: every entry, images bit for bit)
+        return np.concatenate([np.ravel(v) for a in agents for v in entries(obs[a])])
 
     traj = [flat(obs, env.possible_agents)]
     for _ in range(steps):
@@ -38,9 +39,15 @@ def rollout(env, seed, steps, action_seed):
     return traj
 
 
+def entries(obs) -> list:
+    """An agent's observation as a list of arrays (a dict's values, in order)."""
+    return [np.asarray(v, np.float64) for v in obs.values()] if isinstance(obs, dict) else [obs]
+
+
 def test_same_seed_same_500_steps(preset):
     env_a, env_b = mjmarl.parallel_env(preset), mjmarl.parallel_env(preset)
-    for seed in range(5):
+    # camera presets render every step: one seed of 500 steps
+    for seed in range(1 if env_a.core.camera is not None else 5):
         a = rollout(env_a, seed, 500, seed + 100)
         b = rollout(env_b, seed, 500, seed + 100)
         assert len(a) == len(b)

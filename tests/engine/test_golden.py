@@ -14,7 +14,13 @@ import numpy as np
 import pytest
 
 from ..conftest import preset_params
-from ..golden.record import batch_trajectory, mjx_presets, path, pettingzoo_trajectory
+from ..golden.record import (
+    batch_trajectory,
+    golden_presets,
+    mjx_presets,
+    path,
+    pettingzoo_trajectory,
+)
 
 #: presets whose MJX golden trajectory is checked by default: one per task, the
 #: one with the most rules (cooperative levels, two-stage delivery, hazards and
@@ -45,7 +51,7 @@ def _compare(got, want):
             np.testing.assert_allclose(got[k], want[k], atol=ATOL, rtol=0, err_msg=k)
 
 
-@pytest.mark.parametrize("preset", preset_params())
+@pytest.mark.parametrize("preset", preset_params(golden_presets()))
 def test_cpu_backend_matches_golden(preset):
     got = batch_trajectory(preset, "cpu")
     got.update(pettingzoo_trajectory(preset))

@@ -111,11 +111,17 @@ def pettingzoo_trajectory(preset: str) -> dict[str, np.ndarray]:
     return {"pz_sums": np.array(sums), "pz_reward": np.stack(rewards), "pz_reset": np.array(resets)}
 
 
+def golden_presets() -> list[str]:
+    """Presets with golden files: all but the camera presets (their images depend on
+    the OpenGL implementation; tests/sensors/test_camera.py checks them)."""
+    return [p for p in mjmarl.list_tasks() if mjmarl.make_task(p).camera is None]
+
+
 def mjx_presets() -> list[str]:
-    """Presets MJX runs (the wheeled robot is CPU-only)."""
+    """Presets MJX runs (the wheeled robot and cameras are CPU-only)."""
     return [
         p
-        for p in mjmarl.list_tasks()
+        for p in golden_presets()
         if getattr(mjmarl.make_task(p).cfg, "robot", "planar") != "wheeled"
     ]
 
@@ -126,7 +132,7 @@ def path(preset: str, backend: str) -> Path:
 
 def main(argv: list[str]) -> int:
     backends = argv or ["cpu", "mjx"]
-    for preset in mjmarl.list_tasks():
+    for preset in golden_presets():
         for backend in backends:
             if backend == "mjx" and preset not in mjx_presets():
                 continue

@@ -76,3 +76,170 @@ def test_mixed_group_task_refuses_a_camera():
 def test_mjx_backend_refuses_a_camera_at_make_time():
     with pytest.raises(UnsupportedError, match="camera"):
         make_batch("picking-4ag", 1, "mjx", camera="rgb")
+
+
+# ------------------------------------------------------------------ what the images show
+def posed(env, state, robot_pose, item_xy):
+    """``state``'s physics rows with the robot at ``robot_pose`` (x, y, yaw) and the
+    item at ``item_xy`` (parked below the floor for None)."""
+    rows = np.array(state.phys)
+    phys = env.physics
+    qpos = rows[:, phys.sl_qpos]
+    qpos[:, env.task.robots.qpos[0]] = robot_pose
+    rows[:, phys.sl_qpos] = qpos
+    mocap = rows[:, phys.sl_mocap].reshape(len(rows), -1, 3)
+    mocap[:, 0] = (*item_xy, 0.0) if item_xy is not None else (0.0, 0.0, -10.0)
+    rows[:, phys.sl_mocap] = mocap.reshape(len(rows), -1)
+    return rows
+
+
+@pytest.fixture(scope="module")
+def one_robot():
+    """One robot and one item, every image on, 15x15 (odd: the centre pixel's ray
+    is the optical axis)."""
+    env = make_batch(
+        "picking-4ag",
+        1,
+        n_agents=1,
+        n_items=1,
+        camera="rgb+depth",
+        camera_segmentation=True,
+        camera_width=15,
+        camera_height=15,
+    )
+    state, _ = env.reset(jax.random.PRNGKey(0))
+    return env, state
+
+
+def test_a_robot_facing_an_item_sees_its_colour_and_class(one_robot):
+    env, state = one_robot
+    cam = env.camera
+    seen = env.backend.images(posed(env, state, (0.0, 0.0, 0.0), (0.6, 0.0)))
+    empty = env.backend.images(posed(env, state, (0.0, 0.0, 0.0), None))
+    r, g, b = seen["rgb"][0, 0, 7, 7].astype(int)  # the item is red (0.85, 0.2, 0.2)
+    assert r > 2 * g and r > 2 * b, (r, g, b)
+    assert not np.array_equal(empty["rgb"][0, 0, 7, 7], seen["rgb"][0, 0, 7, 7])
+    item = cam.class_names.index("item")
+    assert seen["segmentation"][0, 0, 7, 7, 0] == item
+    assert item not in empty["segmentation"]
+    # the item is 0.6 - 0.16 (camera mount) - 0.1 (radius) ahead, near the axis
+    assert 0.3 / cam.far < seen["depth"][0, 0, 7, 7, 0] < 0.45 / cam.far
+    # row 0 is the top: the floor (class 0, near) is at the bottom, nothing at the top
+    assert empty["depth"][0, 0, -1].max() < empty["depth"][0, 0, 0].min()
+
+
+def test_depth_of_a_wall_at_a_known_distance(one_robot):
+    env, state = one_robot
+    cam = env.camera
+    # the east wall's inner face is at x = 2.0; the camera sits 0.16 m ahead of the
+    # robot's centre and looks 10 degrees down: along its axis the wall is h / cos(10)
+    x = 1.2
+    h = 2.0 - (x + 0.16)
+    img = env.backend.images(posed(env, state, (x, 0.0, 0.0), None))
+    z = img["depth"][0, 0, 7, 7, 0] * cam.far
+    assert abs(z - h / np.cos(np.radians(10.0))) < 0.01, z
+    assert img["segmentation"][0, 0, 7, 7, 0] == cam.class_names.index("wall")
+    # turned around, the west wall is 3 m away: the axis meets the floor first,
+    # 0.17 m (the mount's height) / sin(10 degrees) from the camera
+    back = env.backend.images(posed(env, state, (x, 0.0, np.pi), None))
+    zb = back["depth"][0, 0, 7, 7, 0] * cam.far
+    assert abs(zb - 0.17 / np.sin(np.radians(10.0))) < 0.01, zb
+    assert back["segmentation"][0, 0, 7, 7, 0] == 0  # the floor is class 0
+
+
+def test_tiles_of_several_envs_and_agents_are_each_their_own_camera():
+    """Each (env, agent) tile shows that agent's view: the same pose gives the same
+    image whatever tile it lands in, and the tiling matches one env at a time."""
+    env = make_batch("picking-4ag", 3, camera="rgb", **SMALL)
+    state, obs = env.reset(jax.random.PRNGKey(1))
+    one = make_batch("picking-4ag", 1, camera="rgb", **SMALL)
+    for b in range(3):
+        np.testing.assert_array_equal(
+            one.backend.images(state.phys[b : b + 1])["rgb"][0], obs["rgb"][b]
+        )
+    assert len({obs["rgb"][b, i].tobytes() for b in range(3) for i in range(4)}) == 12
+
+
+# ------------------------------------------------------------------ engine semantics
+@pytest.mark.slow
+def test_same_seed_gives_bit_equal_images_over_500_steps():
+    envs = [make_batch("picking-2ag-camera-small", 2) for _ in range(2)]
+    states, obs = zip(*(e.reset(jax.random.PRNGKey(5)) for e in envs), strict=True)
+    states = list(states)
+    rng = np.random.default_rng(0)
+    lo, hi = envs[0].action_space.low, envs[0].action_space.high
+    changed = 0
+    prev = obs[0]["rgb"]
+    for _ in range(500):
+        a = rng.uniform(lo, hi, envs[0].action_shape).astype(np.float32)
+        outs = [e.step(s, a) for e, s in zip(envs, states, strict=True)]
+        states = [o[0] for o in outs]
+        for k in ("state", "rgb"):
+            np.testing.assert_array_equal(outs[0][1][k], outs[1][1][k])
+        changed += not np.array_equal(prev, outs[0][1]["rgb"])
+        prev = outs[0][1]["rgb"]
+    assert changed > 400  # the robots move: the pictures change
+
+
+def test_autoreset_frame_is_the_new_episodes_and_final_obs_the_last():
+    env = make_batch("picking-4ag", 2, camera="rgb", max_steps=3, **SMALL)
+    state, obs = env.reset(jax.random.PRNGKey(2))
+    a = np.zeros(env.action_shape, np.float32)
+    a[..., 0] = 1.0  # drive forward: the last frame differs from the first
+    for _ in range(3):
+        before = state
+        state, obs, _, _, trunc, info = env.step(state, a)
+    assert trunc.all() and info["final_state"] is not state
+    fresh = make_batch("picking-4ag", 2, camera="rgb", max_steps=3, **SMALL).backend
+    np.testing.assert_array_equal(obs["rgb"], fresh.images(state.phys)["rgb"])
+    np.testing.assert_array_equal(
+        info["final_obs"]["rgb"], fresh.images(info["final_state"].phys)["rgb"]
+    )
+    assert not np.array_equal(obs["rgb"], info["final_obs"]["rgb"])
+    assert not np.array_equal(before.phys, state.phys)
+
+
+def test_no_camera_step_returns_arrays_and_rollout_stacks_dicts():
+    env = make_batch("picking-2ag-camera-small", 2)
+    state, obs = env.reset(jax.random.PRNGKey(0))
+
+    def policy(obs, key):
+        return np.zeros(env.action_shape, np.float32)
+
+    state, obs, traj = env.rollout(state, obs, policy, 4, jax.random.PRNGKey(1))
+    assert traj["obs"]["rgb"].shape == (4, 2, 2, 16, 16, 3)
+    assert traj["final_obs"]["state"].shape == (4, 2, 2, env.task.obs_dim)
+
+
+# ------------------------------------------------------------------ PettingZoo
+def test_pettingzoo_dict_spaces_api_test_and_copies():
+    import copy
+    import pickle
+
+    from gymnasium import spaces
+    from pettingzoo.test import parallel_api_test
+
+    env = mjmarl.parallel_env("picking-2ag-camera-small")
+    space = env.observation_space("robot_0")
+    assert isinstance(space, spaces.Dict) and list(space) == ["state", "rgb"]
+    assert space["rgb"].shape == (16, 16, 3) and space["rgb"].dtype == np.uint8
+    parallel_api_test(env, num_cycles=60)
+    obs, _ = env.reset(seed=4)
+    assert all(space.contains(o) for o in obs.values())
+    acts = [{a: env.action_space(a).sample() for a in env.agents} for _ in range(5)]
+    env.step(acts[0])
+    twins = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+    for act in acts[1:]:
+        want = env.step(act)[0]
+        for twin in twins:
+            got = twin.step(act)[0]
+            for a in want:
+                for k in want[a]:
+                    np.testing.assert_array_equal(got[a][k], want[a][k])
+
+
+def test_vector_only_adapters_refuse_camera_envs():
+    with pytest.raises(ValueError, match="camera"):
+        mjmarl.sb3_vec_env("picking-2ag-camera-small")
+    with pytest.raises(ValueError, match="camera"):
+        mjmarl.gym_env("picking-2ag-camera-small")

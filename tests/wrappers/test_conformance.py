@@ -8,7 +8,7 @@ import pytest
 
 import mjmarl
 
-from ..conftest import cached_batch, key, random_actions
+from ..conftest import cached_batch, camera_presets, key, random_actions, state_obs
 
 STEPS = 250  # x 8 envs = 2000 random steps of every agent
 
@@ -50,6 +50,8 @@ def rollout_obs(env, seed, steps=STEPS):
 
 
 def test_observations_finite_typed_inside_space_and_varying(preset):
+    if preset in camera_presets():
+        pytest.skip("camera presets: images are checked in tests/sensors/test_camera.py")
     env = cached_batch(preset, 8)
     env.warmup()
     compiled = env.compile_counts()
@@ -74,6 +76,7 @@ def test_two_resets_differ_and_same_seed_repeats(preset):
     _, a = env.reset(key(1))
     _, b = env.reset(key(2))
     _, c = env.reset(key(1))
+    a, b, c = (state_obs(x) for x in (a, b, c))
     assert not np.array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(np.asarray(a), np.asarray(c))
 
