@@ -24,8 +24,9 @@ offscreen context per env batch (EGL: on a machine without a GPU, Mesa's llvmpip
 software rasteriser).  Every image of every env and agent is a tile of one
 offscreen buffer: one ``mjr_render`` per tile into its viewport, then one
 ``mjr_readPixels`` of the whole buffer.  Shadows, reflections and multisampling
-are off (on llvmpipe they cost 4-20x the rest of a frame) and curved geoms are
-coarsely tessellated (:data:`QUALITY`).  A frame's cost is per draw call and per
+are off (on llvmpipe they cost 4-20x the rest of a frame), sites are not drawn
+(markers for people; on llvmpipe they tripled a picking frame's cost) and curved
+geoms are coarsely tessellated (:data:`QUALITY`).  A frame's cost is per draw call and per
 vertex, hardly per pixel: a 256x64 tile costs what a 64x64 one does.
 """
 
@@ -187,6 +188,7 @@ class CpuCameraRenderer:
         q.numslices, q.numstacks, q.numquads = QUALITY
         self.data = mujoco.MjData(model)
         self.option = mujoco.MjvOption()
+        self.option.sitegroup[:] = 0  # sites mark frames for people, not for agents
         self.scene = mujoco.MjvScene(model, maxgeom=max(model.ngeom + 64, 1000))
         self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         self.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
