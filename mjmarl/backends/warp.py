@@ -42,8 +42,8 @@ context of ``nworld = B``, made with the backend) from the final data of the ste
 (after any auto-reset), and ``obs`` is the camera contract's dict:
 ``{"state": (B, N, D), "rgb": uint8 (B, N, H, W, 3), "depth": ..., ...}``;
 ``info["final_obs"]`` too, its images of an env that ended those of the pose it
-ended in (a second render of the batch, in the steps where any env ended:
-``lax.cond``).  The engine passes these through (:attr:`renders_in_step`).
+ended in (a second render of the whole batch in every step: the render context
+renders all B worlds or none).  The engine passes these through (:attr:`renders_in_step`).
 Without a camera nothing of this runs: the step is :class:`MjxBackend`'s.
 """
 
@@ -206,26 +206,30 @@ class WarpBackend(MjxBackend):
         """:class:`MjxBackend`'s step of the batch, then every agent's camera image of
         its final data: ``obs`` is ``{"state": ..., "rgb": ..., ...}``, and so is
         ``info["final_obs"]``, whose images of the envs that ended are a second
-        render of the data they ended in (only in a step where some env ended)."""
+        render of the data they ended in."""
         in_axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
         fused = jax.vmap(partial(self._fused_one, keep_end=True), in_axes=in_axes)
         state, obs, rew, term, trunc, info, d_end = fused(m, data0, d, ts, t, key, ret, div, action)
         cams = self.cameras
         images, phys = cams.images(m, state.phys)
+        # the frames the ended envs ended in: a second render of the batch, after the
+        # first (its token orders Warp's BVH refits); not a lax.cond on any(done),
+        # which fails under a vmap (MJX's kinematics batching rule inside the branch)
+        end = d_end.replace(_impl=d_end._impl.replace(_jax_token=phys._impl._jax_token))
+        last, end = cams.images(m, end)
+        phys = phys.replace(_impl=phys._impl.replace(_jax_token=end._impl._jax_token))
         done = info["done"]
-
-        def final(phys):
-            # after the first render (its token), so that Warp's BVH is refit in order
-            end = d_end.replace(_impl=d_end._impl.replace(_jax_token=phys._impl._jax_token))
-            last, end = cams.images(m, end)
-            token = end._impl._jax_token
-            phys = phys.replace(_impl=phys._impl.replace(_jax_token=token))
-            pick = {k: jnp.where(_lead(done, v), last[k], v) for k, v in images.items()}
-            return pick, phys
-
-        final_images, phys = jax.lax.cond(jnp.any(done), final, lambda p: (images, p), phys)
+        final_images = {k: jnp.where(_lead(done, v), last[k], v) for k, v in images.items()}
         info = {**info, "final_obs": {"state": info["final_obs"], **final_images}}
         return state._replace(phys=phys), {"state": obs, **images}, rew, term, trunc, info
+
+    def pure_step(self, sim, state, actions):
+        if self.cameras is None:
+            return super().pure_step(sim, state, actions)
+        # not the jitted step: traced inside the caller's transforms, MJX's render
+        # sees the batch it renders (see mjmarl.backends.warp_camera on vmaps)
+        m, d0 = sim
+        return self._seen_step(m, d0, *self._carry(state), actions)
 
     def images(self, phys, envs=None) -> dict:
         """Camera images ``{key: (B', N, H, W, C)}`` (NumPy) of the envs ``envs``

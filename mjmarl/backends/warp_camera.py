@@ -29,7 +29,13 @@ ray tracer shades differently from OpenGL's rasteriser, so images agree across
 backends in where things are and what they are, not pixel for pixel (see
 ``tests/backends/test_warp_camera.py`` for the tolerances).
 
-The render context fixes ``nworld``: a batch of another size is refused.
+The render context fixes ``nworld = B``: every render call sees the whole batch.
+A batch of another size is refused, and so is a ``vmap`` that splits the batch
+(a trainer's over K > 1 seeds of B / K envs): MJX's render returns (nworld, ...)
+buffers whatever the mapped shape, which a jaxpr traced inside the vmap (a
+``jit``, ``scan`` or ``cond`` body) cannot reconcile.  A vmap over one group
+(K = 1) works; every output buffer then has to be non-empty (MJX reshapes them
+all), so depth and segmentation not asked for still render for the first camera.
 
 **MJX's API as used here** (mujoco-mjx 4.2.0; checked on the CPU):
 ``mjx.create_render_context(model, nworld, cam_active=[ids], cam_res=(W, H),
@@ -81,14 +87,20 @@ class WarpCameras:
                 f"cameras {bad} and lights {bad_lights} of the model have another mode"
             )
         keys = camera.keys
+
+        def outputs(key):
+            # an output not asked for still renders for the first camera: under a
+            # vmap MJX reshapes every output buffer, and an empty one fails there
+            return [key in keys or i == 0 for i in range(len(ids))]
+
         self.ctx = mjx.create_render_context(
             model,
             nworld=self.num_envs,
             cam_active=[int(c) for c in ids],
             cam_res=(camera.width, camera.height),
-            render_rgb="rgb" in keys,
-            render_depth="depth" in keys,
-            render_seg="segmentation" in keys,
+            render_rgb=outputs("rgb"),
+            render_depth=outputs("depth"),
+            render_seg=outputs("segmentation"),
             use_shadows=False,
             render_skybox=False,
             background_color=(0.0, 0.0, 0.0, 1.0),
@@ -145,8 +157,10 @@ class WarpCameras:
         b = d.qpos.shape[0]
         if b != self.num_envs:
             raise ValueError(
-                f"camera rendering on warp is set up for {self.num_envs} envs "
-                f"(MuJoCo Warp's render context fixes nworld), got a batch of {b}"
+                f"camera rendering on warp is set up for {self.num_envs} envs (MuJoCo "
+                f"Warp's render context fixes nworld), got a batch of {b}: render every "
+                "env of the batch in one call (a vmap that splits the batch, e.g. a "
+                "trainer's over several seeds, is not supported with cameras on warp)"
             )
         mjx, cam, rc = self.mjx, self.camera, self.handle
         d = mjx.refit_bvh(m, self.pose(m, d), rc)
