@@ -160,6 +160,23 @@ def test_tiles_of_several_envs_and_agents_are_each_their_own_camera():
     assert len({obs["rgb"][b, i].tobytes() for b in range(3) for i in range(4)}) == 12
 
 
+@pytest.mark.parametrize(
+    "preset, names, shown",
+    [
+        ("delivery-tiny-2ag", ("nothing", "wall", "robot", "shelf", "station"), "shelf"),
+        ("coverage-4ag", ("nothing", "wall", "drone", "target", "covered", "hazard"), "target"),
+    ],
+)
+def test_every_task_family_segments_its_own_classes(preset, names, shown):
+    """Delivery robots see the shelves ahead of them; drones, looking down, see the
+    floor's targets (lidar classes first, then the task's extras)."""
+    env = make_batch(preset, 4, camera="rgb", camera_segmentation=True, **SMALL)
+    assert env.camera.class_names == names
+    _, obs = env.reset(jax.random.PRNGKey(0))
+    assert names.index(shown) in obs["segmentation"]
+    assert obs["segmentation"].max() < len(names)
+
+
 # ------------------------------------------------------------------ engine semantics
 @pytest.mark.slow
 def test_same_seed_gives_bit_equal_images_over_500_steps():
