@@ -10,6 +10,13 @@ over ``B`` envs of ``N`` agents: ``actions`` is ``(B, N, A)``, ``obs`` is
 ``(B,)``.  The state is an immutable :class:`EnvState` pytree; ``step`` never
 modifies its inputs.
 
+**Cameras.**  A task with agent cameras (config ``camera``, :attr:`BatchEnv.camera`)
+returns ``obs`` and ``info["final_obs"]`` as dicts: ``"state"`` (B, N, D) float32
+and the images (``"rgb"`` uint8 (B, N, H, W, 3), ``"depth"`` float32 (B, N, H, W, 1),
+``"segmentation"`` uint8 (B, N, H, W, 1), as configured; see
+:mod:`mjmarl.sensors.camera`), rendered from the physics state that the returned
+state (for ``final_obs``: the final state) holds.  CPU backend only.
+
 **Layout.**  :mod:`.core` holds what every backend shares, written once for one
 env (reset, post-physics task step, divergence masking, auto-reset, rollouts);
 :mod:`.batch` the front (validation, spaces, options); each backend is a module

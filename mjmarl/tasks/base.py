@@ -165,9 +165,10 @@ CAMERA_MODES = ("none", "rgb", "depth", "rgb+depth")
 
 @dataclasses.dataclass(frozen=True)
 class SensorConfig:
-    """Sensor fields of the tasks that offer a lidar (:mod:`mjmarl.sensors.lidar`):
-    every ground task and coverage.  Off by default (no lidar, ``obs="state"``), so
-    the presets' observations are unchanged unless a preset turns it on."""
+    """Sensor fields of the tasks that offer a lidar (:mod:`mjmarl.sensors.lidar`) and
+    cameras (:mod:`mjmarl.sensors.camera`): every ground task and coverage.  Off by
+    default (no lidar, no camera, ``obs="state"``), so the presets' observations are
+    unchanged unless a preset turns them on."""
 
     lidar_rays: int = field(
         0,

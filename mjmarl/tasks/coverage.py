@@ -66,6 +66,10 @@ step a drone dies; ``step_penalty``: ``-step_penalty`` per live drone per step.
 
 **Episode end**: every drone is terminated when all targets are covered or all
 drones are dead; truncated after ``max_steps``.
+
+With ``camera`` on (``SensorConfig``), observations are dicts: the observation vector above as
+``"state"`` and each agent's camera images (:mod:`mjmarl.sensors.camera`;
+segmentation classes: the lidar's, then 3 target, 4 covered, 5 hazard).
 """
 
 from __future__ import annotations

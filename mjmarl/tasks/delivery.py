@@ -81,6 +81,10 @@ raised lift plates, but not the 0.3 m walls.
 requested (9 N); per slot occupied, requested (2 S).
 
 **Episode end**: truncated after ``max_steps``; never terminated.
+
+With ``camera`` on (``SensorConfig``), observations are dicts: the observation vector above as
+``"state"`` and each agent's camera images (:mod:`mjmarl.sensors.camera`;
+segmentation classes: the lidar's, then 4 station).
 """
 
 from __future__ import annotations

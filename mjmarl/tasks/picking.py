@@ -58,6 +58,10 @@ truncated after ``max_steps`` control steps.
 uniform in ``[1, min(max_item_level, team level sum)]`` so every item is
 collectable by the team.  With ``force_coop`` every item's level exceeds the
 highest robot level, so no robot can pick an item alone.
+
+With ``camera`` on (``SensorConfig``), observations are dicts: the observation vector above as
+``"state"`` and each agent's camera images (:mod:`mjmarl.sensors.camera`;
+segmentation classes: the lidar's, then no others).
 """
 
 from __future__ import annotations
