@@ -49,6 +49,9 @@ MODES = {"rgb": ("rgb",), "depth": ("depth",), "rgb+depth": ("rgb", "depth")}
 #: (28, 16, 4) costs about 3x this per frame with no visible difference at 64x64
 QUALITY = (8, 4, 1)
 
+#: the cameras' near clipping plane, metres: nothing nearer is drawn
+ZNEAR = 0.01
+
 #: the largest offscreen buffer side (pixels) the renderer allocates; more tiles
 #: than fit are rendered in several pages
 MAX_BUFFER = 2048
@@ -186,6 +189,9 @@ class CpuCameraRenderer:
         model.vis.quality.offsamples = 0  # no multisampling
         q = model.vis.quality
         q.numslices, q.numstacks, q.numquads = QUALITY
+        # near plane at ZNEAR metres (MuJoCo's default is 1 % of the model's extent,
+        # 12 cm in picking-4ag: a robot close ahead would be cut open)
+        model.vis.map.znear = ZNEAR / model.stat.extent
         self.data = mujoco.MjData(model)
         self.option = mujoco.MjvOption()
         self.option.sitegroup[:] = 0  # sites mark frames for people, not for agents

@@ -128,6 +128,16 @@ def test_a_robot_facing_an_item_sees_its_colour_and_class(one_robot):
     assert empty["depth"][0, 0, -1].max() < empty["depth"][0, 0, 0].min()
 
 
+def test_an_item_just_ahead_of_the_lens_is_not_clipped(one_robot):
+    """The near plane is 1 cm (MuJoCo's default, 1 % of the extent, was 12 cm)."""
+    env, state = one_robot
+    cam = env.camera
+    # ball surface 0.16 + 0.1 + 0.03 - 0.1 - 0.16 = 3 cm ahead of the camera
+    img = env.backend.images(posed(env, state, (0.0, 0.0, 0.0), (0.29, 0.0)))
+    assert img["segmentation"][0, 0, 7, 7, 0] == cam.class_names.index("item")
+    assert abs(img["depth"][0, 0, 7, 7, 0] * cam.far - 0.03) < 0.01
+
+
 def test_depth_of_a_wall_at_a_known_distance(one_robot):
     env, state = one_robot
     cam = env.camera
