@@ -23,7 +23,8 @@ accepted: Warp's kinematics does not compute them and MJX's JAX ``camlight``
 refuses Warp data), then refits Warp's BVH (``mjx.refit_bvh``) and renders.
 
 **Look.**  Textures and the headlight as the model has them, no shadows, black
-background (no skybox), geom groups 0-2 (``mjvOption``'s default): the settings
+background (no skybox), geom groups 0-2 (``mjvOption``'s default), the near
+plane at :data:`mjmarl.sensors.camera.ZNEAR`: the settings
 of the CPU renderer (:class:`mjmarl.sensors.camera.CpuCameraRenderer`).  Warp's
 ray tracer shades differently from OpenGL's rasteriser, so images agree across
 backends in where things are and what they are, not pixel for pixel (see
@@ -51,10 +52,14 @@ and ``get_depth`` keeps a miss at 0, so this module unpacks the buffers itself.
 
 from __future__ import annotations
 
+import copy
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+
+from mjmarl.sensors.camera import ZNEAR
 
 _FIXED = int(mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
 
@@ -87,6 +92,10 @@ class WarpCameras:
                 f"cameras {bad} and lights {bad_lights} of the model have another mode"
             )
         keys = camera.keys
+        # the CPU renderer's near plane (Warp's rays start there): MuJoCo's default,
+        # 1 % of the extent, would cut open what is close ahead
+        model = copy.copy(model)
+        model.vis.map.znear = ZNEAR / model.stat.extent
 
         def outputs(key):
             # an output not asked for still renders for the first camera: under a
