@@ -8,7 +8,7 @@ Rows (picking-4ag by default: 4 agents), for each B of ``--num-envs``:
 
 - ``camera SxS``: ``--camera`` (default ``rgb``) images of S x S pixels for each
   size of ``--sizes``, one camera per agent, rendered by MuJoCo Warp inside the
-  jitted step; ``frames_per_s`` = B x N x steps/s;
+  jitted step; ``camera_frames_per_s`` = B x N x steps/s;
 - ``state``: the preset as it is, the baseline step;
 - ``lidar``: the same with ``--lidar-rays`` rays and hit classes beside the state
   (``obs="state+sensors"``, as ``benchmarks/lidar.py``'s ``state+lidar``).
@@ -112,7 +112,7 @@ def measure(spec: dict) -> dict:
     camera = env.task.camera
     if camera is not None:
         row.update(
-            frames_per_s=agent_rate,
+            camera_frames_per_s=agent_rate,
             camera=camera.mode,
             width=camera.width,
             height=camera.height,
@@ -136,7 +136,7 @@ def table(path: str) -> str:
     for r in doc["rows"]:
         lines.append(
             f"| {r['preset']} | {r['variant']} | {r['num_envs']:,} "
-            f"| {r['agent_steps_per_s']:,.0f} | {num(r, 'frames_per_s', ',.0f')} "
+            f"| {r['agent_steps_per_s']:,.0f} | {num(r, 'camera_frames_per_s', ',.0f')} "
             f"| {num(r, 'vs_state', '.2f')} | {num(r, 'compile_s', '.1f')} "
             f"| {num(r, 'peak_gpu_mem_mb', ',.0f')} | {num(r, 'device_used_mb', ',.0f')} "
             f"| {r.get('device', '-')} |"
@@ -218,7 +218,7 @@ def main(argv=None) -> int:
                 continue
             doc["rows"].append(row)
             annotate(doc["rows"])
-            frames = row.get("frames_per_s")
+            frames = row.get("camera_frames_per_s")
             print(
                 f"{what:<34} {row['agent_steps_per_s']:>14,.0f} agent-steps/s"
                 + (f" {frames:>14,.0f} frames/s" if frames else "")

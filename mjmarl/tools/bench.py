@@ -28,7 +28,7 @@ scene (:func:`raw_warp_native`), upstream's speed without JAX.
 A camera preset (or ``--set camera=rgb``) on ``--backend warp`` is timed by
 :func:`timed_steps` instead (``--steps`` pure steps per jitted call keeping only
 the last observation: a rollout's trajectory of every step's images does not
-fit on a card at large B); its rows add ``frames_per_s`` (B x N cameras x
+fit on a card at large B); its rows add ``camera_frames_per_s`` (B x N cameras x
 steps/s, the agent-steps/s of one camera per agent).
 """
 
@@ -68,7 +68,7 @@ class Row:
     )
     peer_ratios: dict | None = None  # pettingzoo rows with --peers: ours / peer, same turns
     raw_native_agent_steps_per_s: float | None = None  # warp: MuJoCo Warp's own graph loop
-    frames_per_s: float | None = None  # camera envs: agent camera images rendered per second
+    camera_frames_per_s: float | None = None  # camera envs: agent camera images rendered per second
     n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
 
     def as_dict(self) -> dict:
@@ -525,7 +525,7 @@ def bench_device(
         device=_device_name(),
         compiles=compiles,
         raw_native_agent_steps_per_s=native_rate,
-        frames_per_s=None if camera is None else ours,
+        camera_frames_per_s=None if camera is None else ours,
         n_agents=env.n_agents,
     )
 
