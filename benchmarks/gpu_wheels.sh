@@ -17,10 +17,22 @@
 # The working tree travels too (13.8 MB, most of it benchmarks/results/training
 # and tests/golden): for the carry calls remove those two folders from the
 # working tree (`git checkout -- .` restores them), or a 60 MB part will not fit.
+# `gpu_wheels.sh mjx` packs MuJoCo + MJX only into .whl/ (23 MB: one call with the
+# whole tree; gpu_setup.sh installs it when no .wpK part came).
 # WARP_SO_XZ=FILE reuses an earlier `xz -9e` of warp.so (the packing takes 5 min).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PART_MB=${PART_MB:-60}
+if [ "${1:-}" = mjx ]; then  # MuJoCo + MJX only (23 MB, one carry call, no Warp) into .whl/
+    rm -rf .whl && mkdir .whl
+    pip download -q --python-version 3.12 --only-binary=:all: --no-deps \
+        --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 \
+        --platform manylinux2014_x86_64 -d .whl mujoco==4.2.0 mujoco-core==4.2.0 \
+        mujoco-mjx==4.2.0 etils trimesh glfw pyopengl absl-py gymnasium==1.4.0 \
+        pettingzoo==1.28.0 farama-notifications cloudpickle
+    du -sh .whl
+    exit 0
+fi
 stage=$(mktemp -d)
 mkdir -p "$stage/whl"
 dl() { pip download -q --python-version 3.12 --only-binary=:all: --no-deps \
