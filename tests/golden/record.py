@@ -1,7 +1,7 @@
 """Record (or check) golden trajectories: every preset, both backends, 200 steps.
 
 ``python -m tests.golden.record`` rewrites ``tests/golden/*.npz`` from the code
-as it is; ``tests/engine/test_golden.py`` checks the code against them.  Recorded at
+as it is (``... record cpu picking-4ag``: one backend, one preset); ``tests/engine/test_golden.py`` checks the code against them.  Recorded at
 commit 205c7ec, before the redesign of issue 33, so the redesign provably keeps
 behaviour: the CPU backend bit for bit, MJX within float32 tolerance.
 
@@ -125,8 +125,14 @@ def path(preset: str, backend: str) -> Path:
 
 
 def main(argv: list[str]) -> int:
-    backends = argv or ["cpu", "mjx"]
-    for preset in mjmarl.list_tasks():
+    """``python -m tests.golden.record [cpu|mjx ...] [PRESET ...]``: the named backends
+    (default both) of the named presets (default every one)."""
+    backends = [a for a in argv if a in ("cpu", "mjx")] or ["cpu", "mjx"]
+    chosen = [a for a in argv if a not in ("cpu", "mjx")]
+    unknown = sorted(set(chosen) - set(mjmarl.list_tasks()))
+    if unknown:
+        raise SystemExit(f"unknown preset(s) {unknown}; see mjmarl.list_tasks()")
+    for preset in chosen or mjmarl.list_tasks():
         for backend in backends:
             if backend == "mjx" and preset not in mjx_presets():
                 continue
