@@ -202,27 +202,23 @@ def learn(setup: Setup, ts: TrainState, traj: Transition, rnn0: RNNCarry | None 
         obs_stats = updated_stats(setup, obs_stats, traj.obs, mask)
         critic_stats = updated_stats(setup, critic_stats, c_raw, mask)
 
-    team = jnp.sum(traj.episode_return, -1)
     episodes = jnp.sum(traj.done)
+
+    def per_episode(x):  # mean over the episodes that ended in the rollout
+        return jnp.sum(jnp.where(traj.done, x, 0.0)) / jnp.maximum(episodes, 1)
+
     if setup.shaping_terms:  # the task's own return, as evaluations report it
-        task_team = jnp.sum(traj.episode_task_return, -1)
-        metrics["charts/task_return"] = jnp.sum(jnp.where(traj.done, task_team, 0.0)) / (
-            jnp.maximum(episodes, 1)
-        )
+        metrics["charts/task_return"] = per_episode(jnp.sum(traj.episode_task_return, -1))
     kinds = [("return", traj.episode_return)]
     if setup.shaping_terms:
         kinds.append(("task_return", traj.episode_task_return))
     for g in setup.groups:  # each group's part of the team return
         for name, ret in kinds:
-            part = jnp.sum(ret[..., g.start : g.stop], -1)
-            metrics[f"{name}/{g.name}"] = jnp.sum(jnp.where(traj.done, part, 0.0)) / (
-                jnp.maximum(episodes, 1)
-            )
+            metrics[f"{name}/{g.name}"] = per_episode(jnp.sum(ret[..., g.start : g.stop], -1))
     frac = 1.0 - ts.update.astype(jnp.float32) / a.num_updates
     metrics.update(
         {
-            "charts/episode_return": jnp.sum(jnp.where(traj.done, team, 0.0))
-            / jnp.maximum(episodes, 1),
+            "charts/episode_return": per_episode(jnp.sum(traj.episode_return, -1)),
             "charts/episodes": episodes,
             "charts/step_reward": jnp.sum(jnp.where(mask, traj.reward, 0.0))
             / jnp.maximum(jnp.sum(mask), 1),
