@@ -1,7 +1,8 @@
 """Record (or check) golden trajectories: every preset, both backends, 200 steps.
 
 ``python -m tests.golden.record`` rewrites ``tests/golden/*.npz`` from the code
-as it is (``... record cpu picking-4ag``: one backend, one preset); ``tests/engine/test_golden.py`` checks the code against them.  Recorded at
+as it is (``... record cpu picking-4ag``: one backend, one preset);
+``tests/engine/test_golden.py`` checks the code against them.  Recorded at
 commit 205c7ec, before the redesign of issue 33, so the redesign provably keeps
 behaviour: the CPU backend bit for bit, MJX within float32 tolerance.
 
@@ -111,11 +112,17 @@ def pettingzoo_trajectory(preset: str) -> dict[str, np.ndarray]:
     return {"pz_sums": np.array(sums), "pz_reward": np.stack(rewards), "pz_reset": np.array(resets)}
 
 
+def golden_presets() -> list[str]:
+    """Presets with golden files: all but the camera presets (their images depend on
+    the OpenGL implementation; tests/sensors/test_camera.py checks them)."""
+    return [p for p in mjmarl.list_tasks() if mjmarl.make_task(p).camera is None]
+
+
 def mjx_presets() -> list[str]:
-    """Presets MJX runs (the wheeled robot is CPU-only)."""
+    """Presets MJX runs (the wheeled robot and cameras are CPU-only)."""
     return [
         p
-        for p in mjmarl.list_tasks()
+        for p in golden_presets()
         if getattr(mjmarl.make_task(p).cfg, "robot", "planar") != "wheeled"
     ]
 
@@ -129,10 +136,10 @@ def main(argv: list[str]) -> int:
     (default both) of the named presets (default every one)."""
     backends = [a for a in argv if a in ("cpu", "mjx")] or ["cpu", "mjx"]
     chosen = [a for a in argv if a not in ("cpu", "mjx")]
-    unknown = sorted(set(chosen) - set(mjmarl.list_tasks()))
+    unknown = sorted(set(chosen) - set(golden_presets()))
     if unknown:
-        raise SystemExit(f"unknown preset(s) {unknown}; see mjmarl.list_tasks()")
-    for preset in chosen or mjmarl.list_tasks():
+        raise SystemExit(f"no golden trajectory for preset(s) {unknown}; see golden_presets()")
+    for preset in chosen or golden_presets():
         for backend in backends:
             if backend == "mjx" and preset not in mjx_presets():
                 continue
