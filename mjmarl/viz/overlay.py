@@ -78,6 +78,12 @@ PALETTE = np.array(
     ],
     np.uint8,
 )
+#: colours by class id (cycled) of what a lidar ray or a segmentation pixel saw:
+#: 0 = nothing (grey), then the task's classes (wall, robot, item ... as it names them)
+CLASS_COLOURS = np.array(
+    [[150, 150, 150], [90, 90, 110], [40, 110, 230], [230, 60, 50], [40, 170, 80], [220, 160, 30]],
+    np.uint8,
+)
 
 
 def _glyph(ch: str) -> np.ndarray:

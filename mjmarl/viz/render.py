@@ -18,6 +18,8 @@ step, ``step 12``) and every agent's id above the agent's position on screen
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -165,3 +167,129 @@ class FrameRenderer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+# ------------------------------------------------------------------ agents' cameras
+
+
+def camera_image_rgb(kind: str, image) -> np.ndarray:
+    """One agent's camera image of entry ``kind`` ("rgb", "depth" or
+    "segmentation", as in :attr:`mjmarl.sensors.camera.Camera.spaces`) as an
+    (H, W, 3) uint8 picture: rgb as it is, depth as grey (white at the camera,
+    black at ``camera_far`` or beyond), segmentation in
+    :data:`mjmarl.viz.overlay.CLASS_COLOURS` by class id."""
+    from mjmarl.viz.overlay import CLASS_COLOURS
+
+    a = np.asarray(image)
+    if a.ndim != 3:
+        raise ValueError(f"a camera image must be (H, W, C), got {kind} of shape {a.shape}")
+    if kind == "rgb":
+        return a.astype(np.uint8, copy=False)
+    if kind == "depth":
+        grey = np.round((1.0 - np.clip(a[..., 0], 0.0, 1.0)) * 255).astype(np.uint8)
+        return np.repeat(grey[..., None], 3, axis=-1)
+    if kind == "segmentation":
+        return CLASS_COLOURS[a[..., 0].astype(np.intp) % len(CLASS_COLOURS)]
+    raise ValueError(f"unknown camera image {kind!r} (rgb, depth or segmentation)")
+
+
+class CameraTiles:
+    """Tiles every agent's camera images into one video frame (``mjmarl record
+    --camera-video``).
+
+    Agent k's tile is its images side by side, in the order of ``kinds`` (the
+    camera's observation entries: rgb, depth, segmentation; see
+    :func:`camera_image_rgb`), each ``scale`` times enlarged (nearest pixel), under
+    a band with the agent's name in its :data:`~mjmarl.viz.overlay.PALETTE`
+    colour (``labels``); tiles fill a grid of ``ceil(sqrt(N))`` columns, row by
+    row, 2 px apart, on black.  The frame's height and width are padded to even
+    sizes (H.264).  :attr:`boxes` says where each image lies, so nothing is drawn
+    over an image."""
+
+    GAP = 2  # pixels between tiles
+
+    def __init__(
+        self,
+        agent_names,
+        kinds,
+        height: int,
+        width: int,
+        scale: int | None = None,
+        labels: bool = True,
+    ):
+        from mjmarl.viz.overlay import GLYPH_H
+
+        self.agent_names = list(agent_names)
+        self.kinds = tuple(kinds)
+        if not self.agent_names or not self.kinds:
+            raise ValueError("camera tiles need at least one agent and one image entry")
+        if scale is None:
+            scale = max(1, -(-128 // int(height)))  # images at least 128 px high
+        if not isinstance(scale, (int, np.integer)) or isinstance(scale, bool) or scale < 1:
+            raise ValueError(f"camera video scale must be a positive int, got {scale!r}")
+        self.scale = int(scale)
+        self.labels = bool(labels)
+        n = len(self.agent_names)
+        h, w = int(height) * self.scale, int(width) * self.scale
+        self.text_scale = 1 if w * len(self.kinds) < 200 else 2
+        band = (GLYPH_H + 2) * self.text_scale if self.labels else 0
+        tile_h, tile_w = band + h, w * len(self.kinds)
+        self.cols = math.ceil(math.sqrt(n))
+        self.rows = math.ceil(n / self.cols)
+        g = self.GAP
+        H = self.rows * tile_h + (self.rows - 1) * g
+        W = self.cols * tile_w + (self.cols - 1) * g
+        self.shape = (H + H % 2, W + W % 2, 3)
+        #: per agent, per kind: the (row0, row1, col0, col1) box of the image
+        self.boxes: list[dict[str, tuple[int, int, int, int]]] = []
+        self._origins = []  # top-left corner of each agent's tile
+        for k in range(n):
+            r0 = (k // self.cols) * (tile_h + g)
+            c0 = (k % self.cols) * (tile_w + g)
+            self._origins.append((r0, c0))
+            self.boxes.append(
+                {
+                    kind: (r0 + band, r0 + band + h, c0 + j * w, c0 + (j + 1) * w)
+                    for j, kind in enumerate(self.kinds)
+                }
+            )
+        self._background = np.zeros(self.shape, np.uint8)
+        if self.labels:
+            from mjmarl.viz.overlay import PALETTE, draw_text
+
+            for k, (r0, c0) in enumerate(self._origins):
+                rgb = PALETTE[k % len(PALETTE)]
+                band_view = self._background[r0 : r0 + band, c0 : c0 + tile_w]  # clips to it
+                draw_text(band_view, self.agent_names[k], 0, 0, rgb, self.text_scale)
+
+    @classmethod
+    def of(cls, camera, agent_names, scale: int | None = None, labels: bool = True):
+        """The tiles of a :class:`~mjmarl.sensors.camera.Camera`'s images."""
+        return cls(agent_names, list(camera.spaces), camera.height, camera.width, scale, labels)
+
+    def frame(self, images) -> np.ndarray:
+        """The tiled frame of ``images``: ``{kind: (N, H, W, C)}`` of one env (e.g.
+        a camera env's observation dict at env 0; other entries, like "state",
+        are ignored)."""
+        out = self._background.copy()
+        s = self.scale
+        for kind in self.kinds:
+            if kind not in images:
+                raise ValueError(f"camera images lack the {kind!r} entry (have {list(images)})")
+            batch = np.asarray(images[kind])
+            if len(batch) != len(self.agent_names):
+                raise ValueError(
+                    f"{kind} images of {len(batch)} agents, expected {len(self.agent_names)}"
+                )
+            for k, img in enumerate(batch):
+                pic = camera_image_rgb(kind, img)
+                if s > 1:
+                    pic = np.repeat(np.repeat(pic, s, axis=0), s, axis=1)
+                r0, r1, c0, c1 = self.boxes[k][kind]
+                if pic.shape[:2] != (r1 - r0, c1 - c0):
+                    raise ValueError(
+                        f"{kind} image of shape {img.shape[:2]}, expected "
+                        f"{((r1 - r0) // s, (c1 - c0) // s)}"
+                    )
+                out[r0:r1, c0:c1] = pic
+        return out

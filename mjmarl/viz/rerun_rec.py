@@ -58,7 +58,7 @@ entity                                 content
                                        task has a lidar: one 2-point strip per
                                        ray, from the lidar to its first hit (or
                                        to ``lidar_range``), coloured by the class
-                                       it hit (:data:`LIDAR_COLOURS`, grey:
+                                       it hit (``overlay.CLASS_COLOURS``, grey:
                                        nothing); every step, cast at the logged
                                        frame's pose
 =====================================  ============================================
@@ -103,12 +103,7 @@ import numpy as np
 
 from mjmarl.tasks.visual import Marker, Visual, env_slice
 from mjmarl.util.atomic import commit, discard, temp_path
-
-#: colour (RGB u8) of a lidar ray by the class id it hit (0 = nothing; wrapping)
-LIDAR_COLOURS = np.array(
-    [[150, 150, 150], [90, 90, 110], [40, 110, 230], [230, 60, 50], [40, 170, 80], [220, 160, 30]],
-    np.uint8,
-)
+from mjmarl.viz.overlay import CLASS_COLOURS
 
 _INSTALL = "Rerun recordings need the rerun-sdk package: pip install rerun-sdk"
 _DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)
@@ -848,7 +843,7 @@ class RerunSink:
             start = np.array([ox[a], oy[a], oz[a]], np.float32)
             end = np.stack([ox[a] + d[a] * vx[a], oy[a] + d[a] * vy[a], np.full_like(d[a], oz[a])])
             strips = np.stack([np.broadcast_to(start, (lidar.n_rays, 3)), end.T], 1)
-            colours = LIDAR_COLOURS[cls[a] % len(LIDAR_COLOURS)]
+            colours = CLASS_COLOURS[cls[a] % len(CLASS_COLOURS)]
             self.rec.log(f"lidar/{agent}", rr.LineStrips3D(strips, colors=colours))
 
     def _log_colours(self, rgba: np.ndarray) -> None:
