@@ -91,8 +91,10 @@ def _cmd_record(args) -> int:
     from mjmarl.policies import make_policy
     from mjmarl.viz.record import record
 
-    if args.video is None and args.rerun is None:
-        raise ValueError("record needs --video FILE.mp4 and/or --rerun FILE.rrd")
+    if args.video is None and args.rerun is None and args.camera_video is None:
+        raise ValueError(
+            "record needs --video FILE.mp4, --rerun FILE.rrd and/or --camera-video FILE.mp4"
+        )
     overrides = _parse_overrides(args.set)
     make_task(args.preset, **overrides)  # clear errors before anything is written
     env = make_batch(args.preset, 1, threads=1, **overrides)
@@ -110,6 +112,8 @@ def _cmd_record(args) -> int:
         rerun_video=args.rerun_video,
         progress=not args.quiet,
         overlay=args.overlay,
+        camera_video=args.camera_video,
+        camera_video_scale=args.camera_video_scale,
     )
     team = res.episode_returns.sum(-1)
     print(
@@ -120,6 +124,8 @@ def _cmd_record(args) -> int:
         print(f"  video: {res.video} ({res.frames} frames: the reset, then one per step)")
     if res.rerun:
         print(f"  rerun: {res.rerun}")
+    if res.camera_video:
+        print(f"  camera video: {res.camera_video} ({res.steps + 1} frames of the agents' views)")
     return 0
 
 
@@ -355,6 +361,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--track-agent", type=int, default=0, help="agent the track camera follows")
     s.add_argument(
         "--overlay", action="store_true", help="draw the step and the agent ids on the video"
+    )
+    s.add_argument(
+        "--camera-video",
+        metavar="FILE.mp4",
+        help="write the agents' own camera views, tiled, here (a preset with a camera, "
+        "e.g. --set camera=rgb)",
+    )
+    s.add_argument(
+        "--camera-video-scale",
+        type=int,
+        default=None,
+        metavar="K",
+        help="enlarge each camera image K times in --camera-video (default: >= 128 px high)",
     )
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_set(s)

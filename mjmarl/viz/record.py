@@ -11,8 +11,15 @@ of ``max_steps`` steps has ``1 + episodes * max_steps`` frames (fewer steps
 when episodes terminate early).  A later episode's start (the state the
 auto-reset began) is not a frame of its own: as in the Rerun recording, the
 frame after an episode's last is its first step.  ``overlay=True`` draws the
-episode's step and the agent ids on the frames.  Both files are written under
-temporary names and renamed when complete.
+episode's step and the agent ids on the frames.  Every file is written under a
+temporary name and renamed when complete.
+
+With a camera task (``camera`` != "none"), the Rerun recording holds each
+agent's camera images (:mod:`mjmarl.viz.rerun_rec`), and ``camera_video``
+writes a second MP4 of the agents' own views: frame k tiles every agent's
+images of the observation at step k (the reset's, then the state each step
+reached, as the main video), agent names above them
+(:class:`mjmarl.viz.render.CameraTiles`; ``camera_video_scale`` enlarges them).
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ class RecordResult:
     episode_returns: np.ndarray  # (episodes, N) return of each agent in each episode
     video: str | None
     rerun: str | None
+    camera_video: str | None = None  # the agents' tiled camera views (1 + steps frames)
 
 
 def record(
@@ -52,6 +60,8 @@ def record(
     rerun_video: bool = False,
     progress: bool = True,
     overlay: bool = False,
+    camera_video: str | os.PathLike | None = None,
+    camera_video_scale: int | None = None,
     **overrides,
 ) -> RecordResult:
     """Run and record ``episodes`` episodes (see the module docs).
@@ -61,12 +71,14 @@ def record(
     ``height`` set the video view; ``rerun_video`` also stores the frames in
     the Rerun recording; ``overlay`` draws the step and the agent ids on the
     frames; ``progress`` shows a bar of the steps (it ends at the last
-    episode's real end).
+    episode's real end); ``camera_video`` writes the agents' tiled camera
+    views (a camera task only; ``camera_video_scale``: each image's pixels
+    enlarged that many times, default: to at least 128 px high).
     """
     if not isinstance(episodes, (int, np.integer)) or isinstance(episodes, bool) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
-    if video is None and rerun is None:
-        raise ValueError("record needs an output: video=... and/or rerun=...")
+    if video is None and rerun is None and camera_video is None:
+        raise ValueError("record needs an output: video=..., rerun=... and/or camera_video=...")
     env = make_batch(preset, 1, threads=1, **overrides) if isinstance(preset, str) else preset
     if overrides and not isinstance(preset, str):
         raise ValueError("config overrides need a preset name, not a BatchEnv")
@@ -74,8 +86,17 @@ def record(
         raise ValueError(f"record needs an env with num_envs=1, got {env.num_envs}")
     act = as_policy(policy, env, seed)
 
-    from mjmarl.viz.render import FrameRenderer
+    from mjmarl.viz.render import CameraTiles, FrameRenderer
 
+    tiles = None
+    if camera_video is not None:
+        cam = getattr(env.task, "camera", None)
+        if cam is None:
+            raise ValueError(
+                "camera_video needs a task with a camera (config camera = 'rgb', 'depth' or "
+                f"'rgb+depth'); {env.task.name} has none"
+            )
+        tiles = CameraTiles.of(cam, env.task.agent_names, camera_video_scale)
     sinks = []
     need_frames = video is not None or rerun_video
     renderer = (
@@ -92,6 +113,10 @@ def record(
             from mjmarl.viz.rerun_rec import RerunSink
 
             sinks.append(RerunSink(env, rerun, log_video=rerun_video))
+        if tiles is not None:
+            from mjmarl.viz.video import VideoWriter
+
+            sinks.append(_TileSink(tiles, VideoWriter(camera_video, fps=1.0 / env.task.control_dt)))
         returns = _run(env, act, int(episodes), seed, renderer, sinks, progress)
     except BaseException:
         for s in sinks:
@@ -109,7 +134,30 @@ def record(
         episode_returns=np.stack([r[0] for r in returns]),
         video=None if video is None else os.fspath(video),
         rerun=None if rerun is None else os.fspath(rerun),
+        camera_video=None if camera_video is None else os.fspath(camera_video),
     )
+
+
+class _TileSink:
+    """The camera video: a frame of the agents' tiled images per observation."""
+
+    def __init__(self, tiles, writer):
+        self.tiles, self.writer = tiles, writer
+
+    def reset(self, state, frame=None, obs=None) -> None:
+        self.writer.append(self.tiles.frame(_env0(obs)))
+
+    def step(self, state, actions, reward, info, frame=None, obs=None) -> None:
+        seen = info.get("final_obs", obs)  # the state the step reached, as the frame
+        self.writer.append(self.tiles.frame(_env0(seen if isinstance(seen, dict) else obs)))
+
+    def close(self, ok: bool = True) -> None:
+        self.writer.close(ok)
+
+
+def _env0(obs) -> dict:
+    """Env 0's entries of a batched observation dict."""
+    return {k: np.asarray(v)[0] for k, v in obs.items()}
 
 
 def _run(env, act, episodes, seed, renderer, sinks, progress):
@@ -130,7 +178,7 @@ def _run(env, act, episodes, seed, renderer, sinks, progress):
             if isinstance(s, VideoWriter):
                 s.append(frame)
             else:
-                s.reset(state, frame=frame)
+                s.reset(state, frame=frame, obs=obs)
         while len(returns) < episodes:
             actions = act(state, obs)
             state, obs, reward, _, _, info = env.step(state, actions)
@@ -141,7 +189,7 @@ def _run(env, act, episodes, seed, renderer, sinks, progress):
                 if isinstance(s, VideoWriter):
                     s.append(frame)
                 else:
-                    s.step(state, actions, reward, info, frame=frame)
+                    s.step(state, actions, reward, info, frame=frame, obs=obs)
             bar.update(1)
             if bool(info["done"][0]):
                 returns.append((np.asarray(info["episode_return"][0]), steps))

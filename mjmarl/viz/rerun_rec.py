@@ -61,6 +61,16 @@ entity                                 content
                                        it hit (``overlay.CLASS_COLOURS``, grey:
                                        nothing); every step, cast at the logged
                                        frame's pose
+``agents/<agent>/camera/rgb``          only when the task has a camera, every
+                                       step, the images of the observation (of
+                                       the logged frame's state): ``Image`` (RGB
+                                       u8, H x W), as the observation holds it
+``agents/<agent>/camera/depth``        ``DepthImage`` (float32 H x W, the
+                                       observation's distance / ``camera_far``,
+                                       ``meter = 1 / camera_far``)
+``agents/<agent>/camera/segmentation`` ``SegmentationImage`` (u8 class ids), with
+                                       a static ``AnnotationContext`` naming the
+                                       classes (``CLASS_COLOURS``)
 =====================================  ============================================
 
 **Timelines.**  ``step`` (sequence) counts simulated steps over the whole
@@ -584,6 +594,19 @@ class RerunSink:
         ]
         if self.log_video:
             right.append(rrb.Spatial2DView(name="camera", origin="/camera"))
+        cam = getattr(self.task, "camera", None)
+        if cam is not None:  # a tab per image entry: a grid of the agents' views
+            tabs = [
+                rrb.Grid(
+                    *(
+                        rrb.Spatial2DView(name=a, origin=f"/{self.camera_path(a, kind)}")
+                        for a in self.agent_names
+                    ),
+                    name=kind,
+                )
+                for kind in cam.spaces
+            ]
+            right.append(rrb.Tabs(*tabs, name="cameras"))
         contents = ["/world/**", "/markers/**"]
         if getattr(self.task, "lidar", None) is not None:
             contents.append("/lidar/**")
@@ -643,6 +666,9 @@ class RerunSink:
         self._step = -1
         self._episode = 0
         self._t: int | None = None
+        self.camera = getattr(self.task, "camera", None)
+        if self.camera is not None:
+            self._log_camera_setup(rr)
         self.lidar = getattr(self.task, "lidar", None)
         if self.lidar is not None:
             import jax
@@ -655,8 +681,9 @@ class RerunSink:
         """The ``step`` index of the last logged frame (-1 before the first)."""
         return self._step
 
-    def reset(self, state, frame=None) -> None:
-        """Log the first frame of an episode (the first call is step 0)."""
+    def reset(self, state, frame=None, obs=None) -> None:
+        """Log the first frame of an episode (the first call is step 0); ``obs``
+        (the observation ``env.reset`` returned) gives a camera task's images."""
         self._check_open()
         if self._t is not None and self._t > 0:
             self._text(f"episode {self._episode} abandoned after {self._t} steps (reset)")
@@ -668,14 +695,18 @@ class RerunSink:
         self._log_frame(state)
         if frame is not None:
             self._log_image(frame)
+        if obs is not None:
+            self._log_cameras(obs)
 
-    def step(self, state, actions, reward, info, frame=None) -> None:
+    def step(self, state, actions, reward, info, frame=None, obs=None) -> None:
         """Log one step: ``state``, ``reward``, ``info`` as returned by ``env.step``.
 
         ``actions`` is the array passed to ``env.step`` (batched, or env
         ``env_index``'s alone); ``reward`` likewise; ``frame`` an (H, W, 3)
         uint8 image, logged with ``log_video=True``.  The frame logged is
-        ``state``'s, or ``info["final_state"]``'s where the episode ended.
+        ``state``'s, or ``info["final_state"]``'s where the episode ended.  A
+        camera task's images are those of ``info["final_obs"]`` (the state the
+        step reached, as the frame), else of ``obs`` where given.
         """
         self._check_open()
         if self._t is None:
@@ -713,6 +744,11 @@ class RerunSink:
         self._log_frame(info.get("final_state", state) if done else state)
         if frame is not None:
             self._log_image(frame)
+        seen = info.get("final_obs", obs)
+        if not isinstance(seen, dict):
+            seen = obs
+        if seen is not None:
+            self._log_cameras(seen)
         if len(self._scalar_rows) >= self.buffer_steps:
             self.flush()
 
@@ -828,6 +864,63 @@ class RerunSink:
         self._log_markers(vis.markers)
         if self.lidar is not None:
             self._log_lidar(data)
+
+    def camera_path(self, agent: int | str, kind: str) -> str:
+        """Entity path of an agent's (index or name) camera image ``kind``."""
+        name = self.agent_names[agent] if isinstance(agent, (int, np.integer)) else agent
+        return f"agents/{name}/camera/{kind}"
+
+    def _log_camera_setup(self, rr) -> None:
+        """Static, with segmentation: the class names and colours of its ids."""
+        cam = self.camera
+        classes = self._camera_classes()
+        if "segmentation" in cam.spaces and classes:
+            infos = [
+                rr.AnnotationInfo(id=k, label=name, color=CLASS_COLOURS[k % len(CLASS_COLOURS)])
+                for k, name in enumerate(classes)
+            ]
+            for agent in self.agent_names:
+                self.rec.log(
+                    self.camera_path(agent, "segmentation"),
+                    rr.AnnotationContext(infos),
+                    static=True,
+                )
+
+    def _camera_classes(self) -> tuple[str, ...]:
+        """Names of the segmentation class ids (index = id), from the camera or,
+        where it has none, the task's lidar classes (the contract's "as lidar's")."""
+        names = getattr(self.camera, "class_names", None)
+        if names is None and getattr(self.task, "lidar", None) is not None:
+            names = self.task.lidar.class_names
+        return tuple(names or ())
+
+    def _log_cameras(self, obs) -> None:
+        """Each agent's camera images of the observation dict ``obs`` (batched or
+        env ``env_index``'s alone) as Rerun images (see the module docs)."""
+        cam = self.camera
+        if cam is None:
+            return
+        if not isinstance(obs, dict):
+            raise ValueError(
+                f"a camera task's observation is a dict of {list(cam.spaces)} and 'state', "
+                f"got {type(obs).__name__}"
+            )
+        rr = import_rerun()
+        n = self.env.n_agents
+        for kind, (shape, dtype, _, _) in cam.spaces.items():
+            if kind not in obs:
+                raise ValueError(f"the observation lacks the camera's {kind!r} entry")
+            imgs = self._one(obs[kind], (self.env.num_envs, n, *shape), f"obs[{kind!r}]")
+            for a, agent in enumerate(self.agent_names):
+                img = np.asarray(imgs[a], dtype)
+                if kind == "rgb":
+                    arch = rr.Image(img, color_model="RGB")
+                elif kind == "depth":
+                    # values are distance / far: 1 / far of them per metre
+                    arch = rr.DepthImage(img[..., 0], meter=1.0 / float(cam.far))
+                else:
+                    arch = rr.SegmentationImage(img[..., 0])
+                self.rec.log(self.camera_path(agent, kind), arch)
 
     def _log_lidar(self, data: mujoco.MjData) -> None:
         """Each agent's rays at ``data``'s pose as line strips (see the module docs)."""

@@ -127,3 +127,114 @@ def test_camera_tiles_name_bad_images(bad, match):
         tiles.frame(bad)
     with pytest.raises(ValueError, match="scale"):
         CameraTiles(["a"], ["rgb"], 12, 10, scale=0)
+
+
+# ------------------------------------------------------------------ cameras
+
+CAM = dict(camera="rgb+depth", camera_segmentation=True, camera_width=16, camera_height=12)
+
+
+def decoded(buffer, fmt, dtype, channels):
+    """An image row of ``read_rrd`` (buffer bytes and format) as an (H, W, C) array."""
+    a = np.frombuffer(bytes(buffer[0]), dtype)
+    return a.reshape(fmt[0]["height"], fmt[0]["width"], channels)
+
+
+def test_camera_images_are_logged_per_agent_as_the_observation_holds_them(tmp_path):
+    pytest.importorskip("rerun")
+    from mjmarl.viz.rerun_rec import RerunSink
+    from mjmarl.viz.rrd import read_rrd, rows
+
+    env = cached_batch("picking-4ag", 1, max_steps=3, **CAM)
+    cam = env.task.camera
+    rng = np.random.default_rng(0)
+    path = tmp_path / "cam.rrd"
+    state, obs = env.reset(key(1))
+    seen = [obs]  # the observation of each logged frame
+    with RerunSink(env, path) as sink:
+        sink.reset(state, obs=obs)
+        for _ in range(4):  # the episode ends at step 3
+            a = rng.uniform(-1, 1, env.action_shape).astype(np.float32)
+            state, obs, reward, _, _, info = env.step(state, a)
+            sink.step(state, a, reward, info)
+            seen.append(info["final_obs"])
+    assert not np.array_equal(np.asarray(seen[3]["rgb"]), np.asarray(obs["rgb"]))
+    rec = read_rrd(path)
+    arch = {"rgb": "Image", "depth": "DepthImage", "segmentation": "SegmentationImage"}
+    assert list(cam.spaces) == ["rgb", "depth", "segmentation"]
+    for a, agent in enumerate(env.task.agent_names):
+        for kind, (shape, dtype, _, _) in cam.spaces.items():
+            table = rec[f"/agents/{agent}/camera/{kind}"]
+            steps, bufs = rows(table, f"{arch[kind]}:buffer")
+            _, fmts = rows(table, f"{arch[kind]}:format")
+            assert steps == [0, 1, 2, 3, 4]
+            for t in steps:
+                img = decoded(bufs[t], fmts[t], dtype, shape[-1])
+                want = np.asarray(seen[t][kind])[0, a]
+                assert img.shape == want.shape == shape
+                np.testing.assert_array_equal(img, want)
+    _, meter = rows(rec["/agents/robot_0/camera/depth"], "DepthImage:meter")
+    assert meter[0] == [pytest.approx(1.0 / cam.far)]
+    _, ctx = rows(rec["/agents/robot_0/camera/segmentation"], "AnnotationContext:context")
+    labels = [c["class_description"]["info"]["label"] for c in ctx[0][0]]
+    assert labels == list(cam.class_names) and labels[0] == "nothing" and len(labels) >= 2
+
+
+def test_no_camera_entities_without_a_camera(tmp_path):
+    pytest.importorskip("rerun")
+    from mjmarl.viz.rerun_rec import RerunSink
+    from mjmarl.viz.rrd import read_rrd
+
+    env = cached_batch("picking-4ag", 1)
+    assert env.task.camera is None
+    path = tmp_path / "plain.rrd"
+    state, obs = env.reset(key(0))
+    with RerunSink(env, path) as sink:
+        sink.reset(state, obs=obs)
+        a = np.zeros(env.action_shape, np.float32)
+        state, obs, reward, _, _, info = env.step(state, a)
+        sink.step(state, a, reward, info, obs=obs)
+    assert not [k for k in read_rrd(path) if "/camera/" in k or k.startswith("/lidar")]
+
+
+def test_record_writes_the_agents_tiled_camera_video(tmp_path):
+    import imageio.v3 as iio
+
+    from mjmarl.viz.record import record
+
+    env = cached_batch("picking-4ag", 1, max_steps=3, **CAM)
+    seen = []
+    rng = np.random.default_rng(3)
+
+    def policy(state, obs):  # keeps what it saw: the reset's, then each step's
+        seen.append({k: np.asarray(v)[0] for k, v in obs.items()})
+        return rng.uniform(-1, 1, env.action_shape).astype(np.float32)
+
+    out = tmp_path / "views.mp4"
+    res = record(env, policy, 2, camera_video=out, camera_video_scale=3, progress=False)
+    assert res.camera_video == str(out) and res.steps == 6
+    frames = iio.imread(out)
+    tiles = CameraTiles.of(env.task.camera, env.task.agent_names, scale=3)
+    assert tiles.kinds == ("rgb", "depth", "segmentation")
+    assert frames.shape == (7, *tiles.shape)  # the reset, then one per step
+    # frame t is the observation after step t, which the policy saw unless an
+    # episode ended there (3, 6: the final frame, the policy saw the next episode's);
+    # H.264 is lossy: each image of tile k is closest to agent k's own
+    for t in (0, 1, 2, 4, 5):
+        for kind in tiles.kinds:
+            for k in range(env.n_agents):
+                r0, r1, c0, c1 = tiles.boxes[k][kind]
+                got = frames[t, r0 + 1 : r1 : 3, c0 + 1 : c1 : 3].astype(float)
+                err = [
+                    np.abs(got - camera_image_rgb(kind, seen[t][kind][j])).mean()
+                    for j in range(env.n_agents)
+                ]
+                assert err[k] < 12 and err[k] == min(err), (t, kind, k, err)
+
+
+def test_camera_video_needs_a_camera(tmp_path):
+    from mjmarl.viz.record import record
+
+    with pytest.raises(ValueError, match="camera_video needs a task with a camera"):
+        record("picking-2ag-easy", camera_video=tmp_path / "x.mp4", max_steps=3, progress=False)
+    assert list(tmp_path.iterdir()) == []
