@@ -151,6 +151,7 @@ def test_camera_images_are_logged_per_agent_as_the_observation_holds_them(tmp_pa
     path = tmp_path / "cam.rrd"
     state, obs = env.reset(key(1))
     seen = [obs]  # the observation of each logged frame
+    returned = [obs]  # what env.step returned
     with RerunSink(env, path) as sink:
         sink.reset(state, obs=obs)
         for _ in range(4):  # the episode ends at step 3
@@ -158,7 +159,9 @@ def test_camera_images_are_logged_per_agent_as_the_observation_holds_them(tmp_pa
             state, obs, reward, _, _, info = env.step(state, a)
             sink.step(state, a, reward, info)
             seen.append(info["final_obs"])
-    assert not np.array_equal(np.asarray(seen[3]["rgb"]), np.asarray(obs["rgb"]))
+            returned.append(obs)
+    # step 3 logs the episode's last view, not the next episode's first
+    assert not np.array_equal(np.asarray(seen[3]["rgb"]), np.asarray(returned[3]["rgb"]))
     rec = read_rrd(path)
     arch = {"rgb": "Image", "depth": "DepthImage", "segmentation": "SegmentationImage"}
     assert list(cam.spaces) == ["rgb", "depth", "segmentation"]
@@ -238,3 +241,29 @@ def test_camera_video_needs_a_camera(tmp_path):
     with pytest.raises(ValueError, match="camera_video needs a task with a camera"):
         record("picking-2ag-easy", camera_video=tmp_path / "x.mp4", max_steps=3, progress=False)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_cli_record_camera_video_and_rerun(tmp_path, capsys):
+    import imageio.v3 as iio
+
+    from mjmarl.tools.cli import main
+    from mjmarl.viz.rrd import read_rrd
+
+    views, rrd = tmp_path / "views.mp4", tmp_path / "cams.rrd"
+    sets = ["camera=rgb", "camera_width=16", "camera_height=12", "max_steps=2"]
+    argv = ["record", "coverage-4ag", "--camera-video", str(views), "--rerun", str(rrd)]
+    argv += ["--camera-video-scale", "2", "--quiet"] + [x for s in sets for x in ("--set", s)]
+    assert main(argv) == 0
+    assert "camera video: " + str(views) + " (3 frames" in capsys.readouterr().out
+    tiles = CameraTiles(["drone_0"] * 4, ["rgb"], 12, 16, scale=2)
+    assert iio.imread(views).shape == (3, *tiles.shape)
+    rec = read_rrd(rrd)
+    assert sorted(k for k in rec if "/camera/" in k) == [
+        f"/agents/drone_{i}/camera/rgb" for i in range(4)
+    ]
+    # a preset without a camera is refused before anything is written
+    plain = ["record", "coverage-4ag", "--camera-video", str(tmp_path / "x.mp4"), "--quiet"]
+    assert main(plain) == 2
+    assert "camera_video needs a task with a camera" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cams.rrd", "views.mp4"]
