@@ -1,7 +1,8 @@
 """Throughput benchmarks: ``mjmarl bench``.
 
 Every figure is **agent-steps per second** with uniformly random actions
-(agent-steps = env control steps x agents).  For the batched paths the same
+(agent-steps = env control steps x agents); a preset with a camera also gets
+``camera_frames_per_s`` (one camera per agent: B x N x env-steps/s).  For the batched paths the same
 scene's *raw physics* is measured too: ``mujoco.rollout`` with the same thread
 count and substeps, the controls random actions give through the task's action
 mapping, no task logic, state carried from call to call like the env's;
@@ -62,6 +63,8 @@ class Row:
     )
     peer_ratios: dict | None = None  # pettingzoo rows with --peers: ours / peer, same turns
     raw_native_agent_steps_per_s: float | None = None  # warp: MuJoCo Warp's own graph loop
+    # with a camera (one per agent): rendered camera frames/s = B x N x env-steps/s
+    camera_frames_per_s: float | None = None
     n_agents: int = 0  # for the table's env-steps/s column; not in the JSON
 
     def as_dict(self) -> dict:
@@ -188,7 +191,23 @@ def bench_batched(preset, num_envs, steps, threads, min_seconds=1.0, **overrides
         raw_step()
         rate = timed_turns({"ours": step, "raw": raw_step}, steps, min_seconds)
     ours, raw = rate["ours"], rate["raw"]
-    return Row(preset, "cpu", "batched", num_envs, ours, raw, ours / raw, n_agents=env.n_agents)
+    return Row(
+        preset,
+        "cpu",
+        "batched",
+        num_envs,
+        ours,
+        raw,
+        ours / raw,
+        camera_frames_per_s=camera_frames(env, ours),
+        n_agents=env.n_agents,
+    )
+
+
+def camera_frames(env, agent_steps_per_s: float) -> float | None:
+    """Camera frames/s of a BatchEnv at ``agent_steps_per_s`` (every agent renders
+    one camera per step), or None without a camera."""
+    return agent_steps_per_s if getattr(env, "camera", None) is not None else None
 
 
 def pettingzoo_stepper(env):
@@ -242,6 +261,7 @@ def bench_pettingzoo(preset, steps, min_seconds=1.0, peers=None, **overrides) ->
         raw,
         ours / raw,
         peer_ratios=ratios,
+        camera_frames_per_s=camera_frames(env.core, ours),
         n_agents=env.core.n_agents,
     )
 
@@ -480,6 +500,7 @@ def bench_device(
         device=_device_name(),
         compiles=env.compile_counts()["rollout"],
         raw_native_agent_steps_per_s=native_rate,
+        camera_frames_per_s=camera_frames(env, ours),
         n_agents=env.n_agents,
     )
 

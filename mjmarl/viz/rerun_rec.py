@@ -873,11 +873,10 @@ class RerunSink:
     def _log_camera_setup(self, rr) -> None:
         """Static, with segmentation: the class names and colours of its ids."""
         cam = self.camera
-        classes = self._camera_classes()
-        if "segmentation" in cam.spaces and classes:
+        if "segmentation" in cam.spaces:
             infos = [
                 rr.AnnotationInfo(id=k, label=name, color=CLASS_COLOURS[k % len(CLASS_COLOURS)])
-                for k, name in enumerate(classes)
+                for k, name in enumerate(cam.class_names)
             ]
             for agent in self.agent_names:
                 self.rec.log(
@@ -885,14 +884,6 @@ class RerunSink:
                     rr.AnnotationContext(infos),
                     static=True,
                 )
-
-    def _camera_classes(self) -> tuple[str, ...]:
-        """Names of the segmentation class ids (index = id), from the camera or,
-        where it has none, the task's lidar classes (the contract's "as lidar's")."""
-        names = getattr(self.camera, "class_names", None)
-        if names is None and getattr(self.task, "lidar", None) is not None:
-            names = self.task.lidar.class_names
-        return tuple(names or ())
 
     def _log_cameras(self, obs) -> None:
         """Each agent's camera images of the observation dict ``obs`` (batched or

@@ -72,6 +72,19 @@ def test_bench_json_rows(capsys):
         assert abs(r["ratio"] - r["agent_steps_per_s"] / r["raw_agent_steps_per_s"]) < 1e-9
 
 
+@pytest.mark.slow
+def test_bench_counts_the_camera_frames_of_a_camera_preset():
+    """frames/s = B x N x env-steps/s: one camera per agent renders every step."""
+    rows = [
+        bench.bench_pettingzoo("picking-2ag-camera-small", 2, 0.0),
+        bench.bench_batched("picking-2ag-camera-small", 3, 2, 1, 0.0),
+    ]
+    for r in rows:
+        assert r.camera_frames_per_s == r.agent_steps_per_s > 0
+        assert r.as_dict()["camera_frames_per_s"] == r.camera_frames_per_s
+    assert bench.camera_frames(make_batch("picking-2ag-easy", 1), 5.0) is None
+
+
 def test_raw_physics_drives_the_scene_with_the_envs_own_controls():
     """The raw-physics baseline steps the scene as the env does: the controls of
     random actions through the task's mapping (drones held at cruise altitude,
