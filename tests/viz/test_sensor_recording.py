@@ -21,6 +21,7 @@ def packed(rgb) -> int:
 # ------------------------------------------------------------------ lidar
 
 
+@pytest.mark.slow
 def test_lidar_rays_end_at_the_observed_ranges_coloured_by_class(tmp_path):
     pytest.importorskip("rerun")
     from mjmarl.viz.rerun_rec import RerunSink
