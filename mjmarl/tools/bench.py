@@ -2,9 +2,9 @@
 
 Every figure is **agent-steps per second** with uniformly random actions
 (agent-steps = env control steps x agents); a preset with a camera also gets
-``camera_frames_per_s`` (one camera per agent: B x N x env-steps/s).  For the batched paths the same
-scene's *raw physics* is measured too: ``mujoco.rollout`` with the same thread
-count and substeps, the controls random actions give through the task's action
+``camera_frames_per_s`` (one camera per agent: B x N x env-steps/s).  For the
+batched paths the same scene's *raw physics* is measured too: ``mujoco.rollout``
+with the same thread count and substeps, the controls random actions give through the task's action
 mapping, no task logic, state carried from call to call like the env's;
 ``ratio`` = ours / raw.  The two are measured in alternating turns (about
 0.1 s or one call each, ``--min-seconds`` and ``--steps`` for each in all), so
@@ -25,6 +25,12 @@ the run (B values are measured in increasing order) and the device name.
 ``impl="warp"``) against the same vmapped raw rollout of Warp's physics.
 ``benchmarks/gpu.py --native`` adds MuJoCo Warp's own CUDA-graph loop of the
 scene (:func:`raw_warp_native`), upstream's speed without JAX.
+
+A camera preset (or ``--set camera=rgb``) on ``--backend warp`` is timed by
+:func:`timed_steps` instead (``--steps`` pure steps per jitted call keeping only
+the last observation: a rollout's trajectory of every step's images does not
+fit on a card at large B); its ``camera_frames_per_s`` is B x N cameras x
+steps/s, as on the CPU.
 """
 
 from __future__ import annotations
@@ -409,6 +415,39 @@ def timed_rollouts(sim, policy, steps: int, min_seconds: float) -> tuple[float, 
     return rate, max(first - 1.0 / rate, 0.0)
 
 
+def timed_steps(env, policy, steps: int, min_seconds: float):
+    """``(calls/s, compile s, compiled versions)`` of a jitted ``lax.scan`` of ``steps``
+    ``env.pure_step`` calls under ``policy(obs, key) -> actions`` that carries the
+    state and the last observation only (no trajectory), the first call (compile +
+    one run) timed apart, as :func:`timed_rollouts` does.  For camera envs, whose
+    images of every step a rollout's trajectory would hold."""
+    sim = env.sim
+
+    @jax.jit
+    def run(sim, state, obs, key):
+        def body(carry, k):
+            st, ob = carry
+            st, ob, *_ = env.pure_step(sim, st, policy(ob, k))
+            return (st, ob), None
+
+        (state, obs), _ = jax.lax.scan(body, (state, obs), jax.random.split(key, steps))
+        return state, obs
+
+    state, obs = env.reset(jax.random.PRNGKey(1))
+    t0 = time.perf_counter()
+    holder = {"c": jax.block_until_ready(run(sim, state, obs, jax.random.PRNGKey(2)))}
+    first = time.perf_counter() - t0
+    keys = {"k": jax.random.PRNGKey(3)}
+
+    def call():
+        keys["k"], sub = jax.random.split(keys["k"])
+        holder["c"] = run(sim, *holder["c"], sub)
+        return holder["c"][1]
+
+    rate = timed_calls(call, min_seconds)
+    return rate, max(first - 1.0 / rate, 0.0), run._cache_size()
+
+
 def native_warp(env, chunk: int):
     """``run()``: ``chunk`` control steps of the env's scene under MuJoCo Warp itself,
     same B (set ctrl, then ``substeps`` x ``mujoco_warp.step``), without JAX, MJX's
@@ -483,7 +522,12 @@ def bench_device(
     ``vmap(step)`` (:func:`raw_mjx`); ``native`` (Warp only) adds upstream's own
     loop (:func:`raw_warp_native`) as ``raw_native_agent_steps_per_s``."""
     env = make_batch(preset, num_envs, backend=backend, **overrides)
-    rate, compile_s = timed_rollouts(env, jax_random_policy(env), steps, min_seconds)
+    camera = env.task.camera
+    if camera is None:
+        rate, compile_s = timed_rollouts(env, jax_random_policy(env), steps, min_seconds)
+        compiles = env.compile_counts()["rollout"]
+    else:
+        rate, compile_s, compiles = timed_steps(env, jax_random_policy(env), steps, min_seconds)
     ours = rate * steps * num_envs * env.n_agents
     raw = raw_mjx(env, steps, min_seconds)
     native_rate = raw_warp_native(env, steps, min_seconds) if native else None
@@ -498,7 +542,7 @@ def bench_device(
         compile_s=compile_s,
         peak_gpu_mem_mb=peak_mb(),
         device=_device_name(),
-        compiles=env.compile_counts()["rollout"],
+        compiles=compiles,
         raw_native_agent_steps_per_s=native_rate,
         camera_frames_per_s=camera_frames(env, ours),
         n_agents=env.n_agents,
