@@ -13,6 +13,19 @@ from mjmarl.engine import multidevice as md
 
 
 @dataclasses.dataclass(frozen=True)
+class CNNConfig:
+    """The image encoder of each camera image entry (the ``--cnn-*`` options; see
+    :class:`~mjmarl.algos.ppo.networks.ImageCNN`): conv layers of ``channels`` filters,
+    ``kernel`` x ``kernel``, stride ``stride``, padding SAME, ReLU; flattened; a dense
+    layer of ``features`` units, ReLU."""
+
+    channels: tuple[int, ...] = (16, 32)
+    kernel: int = 3
+    stride: int = 2
+    features: int = 64
+
+
+@dataclasses.dataclass(frozen=True)
 class Args:
     """Options of a JAX MAPPO / IPPO run (``mjmarl train PRESET --algo mappo -h``)."""
 
@@ -85,6 +98,16 @@ class Args:
     rollout (truncated BPTT over --num-steps); minibatches are whole agent sequences."""
     init_log_std: float = -0.5
     """Initial log std of the Gaussian policy (normalised action units)."""
+    cnn_channels: tuple[int, ...] = (16, 32)
+    """Camera envs: filters of each conv layer of the image encoder (one CNN per image
+    entry, in the actor and in ippo's critic; unused without a camera)."""
+    cnn_kernel: int = 3
+    """Camera envs: kernel size of the image encoder's conv layers."""
+    cnn_stride: int = 2
+    """Camera envs: stride of the image encoder's conv layers (padding SAME)."""
+    cnn_features: int = 64
+    """Camera envs: units of the dense layer after the convs (features per image entry,
+    concatenated after the state vector)."""
     curriculum: str | None = None
     """Train through the stages of this curriculum (a TOML file, or the name of one in
     tasks/curricula/) before the preset itself: config overrides per stage, promoted by
@@ -141,6 +164,12 @@ class Args:
                              "or ippo")  # fmt: skip
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"--hidden needs positive layer sizes, got {self.hidden}")
+        if not self.cnn_channels or min(self.cnn_channels) < 1:
+            raise ValueError(f"--cnn-channels needs positive filter counts, got "
+                             f"{self.cnn_channels}")  # fmt: skip
+        for name in ("cnn_kernel", "cnn_stride", "cnn_features"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{_flag(name)} must be >= 1, got {getattr(self, name)}")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"--threads must be >= 1, got {self.threads}")
         try:  # every trained seed, seed .. seed + num_seeds - 1
@@ -164,6 +193,11 @@ class Args:
                 f"--total-timesteps {self.total_timesteps} is less than one update "
                 f"(num_envs * num_steps = {self.num_envs * self.num_steps})"
             )
+
+    @property
+    def cnn(self) -> CNNConfig:
+        """The image encoder of a camera env's observations."""
+        return CNNConfig(self.cnn_channels, self.cnn_kernel, self.cnn_stride, self.cnn_features)
 
     @property
     def num_updates(self) -> int:

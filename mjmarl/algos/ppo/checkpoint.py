@@ -4,9 +4,11 @@ One file: ``b"MJMARL-JAX-CKPT\\n"`` (16 bytes), the payload length (8 bytes,
 little-endian), ``sha256(payload)`` (32 bytes), then a flax msgpack of
 ``{"meta": JSON text, "train": {...}, "env": {...}}``.  ``meta`` holds the
 format and its version, the algorithm, the preset and overrides, every
-:class:`~.args.Args` field, the shapes, the update counter, env steps, wall time
-and versions; ``train`` the leaves of the K-seed train state and ``env`` those
-of the rollout carry, so a resumed run continues exactly where it stopped.  The
+:class:`~.args.Args` field (the ``cnn_*`` image encoder among them), the shapes
+(with a camera, ``obs_layout``: the observation's image entries,
+:class:`~.obs.ObsLayout`), the update counter, env steps, wall time and
+versions; ``train`` the leaves of the K-seed train state and ``env`` those of the
+rollout carry, so a resumed run continues exactly where it stopped.  The
 file is written atomically (:mod:`mjmarl.util.atomic`); a truncated, corrupted or
 foreign file raises :class:`CheckpointError` (a ``ValueError``) saying which.
 """
@@ -184,6 +186,7 @@ def _meta(runner, updates: np.ndarray, wall_time: float) -> dict:
             "high": list(getattr(pol, "high", ())),
         },
         **({"groups": group_meta(setup.groups)} if setup.grouped else {}),
+        **({"obs_layout": setup.layout.as_dict()} if setup.layout is not None else {}),
         "num_seeds": runner.k,
         "update": update,
         "env_steps": update * runner.args.num_envs * runner.args.num_steps,
@@ -254,12 +257,14 @@ def load_policy(path, env, seed_index: int = 0):
 
     ``path`` is a checkpoint file or run directory of ``mjmarl train --algo
     mappo|ippo`` (seed ``seed_index`` of a multi-seed run).  The env must have
-    the observation and action spaces the policy was trained on.
+    the observation and action spaces the policy was trained on (with a camera: the
+    same image entries, which rebuild the policy's image encoder).
     """
     p = checkpoint_file(path)
     meta, train, _ = read(p)
     from mjmarl.algos.ppo.args import args_from_dict
     from mjmarl.algos.ppo.networks import Policy
+    from mjmarl.algos.ppo.obs import ObsLayout
     from mjmarl.algos.ppo.state import GreedyPolicy, Setup, init_train_state
 
     act = meta["action"]
@@ -272,6 +277,14 @@ def load_policy(path, env, seed_index: int = 0):
             f"{p}: the policy was trained with {meta['n_agents']} agents and observations of "
             f"size {meta['obs_dim']}; this env has {env.n_agents} agents and size {obs_dim} "
             f"(trained on preset {meta['preset']!r} with overrides {meta['overrides']})"
+        )
+    saved_layout = ObsLayout.from_dict(meta.get("obs_layout"), meta["obs_dim"])
+    layout = ObsLayout.for_env(env)
+    if saved_layout != layout:
+        raise CheckpointError(
+            f"{p}: the policy was trained on observations {saved_layout.describe()}; this "
+            f"env's are {layout.describe()} (trained on preset {meta['preset']!r} with "
+            f"overrides {meta['overrides']})"
         )
     n_act = int(env.action_space.n) if env.discrete else int(env.action_space.shape[0])
     if n_act != act["n"]:
@@ -303,7 +316,7 @@ def load_policy(path, env, seed_index: int = 0):
     cols = tuple(meta.get("critic_obs_columns", ()))
     setup = Setup.build(
         args, policy, meta["n_agents"], meta["obs_dim"], meta["state_dim"],
-        critic_obs_columns=cols, groups=env_groups,
+        critic_obs_columns=cols, groups=env_groups, layout=layout,
     )  # fmt: skip
     k = int(meta["num_seeds"])
     if not 0 <= seed_index < k:

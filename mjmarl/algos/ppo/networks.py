@@ -31,6 +31,17 @@ layers, 0.01 on the policy head, 1 on the value head), as in CleanRL's PPO.
 units, the same head).  A module call is ``(carry, x, reset) -> (carry, out)``;
 ``reset`` (bool, the leading shape of ``x``) zeroes the carry first: at an
 episode's first step and while the agent is dead.
+
+**Images** (an env with a camera, :mod:`.obs`): the actor's input is the dict
+observation, and :class:`ObsEncoder` turns it into one feature vector before the
+layers above: each image entry scaled to [0, 1] by its space's bounds (uint8 RGB
+/ 255, depth as it is), a small CNN per entry (:class:`ImageCNN`: ``CNNConfig``
+conv layers with ReLU, flattened, a ReLU dense layer of ``features`` units), the
+features concatenated after the (normalised) state vector.  IPPO's critic encodes
+its agent's observation the same way (its own CNNs); MAPPO's critic sees the
+global state vector, no images.  Lidar readings are columns of the state vector
+and go through the MLP like the rest of it.  Without images no encoder is built:
+the parameters are exactly those of a state-only run.
 """
 
 from __future__ import annotations
@@ -44,6 +55,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mjmarl.algos.ppo.args import CNNConfig
+from mjmarl.algos.ppo.obs import STATE, ObsLayout
 from mjmarl.util.arrays import pad_last
 
 _LOG_2PI_E = math.log(2 * math.pi * math.e)
@@ -53,6 +66,52 @@ def _dense(features: int, gain: float) -> nn.Dense:
     return nn.Dense(
         features, kernel_init=nn.initializers.orthogonal(gain), bias_init=nn.initializers.zeros
     )
+
+
+class ImageCNN(nn.Module):
+    """(M, H, W, C) float images in [0, 1] -> (M, features) (see :class:`CNNConfig`)."""
+
+    cnn: CNNConfig
+
+    @nn.compact
+    def __call__(self, x):
+        k, s = self.cnn.kernel, self.cnn.stride
+        for c in self.cnn.channels:
+            conv = nn.Conv(
+                c, (k, k), strides=(s, s), padding="SAME",
+                kernel_init=nn.initializers.orthogonal(math.sqrt(2.0)),
+                bias_init=nn.initializers.zeros,
+            )  # fmt: skip
+            x = nn.relu(conv(x))
+        x = x.reshape(x.shape[0], -1)
+        return nn.relu(_dense(self.cnn.features, math.sqrt(2.0))(x))
+
+
+class ObsEncoder(nn.Module):
+    """A dict observation (leading shape L) -> (L, state_dim + features per image): the
+    state vector, then each image entry's :class:`ImageCNN` features (layout order)."""
+
+    layout: ObsLayout
+    cnn: CNNConfig
+
+    @nn.compact
+    def __call__(self, obs):
+        parts = [obs[STATE]]
+        for e in self.layout.images:
+            x = obs[e.name]
+            lead = x.shape[:-3]
+            x = x.reshape((-1,) + x.shape[-3:]).astype(jnp.float32)
+            span = e.high - e.low if e.high > e.low else 1.0  # one-class segmentation: 0
+            x = (x - e.low) / span
+            f = ImageCNN(self.cnn, name=f"cnn_{e.name}")(x)
+            parts.append(f.reshape(lead + f.shape[-1:]))
+        return jnp.concatenate(parts, -1)
+
+
+def _encoded(layout: ObsLayout | None, cnn: CNNConfig | None, obs):
+    """``obs`` through an :class:`ObsEncoder` of the calling module (a dict observation),
+    or ``obs`` itself (``layout`` None: a plain array, no encoder)."""
+    return obs if layout is None else ObsEncoder(layout, cnn)(obs)
 
 
 class MLP(nn.Module):
@@ -75,10 +134,12 @@ class GaussianActor(nn.Module):
     hidden: Sequence[int]
     act_dim: int
     init_log_std: float
+    layout: ObsLayout | None = None  # a dict observation: its encoder
+    cnn: CNNConfig | None = None
 
     @nn.compact
     def __call__(self, obs):
-        mean = MLP(self.hidden, self.act_dim, 0.01)(obs)
+        mean = MLP(self.hidden, self.act_dim, 0.01)(_encoded(self.layout, self.cnn, obs))
         init = nn.initializers.constant(self.init_log_std)
         log_std = self.param("log_std", init, (self.act_dim,))
         return mean, jnp.broadcast_to(log_std, mean.shape)
@@ -89,20 +150,24 @@ class CategoricalActor(nn.Module):
 
     hidden: Sequence[int]
     n_actions: int
+    layout: ObsLayout | None = None  # a dict observation: its encoder
+    cnn: CNNConfig | None = None
 
     @nn.compact
     def __call__(self, obs):
-        return MLP(self.hidden, self.n_actions, 0.01)(obs)
+        return MLP(self.hidden, self.n_actions, 0.01)(_encoded(self.layout, self.cnn, obs))
 
 
 class Critic(nn.Module):
     """One (normalised) value per input row."""
 
     hidden: Sequence[int]
+    layout: ObsLayout | None = None  # a dict observation: its encoder
+    cnn: CNNConfig | None = None
 
     @nn.compact
     def __call__(self, x):
-        return MLP(self.hidden, 1, 1.0)(x)[..., 0]
+        return MLP(self.hidden, 1, 1.0)(_encoded(self.layout, self.cnn, x))[..., 0]
 
 
 class RecurrentNet(nn.Module):
@@ -127,9 +192,12 @@ class RecurrentGaussianActor(nn.Module):
     hidden: Sequence[int]
     act_dim: int
     init_log_std: float
+    layout: ObsLayout | None = None  # a dict observation: its encoder
+    cnn: CNNConfig | None = None
 
     @nn.compact
     def __call__(self, carry, obs, reset):
+        obs = _encoded(self.layout, self.cnn, obs)
         carry, mean = RecurrentNet(self.hidden, self.act_dim, 0.01)(carry, obs, reset)
         init = nn.initializers.constant(self.init_log_std)
         log_std = self.param("log_std", init, (self.act_dim,))
@@ -141,9 +209,12 @@ class RecurrentCategoricalActor(nn.Module):
 
     hidden: Sequence[int]
     n_actions: int
+    layout: ObsLayout | None = None  # a dict observation: its encoder
+    cnn: CNNConfig | None = None
 
     @nn.compact
     def __call__(self, carry, obs, reset):
+        obs = _encoded(self.layout, self.cnn, obs)
         return RecurrentNet(self.hidden, self.n_actions, 0.01)(carry, obs, reset)
 
 
@@ -151,9 +222,12 @@ class RecurrentCritic(nn.Module):
     """:class:`Critic` with a GRU: ``(carry, x, reset) -> (carry, value)``."""
 
     hidden: Sequence[int]
+    layout: ObsLayout | None = None  # a dict observation: its encoder
+    cnn: CNNConfig | None = None
 
     @nn.compact
     def __call__(self, carry, x, reset):
+        x = _encoded(self.layout, self.cnn, x)
         carry, v = RecurrentNet(self.hidden, 1, 1.0)(carry, x, reset)
         return carry, v[..., 0]
 
@@ -188,6 +262,9 @@ class Policy:
     low: tuple[float, ...] = ()
     high: tuple[float, ...] = ()
     recurrent: bool = False  # a GRU actor: methods of the recurrent kind (``step``)
+    #: a dict observation with images: the entries and their encoder (None: an array)
+    layout: ObsLayout | None = None
+    cnn: CNNConfig | None = None
 
     @classmethod
     def for_env(
@@ -208,16 +285,20 @@ class Policy:
 
     @property
     def module(self) -> nn.Module:
+        enc = {"layout": self.layout, "cnn": self.cnn}
         if self.recurrent:
             if self.discrete:
-                return RecurrentCategoricalActor(self.hidden, self.n)
-            return RecurrentGaussianActor(self.hidden, self.n, self.init_log_std)
+                return RecurrentCategoricalActor(self.hidden, self.n, **enc)
+            return RecurrentGaussianActor(self.hidden, self.n, self.init_log_std, **enc)
         if self.discrete:
-            return CategoricalActor(self.hidden, self.n)
-        return GaussianActor(self.hidden, self.n, self.init_log_std)
+            return CategoricalActor(self.hidden, self.n, **enc)
+        return GaussianActor(self.hidden, self.n, self.init_log_std, **enc)
 
     def init(self, key, obs_dim: int):
-        obs = jnp.zeros((1, obs_dim), jnp.float32)
+        if self.layout is not None:
+            obs = self.layout.example()
+        else:
+            obs = jnp.zeros((1, obs_dim), jnp.float32)
         if self.recurrent:
             carry = jnp.zeros((1, self.hidden_size), jnp.float32)
             return self.module.init(key, carry, obs, jnp.zeros((1,), bool))

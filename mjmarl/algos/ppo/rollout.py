@@ -2,7 +2,8 @@
 inference (``backend="cpu"``), or rollout and learn fused in one jitted
 ``lax.scan`` over the MJX step (``backend="mjx"`` or ``"warp"``, Anakin style), split over
 several devices with :mod:`mjmarl.engine.multidevice`; :class:`Runner` holds the env and
-the jitted functions of a run."""
+the jitted functions of a run.  Observations may be a camera env's dict (:mod:`.obs`):
+the rollout moves and stacks each of its entries as it would the one array."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import numpy as np
 
 from mjmarl.algos.ppo.args import Args
 from mjmarl.algos.ppo.learn import learn
+from mjmarl.algos.ppo.obs import to_host
 from mjmarl.algos.ppo.state import (
     GreedyPolicy,
     Setup,
@@ -34,7 +36,7 @@ class EnvCarry(NamedTuple):
     """What the rollout carries between updates, besides the train state."""
 
     state: Any  # EnvState: flat (K * B) on cpu, (K, B, ...) on mjx
-    obs: jax.Array  # (K, B, N, D)
+    obs: Any  # (K, B, N, D), or a camera env's dict of (K, B, N, ...) entries
     dead: jax.Array  # (K, B, N) bool: agents dead before the next step
     task_ret: jax.Array  # (K, B, N) running episode return without reward-shaping terms
     rnn: Any = None  # RNNCarry (K, B, N, ...) of a recurrent run, else None
@@ -181,12 +183,14 @@ class Runner:
         return ts, carry
 
     def _split(self, x, axis: int = 0):
-        """``(..., K * B, ...) -> (..., K, B, ...)`` at ``axis``: the seeds' envs apart."""
-        return x.reshape(x.shape[:axis] + (self.k, self.b) + x.shape[axis + 1 :])
+        """``(..., K * B, ...) -> (..., K, B, ...)`` at ``axis``: the seeds' envs apart
+        (every entry of a dict observation)."""
+        k, b = self.k, self.b
+        return jax.tree.map(lambda y: y.reshape(y.shape[:axis] + (k, b) + y.shape[axis + 1 :]), x)
 
     def _join(self, x):
         """``(K, B, ...) -> (K * B, ...)``: the seeds' envs as the env's one batch."""
-        return x.reshape((self.k * self.b,) + x.shape[2:])
+        return jax.tree.map(lambda y: y.reshape((self.k * self.b,) + y.shape[2:]), x)
 
     def greedy(self, ts: TrainState, seed_slot: int) -> GreedyPolicy:
         """The deterministic policy of seed slot ``seed_slot`` of the K-seed ``ts``."""
@@ -208,7 +212,7 @@ class Runner:
     def _rollout_cpu(self, ts: TrainState, carry: EnvCarry):
         """``num_steps`` steps of the MuJoCo C backend; jitted policy inference per step."""
         state = carry.state
-        obs, dead = self._join(np.asarray(carry.obs)), self._join(np.asarray(carry.dead))
+        obs, dead = self._join(to_host(carry.obs)), self._join(np.asarray(carry.dead))
         task_ret = self._join(np.asarray(carry.task_ret))
         rnn = carry.rnn
         steps = []
@@ -235,7 +239,7 @@ class Runner:
                     np.asarray(reward),
                     terminated,
                     done,
-                    np.asarray(info["final_obs"]),
+                    to_host(info["final_obs"]),
                     np.asarray(info["final_global_state"]),
                     ~dead,
                     np.asarray(info["episode_return"]),
@@ -246,13 +250,15 @@ class Runner:
             if self.setup.recurrent:
                 rnn = rnn._replace(reset=jnp.asarray(self._split(next_reset(terminated, done))))
             dead = terminated & ~done[:, None]
-            obs = np.asarray(obs2)
+            obs = to_host(obs2)
+
         # (T, K * B, ...) -> (K, T, B, ...): seeds first, for the learn step vmapped over seeds
+        def stacked(xs):
+            x = self._split(jax.tree.map(lambda *a: np.stack(a), *xs), 1)
+            return jax.tree.map(lambda y: y.swapaxes(0, 1), x)
+
         traj = Transition(
-            *(
-                None if xs[0] is None else self._split(np.stack(xs), 1).swapaxes(0, 1)
-                for xs in zip(*steps, strict=True)
-            )
+            *(None if xs[0] is None else stacked(xs) for xs in zip(*steps, strict=True))
         )
         carry = EnvCarry(state, self._split(obs), self._split(dead), self._split(task_ret), rnn)
         return ts, carry, traj

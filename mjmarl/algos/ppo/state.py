@@ -11,6 +11,12 @@ group's) it predicts, and one critic learns from every agent's samples.  IPPO's
 critic sees the agent's own observation, whose columns mean different things per
 group: one critic per group (:class:`~.networks.GroupCritic`).  A task of one
 group trains exactly as before (same parameters, same numbers).
+
+**Camera observations** (:mod:`.obs`): the observation is a dict; the functions
+here normalise, and keep statistics of, its ``"state"`` entry only, and pass the
+images on to the networks' encoders (``Setup.layout``).  MAPPO's critic input is
+built from the global state (and, agent-specific, the state entry's kept
+columns); IPPO's is the agent's whole observation, images included.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from mjmarl.algos.ppo import normalize as norm
 from mjmarl.algos.ppo.args import Args
 from mjmarl.algos.ppo.losses import LossConfig
 from mjmarl.algos.ppo.networks import Critic, GroupCritic, GroupPolicy, Policy, RecurrentCritic
+from mjmarl.algos.ppo.obs import ObsLayout, as_inputs, state_of, with_state
 from mjmarl.engine import seed_key
 from mjmarl.util.arrays import pad_last
 
@@ -54,6 +61,8 @@ class Setup:
     critic_obs_columns: tuple[int, ...] = ()
     #: the task's AgentGroup tuple when it has more than one group (else empty)
     groups: tuple = ()
+    #: a camera env's observation entries (dict observations), else None
+    layout: ObsLayout | None = None
 
     @property
     def grouped(self) -> bool:
@@ -76,6 +85,13 @@ class Setup:
         cppo-cfb the joint action after it (:mod:`mjmarl.algos.ppo.cfb`)."""
         return self.critic_dim + (self.n_agents * self.policy.n if self.cfb else 0)
 
+    def critic_example(self):
+        """A zero critic input of one row, as the critic's init sees it (IPPO with a
+        camera: the agent's dict observation)."""
+        if self.layout is not None and self.args.algo == "ippo":
+            return self.layout.example()
+        return jnp.zeros((1, self.critic_net_dim), jnp.float32)
+
     @classmethod
     def make(cls, args: Args, env, mesh: Mesh | None = None, critic_task=None) -> Setup:
         """The setup of ``args`` for a :class:`~mjmarl.engine.BatchEnv` (on ``mesh``).
@@ -94,7 +110,10 @@ class Setup:
             from mjmarl.algos.ppo.critic_state import kept_columns
 
             cols = kept_columns(env.task if critic_task is None else critic_task)
-        setup = cls.build(args, policy, env.n_agents, obs_dim, state_dim, mesh, cols, groups)
+        layout = ObsLayout.for_env(env)
+        setup = cls.build(
+            args, policy, env.n_agents, obs_dim, state_dim, mesh, cols, groups, layout
+        )
         return dataclasses.replace(setup, shaping_terms=tuple(env.task.shaping_terms))
 
     @classmethod
@@ -108,15 +127,32 @@ class Setup:
         mesh=None,
         critic_obs_columns: tuple[int, ...] = (),
         groups: tuple = (),
+        layout: ObsLayout | None = None,
     ) -> Setup:
         """The setup of ``args`` for ``n`` agents with the given policy and input sizes.
 
         ``mesh`` (a multi-device run): the device mesh of :mod:`mjmarl.engine.multidevice`;
         ``critic_obs_columns``: the observation columns of an agent-specific critic input
         (:func:`mjmarl.algos.ppo.critic_state.kept_columns`); ``groups``: the task's
-        agent groups when it has several (``policy`` is then a GroupPolicy)."""
+        agent groups when it has several (``policy`` is then a GroupPolicy); ``layout``:
+        the observation entries (:meth:`ObsLayout.for_env`; with images the actor, and
+        IPPO's critic, get an image encoder of ``args.cnn``)."""
         if groups:
             check_group_args(args, groups)
+        if layout is not None and not layout.has_images:
+            layout = None
+        if layout is not None:
+            if groups:
+                raise ValueError(
+                    f"camera observations ({layout.describe()}) are not supported with agent "
+                    f"groups ({[g.name for g in groups]}) by the PPO trainers"
+                )
+            if layout.state_dim != obs_dim:
+                raise ValueError(
+                    f"the observation's state entry has {layout.state_dim} columns, "
+                    f"obs_dim is {obs_dim}"
+                )
+            policy = dataclasses.replace(policy, layout=layout, cnn=args.cnn)
         samples = args.num_envs * args.num_steps * n
         if args.recurrent and (args.num_envs * n) % args.num_minibatches:
             raise ValueError(
@@ -142,14 +178,19 @@ class Setup:
         loss = LossConfig(
             args.clip_coef, args.clip_vloss, args.vf_coef, args.ent_coef, args.norm_adv
         )
+        enc = {}
+        if layout is not None and args.algo == "ippo":  # the critic sees the agent's obs
+            enc = {"layout": layout, "cnn": args.cnn}
         critic = (
-            RecurrentCritic(tuple(args.hidden)) if args.recurrent else Critic(tuple(args.hidden))
+            RecurrentCritic(tuple(args.hidden), **enc)
+            if args.recurrent
+            else Critic(tuple(args.hidden), **enc)
         )
         if groups and args.algo == "ippo":
             critic = GroupCritic(policy.slices, tuple(args.hidden), args.recurrent)
         return cls(
             args, policy, critic, optimizer, n, obs_dim, critic_dim, loss, mesh,
-            critic_obs_columns=cols, groups=tuple(groups),
+            critic_obs_columns=cols, groups=tuple(groups), layout=layout,
         )  # fmt: skip
 
 
@@ -232,7 +273,7 @@ def next_reset(terminated, done):
 def init_train_state(setup: Setup, key) -> TrainState:
     """A fresh training state of one seed."""
     k_actor, k_critic, key = jax.random.split(key, 3)
-    c0 = jnp.zeros((1, setup.critic_net_dim), jnp.float32)
+    c0 = setup.critic_example()
     if setup.recurrent:
         h0 = jnp.zeros((1, setup.policy.hidden_size), jnp.float32)
         critic = setup.critic.init(k_critic, h0, c0, jnp.zeros((1,), bool))
@@ -281,6 +322,7 @@ def critic_input(setup: Setup, obs, global_state):
     them); IPPO: the agent's obs."""
     if setup.args.algo == "ippo":
         return obs
+    obs = state_of(obs)
     n = setup.n_agents
     gs = jnp.broadcast_to(global_state[..., None, :], obs.shape[:-1] + global_state.shape[-1:])
     ids = jnp.broadcast_to(jnp.eye(n, dtype=obs.dtype), obs.shape[:-2] + (n, n))
@@ -293,11 +335,11 @@ def critic_input(setup: Setup, obs, global_state):
 def normalized_inputs(setup: Setup, stats, x):
     """``x`` standardised by ``stats`` (with ``--norm-obs``): one RunningStats, or a dict
     of them per agent group, each over its group's agents and own columns of the padded
-    (..., N, D) ``x`` (the padding stays 0)."""
+    (..., N, D) ``x`` (the padding stays 0).  A dict observation: its state entry."""
     if not setup.args.norm_obs:
         return x
     if not isinstance(stats, dict):
-        return norm.normalize(stats, x, OBS_CLIP)
+        return with_state(x, norm.normalize(stats, state_of(x), OBS_CLIP))
     d = x.shape[-1]
     parts = []
     for g in setup.groups:
@@ -308,7 +350,9 @@ def normalized_inputs(setup: Setup, stats, x):
 
 def updated_stats(setup: Setup, stats, x, mask):
     """``stats`` (one RunningStats or a dict per group, as :func:`normalized_inputs`)
-    merged with the rows of ``x`` (..., N, D) where ``mask`` (..., N)."""
+    merged with the rows of ``x`` (..., N, D) where ``mask`` (..., N) (a dict
+    observation: its state entry)."""
+    x = state_of(x)
     if not isinstance(stats, dict):
         return norm.update(stats, x, mask)
     return {
@@ -364,12 +408,13 @@ class GreedyPolicy:
         self._fn = jax.jit(partial(fn, setup))
 
     def __call__(self, state, obs) -> np.ndarray:
-        obs = jnp.asarray(obs, jnp.float32)
+        obs = as_inputs(obs)
         if not self.recurrent:
             a = self._fn(self.params, self.obs_stats, obs)
             return np.asarray(a).astype(self.dtype)
-        if self.carry is None or self.carry.shape[:-1] != obs.shape[:-1]:
-            self.carry = jnp.zeros(obs.shape[:-1] + (self.hidden,), jnp.float32)
-        reset = jnp.broadcast_to((jnp.asarray(state.t) == 0)[:, None], obs.shape[:-1])
+        lead = state_of(obs).shape[:-1]
+        if self.carry is None or self.carry.shape[:-1] != lead:
+            self.carry = jnp.zeros(lead + (self.hidden,), jnp.float32)
+        reset = jnp.broadcast_to((jnp.asarray(state.t) == 0)[:, None], lead)
         self.carry, a = self._fn(self.params, self.obs_stats, self.carry, obs, reset)
         return np.asarray(a).astype(self.dtype)

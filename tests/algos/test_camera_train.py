@@ -1,0 +1,173 @@
+"""The PPO trainers on camera observations (issue 36): the image encoder's shapes and
+parameters, that the policy reads pixels and its gradients reach the convs, a
+pixels-only bandit that the learn step solves, and (on the small camera preset)
+training, checkpoints and the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjmarl.algos.ppo.args import Args, CNNConfig
+from mjmarl.algos.ppo.learn import learn
+from mjmarl.algos.ppo.networks import ObsEncoder, Policy
+from mjmarl.algos.ppo.obs import ImageEntry, ObsLayout
+from mjmarl.algos.ppo.state import Setup, Transition, act, greedy_actions, init_train_state
+
+RGB = ImageEntry("rgb", (16, 16, 3), "uint8", 0.0, 255.0)
+DEPTH = ImageEntry("depth", (16, 16, 1), "float32", 0.0, 1.0)
+LAYOUT = ObsLayout(5, (RGB, DEPTH))
+CNN = CNNConfig(channels=(8, 16), kernel=3, stride=2, features=32)
+
+
+def _n_params(tree) -> int:
+    return sum(int(np.prod(x.shape)) for x in jax.tree.leaves(tree))
+
+
+def _obs(key, lead, layout=LAYOUT):
+    """Random observations of ``layout`` with leading shape ``lead``."""
+    ks = jax.random.split(key, 1 + len(layout.images))
+    out = {"state": jax.random.normal(ks[0], lead + (layout.state_dim,))}
+    for k, e in zip(ks[1:], layout.images, strict=True):
+        x = jax.random.uniform(k, lead + e.shape) * e.high
+        out[e.name] = x.astype(e.dtype)
+    return out
+
+
+# ------------------------------------------------------------------ the encoder
+
+
+def test_encoder_shapes_and_parameter_count():
+    enc = ObsEncoder(LAYOUT, CNN)
+    obs = _obs(jax.random.key(0), (3, 2))  # (B, N) leading axes pass through
+    params = enc.init(jax.random.key(1), obs)
+    out = enc.apply(params, obs)
+    assert out.shape == (3, 2, 5 + 32 + 32)
+    np.testing.assert_array_equal(out[..., :5], obs["state"])  # the state comes first
+    assert set(params["params"]) == {"cnn_rgb", "cnn_depth"}
+    # 16x16 -> 8x8 -> 4x4 (stride 2, SAME): flatten 4 * 4 * 16 = 256, dense to 32
+    conv2, dense = 3 * 3 * 8 * 16 + 16, 256 * 32 + 32
+    assert _n_params(params["params"]["cnn_rgb"]) == (3 * 3 * 3 * 8 + 8) + conv2 + dense
+    assert _n_params(params["params"]["cnn_depth"]) == (3 * 3 * 1 * 8 + 8) + conv2 + dense
+    assert (out[..., 5:] >= 0).all()  # ReLU features
+
+
+def test_state_only_policy_has_no_encoder():
+    """Without images the actor is exactly the state MLP it was (same parameter tree)."""
+    pol = Policy(False, 2, (32, 32), -0.5, (-1.0, -1.0), (1.0, 1.0))
+    params = pol.init(jax.random.key(0), 7)
+    assert set(params["params"]) == {"MLP_0", "log_std"}
+    with_cam = dataclasses.replace(pol, layout=LAYOUT, cnn=CNN)
+    p2 = with_cam.init(jax.random.key(0), 5)
+    assert set(p2["params"]) == {"MLP_0", "ObsEncoder_0", "log_std"}
+    # the MLP's first layer takes the state and both images' features
+    assert p2["params"]["MLP_0"]["Dense_0"]["kernel"].shape == (5 + 32 + 32, 32)
+
+
+def test_policy_reads_pixels_and_gradients_reach_the_convs():
+    pol = Policy(False, 2, (32,), -0.5, (-1.0, -1.0), (1.0, 1.0), layout=LAYOUT, cnn=CNN)
+    params = pol.init(jax.random.key(0), 5)
+    obs = _obs(jax.random.key(1), (4,))
+    other = dict(obs, rgb=255 - obs["rgb"])  # the same state, other pixels
+    a, b = pol.mode(params, obs), pol.mode(params, other)
+    assert not np.allclose(a, b)  # the action depends on the RGB pixels
+
+    def loss(p):
+        return jnp.sum(pol.mode(p, obs) ** 2)
+
+    grads = jax.grad(loss)(params)["params"]["ObsEncoder_0"]
+    for name in ("cnn_rgb", "cnn_depth"):
+        for layer in ("Conv_0", "Conv_1"):
+            assert float(jnp.abs(grads[name][layer]["kernel"]).max()) > 0, (name, layer)
+
+
+def test_args_validate_the_cnn_options():
+    with pytest.raises(ValueError, match="--cnn-channels"):
+        Args(cnn_channels=())
+    with pytest.raises(ValueError, match="--cnn-stride"):
+        Args(cnn_stride=0)
+    assert Args(cnn_channels=(4, 8), cnn_features=16).cnn == CNNConfig((4, 8), 3, 2, 16)
+
+
+def test_groups_with_images_are_refused():
+    args = Args(num_envs=2, num_steps=2, num_minibatches=1, total_timesteps=4)
+
+    @dataclasses.dataclass
+    class G:
+        name: str
+        start: int
+        stop: int
+        obs_dim: int
+
+    groups = (G("a", 0, 1, 5), G("b", 1, 2, 5))
+    pol = Policy(True, 3, (8,), -0.5)
+    with pytest.raises(ValueError, match="camera observations .* agent groups"):
+        Setup.build(args, pol, 2, 5, 4, groups=groups, layout=LAYOUT)
+
+
+# ------------------------------------------------------------------ a bandit of pixels
+
+
+def _bandit_setup(algo: str) -> Setup:
+    """Two agents; each sees a 8x8 RGB image that is bright or dark and a state of noise;
+    action 1 pays 1 on a bright image, action 0 on a dark one (one-step episodes)."""
+    layout = ObsLayout(3, (ImageEntry("rgb", (8, 8, 3), "uint8", 0.0, 255.0),))
+    args = Args(
+        algo=algo, num_envs=16, num_steps=4, num_minibatches=2, update_epochs=4,
+        total_timesteps=16 * 4 * 40, learning_rate=3e-3, hidden=(32,), ent_coef=0.0,
+        cnn_channels=(8,), cnn_features=16,
+    )  # fmt: skip
+    return Setup.build(args, Policy(True, 2, (32,)), 2, 3, 4, layout=layout)
+
+
+def _bandit_obs(key, lead):
+    k1, k2, k3 = jax.random.split(key, 3)
+    bright = jax.random.bernoulli(k1, 0.5, lead)
+    level = jnp.where(bright, 200.0, 50.0)[..., None, None, None]
+    noise = jax.random.uniform(k2, lead + (8, 8, 3), minval=-40.0, maxval=40.0)
+    rgb = jnp.clip(level + noise, 0, 255).astype(jnp.uint8)
+    return {"state": jax.random.normal(k3, lead + (3,)), "rgb": rgb}, bright
+
+
+def _bandit_update(setup: Setup, ts, key):
+    t, b, n = setup.args.num_steps, setup.args.num_envs, setup.n_agents
+    obs, bright = _bandit_obs(key, (t, b, n))
+    ts, raw, actions = act(setup, ts, obs)  # one draw for the (T, B, N) samples
+    reward = (actions == bright.astype(jnp.int32)).astype(jnp.float32)
+    ones, zeros = jnp.ones((t, b, n), bool), jnp.zeros((t, b, 4))
+    traj = Transition(
+        obs, zeros, raw, reward, ones, jnp.ones((t, b), bool), obs, zeros, ones,
+        reward, reward,
+    )  # fmt: skip
+    return learn(setup, ts, traj)
+
+
+@pytest.mark.parametrize("algo", ["mappo", "ippo"])
+def test_learn_solves_a_bandit_only_the_pixels_tell(algo):
+    """The state is noise: only the CNN can tell which action pays.  A few dozen
+    updates take the greedy policy from chance (0.5) to nearly always right."""
+    setup = _bandit_setup(algo)
+    ts = init_train_state(setup, jax.random.key(0))
+    assert ("ObsEncoder_0" in ts.params["critic"]["params"]) == (algo == "ippo")
+    assert ts.obs_stats.mean.shape == (3,)  # statistics of the state entry only
+    test_obs, test_bright = _bandit_obs(jax.random.key(99), (256, 2))
+
+    def accuracy(ts):
+        a = greedy_actions(setup, ts.params["actor"], ts.obs_stats, test_obs)
+        return float(jnp.mean(a == test_bright.astype(jnp.int32)))
+
+    before = accuracy(ts)
+    step = jax.jit(partial(_bandit_update, setup))
+    key = jax.random.key(1)
+    for _ in range(12):
+        key, sub = jax.random.split(key)
+        ts, metrics = step(ts, sub)
+    after = accuracy(ts)
+    assert 0.3 < before < 0.7
+    assert after > 0.95, (before, after)
+    assert float(ts.obs_stats.count) == 12 * 4 * 16 * 2  # every live sample's state
