@@ -6,18 +6,26 @@ training, checkpoints and the CLI."""
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 from functools import partial
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjmarl.algos.ppo import checkpoint as ckpt
 from mjmarl.algos.ppo.args import Args, CNNConfig
 from mjmarl.algos.ppo.learn import learn
 from mjmarl.algos.ppo.networks import ObsEncoder, Policy
 from mjmarl.algos.ppo.obs import ImageEntry, ObsLayout
 from mjmarl.algos.ppo.state import Setup, Transition, act, greedy_actions, init_train_state
+from mjmarl.engine import make_batch
+from mjmarl.tools import cli
+
+from ..helpers import run_optimised, run_python
 
 RGB = ImageEntry("rgb", (16, 16, 3), "uint8", 0.0, 255.0)
 DEPTH = ImageEntry("depth", (16, 16, 1), "float32", 0.0, 1.0)
@@ -86,6 +94,17 @@ def test_policy_reads_pixels_and_gradients_reach_the_convs():
             assert float(jnp.abs(grads[name][layer]["kernel"]).max()) > 0, (name, layer)
 
 
+def test_recurrent_actor_encodes_images_before_its_gru():
+    pol = Policy(True, 3, (16, 8), layout=LAYOUT, cnn=CNN, recurrent=True)
+    params = pol.init(jax.random.key(0), 5)
+    obs = _obs(jax.random.key(1), (4, 2))
+    carry, reset = jnp.zeros((4, 2, 8)), jnp.ones((4, 2), bool)
+    h, logits = pol.step(params, carry, obs, reset)
+    assert h.shape == (4, 2, 8) and logits.shape == (4, 2, 3)
+    _, other = pol.step(params, carry, dict(obs, depth=1.0 - obs["depth"]), reset)
+    assert not np.allclose(logits, other)  # the depth pixels reach the logits
+
+
 def test_args_validate_the_cnn_options():
     with pytest.raises(ValueError, match="--cnn-channels"):
         Args(cnn_channels=())
@@ -147,6 +166,7 @@ def _bandit_update(setup: Setup, ts, key):
     return learn(setup, ts, traj)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["mappo", "ippo"])
 def test_learn_solves_a_bandit_only_the_pixels_tell(algo):
     """The state is noise: only the CNN can tell which action pays.  A few dozen
@@ -171,3 +191,88 @@ def test_learn_solves_a_bandit_only_the_pixels_tell(algo):
     assert 0.3 < before < 0.7
     assert after > 0.95, (before, after)
     assert float(ts.obs_stats.count) == 12 * 4 * 16 * 2  # every live sample's state
+
+
+# ------------------------------------------------------------------ the small camera preset
+
+PRESET = "picking-2ag-camera-small"  # 2 robots, 16x16 RGB, items only in the picture
+LEARN = dict(
+    num_envs=16, num_steps=32, num_minibatches=2, update_epochs=4, total_timesteps=16 * 32 * 40,
+    gamma=0.97, cnn_channels=(8, 16), cnn_features=32, eval_episodes=32,
+)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_mappo_learns_the_camera_preset_above_random(tmp_path):
+    """MAPPO with the CNN on picking-2ag-camera-small (obs="sensors": the robots see
+    the items only through their 16x16 cameras), 20k env steps (40 updates).
+
+    The random policy's team return and the trained one's are measured on the same
+    32 evaluation episodes (``mjmarl.tools.runs.train`` does both).  Measured on the
+    shared 2-core CPU: random 0.16-0.19, trained 0.25-0.36 (seeds 0, 1; about 60-70 s
+    of training there).  The test asserts trained >= 1.3 x random and >= random + 0.05.
+    The child also checks that ``load_policy`` rebuilds the encoder from the
+    checkpoint: the same actions as the trained policy's."""
+    run_optimised(
+        "import numpy as np\n"
+        "from mjmarl.algos.common import eval_seed\n"
+        "from mjmarl.algos.mappo import Args\n"
+        "from mjmarl.algos.ppo.checkpoint import load_policy\n"
+        "from mjmarl.engine import make_batch, seed_key\n"
+        "from mjmarl.evaluate import RandomPolicy, evaluate\n"
+        "from mjmarl.tools.runs import train\n"
+        f"args = Args(out_dir={str(tmp_path)!r}, video=False, progress=False, **{LEARN!r})\n"
+        f"r = train('mappo', {PRESET!r}, args)\n"
+        f"e = make_batch({PRESET!r}, 32)  # the evaluation's episodes, a random policy\n"
+        "rand = evaluate(e, RandomPolicy(e, 0), 32, seed=eval_seed(args.seed)).returns\n"
+        f"env = make_batch({PRESET!r}, 4)\n"
+        "state, obs = env.reset(seed_key(5))\n"
+        "a = r.result.policy(0)(state, obs)\n"
+        f"b = load_policy({str(tmp_path)!r}, env)(state, obs)\n"
+        "assert np.array_equal(a, b), (a, b)\n"
+        f"np.savez({str(tmp_path / 'result.npz')!r}, finished=r.finished, "
+        "eval_returns=r.eval_returns, env_steps_per_s=r.result.env_steps_per_s, "
+        "wall=r.result.wall_time, random=rand)\n"
+    )
+    result = np.load(tmp_path / "result.npz")
+    random, trained = float(result["random"].mean()), float(result["eval_returns"].mean())
+    print(
+        f"random {random:.3f}, trained {trained:.3f}, {result['wall']:.0f} s, "
+        f"{result['env_steps_per_s']:.0f} env-steps/s"
+    )
+    assert result["finished"] and result["eval_returns"].shape == (1, 32)
+    assert trained >= 1.3 * random and trained >= random + 0.05, (trained, random)
+    # the checkpoint records the image entries; an env with others is refused clearly
+    meta = ckpt.read_meta(tmp_path / ckpt.CHECKPOINT_NAME)
+    assert meta["obs_layout"]["images"][0]["name"] == "rgb"
+    assert meta["args"]["cnn_channels"] == [8, 16]
+    with pytest.raises(ckpt.CheckpointError, match="trained on observations .* rgb"):
+        ckpt.load_policy(tmp_path, make_batch(PRESET, 1, camera="depth"))
+
+
+@pytest.mark.slow
+def test_train_mappo_script_and_eval_cli_on_the_camera_preset(tmp_path, capsys):
+    """training/train_mappo.py trains an IPPO run (the critic with its own CNN) on the
+    camera preset and ``mjmarl eval --policy RUN`` evaluates its checkpoint."""
+    out = tmp_path / "run"
+    script = Path(__file__).resolve().parents[2] / "training" / "train_mappo.py"
+    argv = [
+        PRESET, "--algo", "ippo", "--total-timesteps", "128", "--num-envs", "2",
+        "--num-steps", "32", "--num-minibatches", "2", "--update-epochs", "1",
+        "--eval-episodes", "2", "--set", "max_steps=10", "--out-dir", str(out),
+        "--no-progress", "--no-video", "--cnn-channels", "4,8", "--cnn-features", "8",
+    ]  # fmt: skip
+    run_python(
+        f"import runpy, sys\nsys.argv = {[str(script), *argv]!r}\n"
+        f"runpy.run_path({str(script)!r}, run_name='__main__')\n",
+        os.environ.get("XLA_FLAGS", ""),
+        timeout=600,
+    )
+    meta = ckpt.read_meta(out / ckpt.CHECKPOINT_NAME)
+    assert meta["algo"] == "ippo" and meta["update"] == 2
+    assert meta["args"]["cnn_channels"] == [4, 8] and meta["obs_layout"]["state_dim"] > 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["finished"] and len(summary["eval_team_return_per_seed"]) == 1
+    argv = ["eval", PRESET, "--policy", str(out), "--episodes", "2", "--set", "max_steps=10"]
+    assert cli.main(argv) == 0
+    assert "team return" in capsys.readouterr().out
