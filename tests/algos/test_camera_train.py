@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
+import runpy
+import sys
 from functools import partial
 from pathlib import Path
 
@@ -25,7 +26,7 @@ from mjmarl.algos.ppo.state import Setup, Transition, act, greedy_actions, init_
 from mjmarl.engine import make_batch
 from mjmarl.tools import cli
 
-from ..helpers import run_optimised, run_python
+from ..helpers import run_optimised
 
 RGB = ImageEntry("rgb", (16, 16, 3), "uint8", 0.0, 255.0)
 DEPTH = ImageEntry("depth", (16, 16, 1), "float32", 0.0, 1.0)
@@ -251,7 +252,7 @@ def test_mappo_learns_the_camera_preset_above_random(tmp_path):
 
 
 @pytest.mark.slow
-def test_train_mappo_script_and_eval_cli_on_the_camera_preset(tmp_path, capsys):
+def test_train_mappo_script_and_eval_cli_on_the_camera_preset(tmp_path, capsys, monkeypatch):
     """training/train_mappo.py trains an IPPO run (the critic with its own CNN) on the
     camera preset and ``mjmarl eval --policy RUN`` evaluates its checkpoint."""
     out = tmp_path / "run"
@@ -262,17 +263,17 @@ def test_train_mappo_script_and_eval_cli_on_the_camera_preset(tmp_path, capsys):
         "--eval-episodes", "2", "--set", "max_steps=10", "--out-dir", str(out),
         "--no-progress", "--no-video", "--cnn-channels", "4,8", "--cnn-features", "8",
     ]  # fmt: skip
-    run_python(
-        f"import runpy, sys\nsys.argv = {[str(script), *argv]!r}\n"
-        f"runpy.run_path({str(script)!r}, run_name='__main__')\n",
-        os.environ.get("XLA_FLAGS", ""),
-        timeout=600,
-    )
+    monkeypatch.setattr(sys, "argv", [str(script), *argv])
+    with pytest.raises(SystemExit) as done:  # the script's own __main__
+        runpy.run_path(str(script), run_name="__main__")
+    assert done.value.code == 0
     meta = ckpt.read_meta(out / ckpt.CHECKPOINT_NAME)
     assert meta["algo"] == "ippo" and meta["update"] == 2
     assert meta["args"]["cnn_channels"] == [4, 8] and meta["obs_layout"]["state_dim"] > 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["finished"] and len(summary["eval_team_return_per_seed"]) == 1
     argv = ["eval", PRESET, "--policy", str(out), "--episodes", "2", "--set", "max_steps=10"]
+    capsys.readouterr()
     assert cli.main(argv) == 0
-    assert "team return" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert f"policy {out}, 2 episodes" in text and "return_fraction" in text
