@@ -128,6 +128,16 @@ def test_a_robot_facing_an_item_sees_its_colour_and_class(one_robot):
     assert empty["depth"][0, 0, -1].max() < empty["depth"][0, 0, 0].min()
 
 
+def test_an_item_just_ahead_of_the_lens_is_not_clipped(one_robot):
+    """The near plane is 1 cm (MuJoCo's default, 1 % of the extent, was 12 cm)."""
+    env, state = one_robot
+    cam = env.camera
+    # ball surface 0.16 + 0.1 + 0.03 - 0.1 - 0.16 = 3 cm ahead of the camera
+    img = env.backend.images(posed(env, state, (0.0, 0.0, 0.0), (0.29, 0.0)))
+    assert img["segmentation"][0, 0, 7, 7, 0] == cam.class_names.index("item")
+    assert abs(img["depth"][0, 0, 7, 7, 0] * cam.far - 0.03) < 0.01
+
+
 def test_depth_of_a_wall_at_a_known_distance(one_robot):
     env, state = one_robot
     cam = env.camera
@@ -158,6 +168,23 @@ def test_tiles_of_several_envs_and_agents_are_each_their_own_camera():
             one.backend.images(state.phys[b : b + 1])["rgb"][0], obs["rgb"][b]
         )
     assert len({obs["rgb"][b, i].tobytes() for b in range(3) for i in range(4)}) == 12
+
+
+@pytest.mark.parametrize(
+    "preset, names, shown",
+    [
+        ("delivery-tiny-2ag", ("nothing", "wall", "robot", "shelf", "station"), "shelf"),
+        ("coverage-4ag", ("nothing", "wall", "drone", "target", "covered", "hazard"), "target"),
+    ],
+)
+def test_every_task_family_segments_its_own_classes(preset, names, shown):
+    """Delivery robots see the shelves ahead of them; drones, looking down, see the
+    floor's targets (lidar classes first, then the task's extras)."""
+    env = make_batch(preset, 4, camera="rgb", camera_segmentation=True, **SMALL)
+    assert env.camera.class_names == names
+    _, obs = env.reset(jax.random.PRNGKey(0))
+    assert names.index(shown) in obs["segmentation"]
+    assert obs["segmentation"].max() < len(names)
 
 
 # ------------------------------------------------------------------ engine semantics
