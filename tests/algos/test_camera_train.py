@@ -209,9 +209,9 @@ def test_mappo_learns_the_camera_preset_above_random(tmp_path):
     the items only through their 16x16 cameras), 20k env steps (40 updates).
 
     The random policy's team return and the trained one's are measured on the same
-    32 evaluation episodes (``mjmarl.tools.runs.train`` does both).  Measured on the
-    shared 2-core CPU: random 0.16-0.19, trained 0.25-0.36 (seeds 0, 1; about 60-70 s
-    of training there).  The test asserts trained >= 1.3 x random and >= random + 0.05.
+    32 evaluation episodes.  Measured on a 2-core CPU: random 0.125, trained 0.28-0.31
+    (seed 0; 70 s of training at ~490 env-steps/s; seed 1 in a 16-episode check: 0.25
+    against 0.16).  The test asserts trained >= 1.3 x random and >= random + 0.05.
     The child also checks that ``load_policy`` rebuilds the encoder from the
     checkpoint: the same actions as the trained policy's."""
     run_optimised(
