@@ -277,3 +277,13 @@ def test_train_mappo_script_and_eval_cli_on_the_camera_preset(tmp_path, capsys, 
     assert cli.main(argv) == 0
     text = capsys.readouterr().out
     assert f"policy {out}, 2 episodes" in text and "return_fraction" in text
+
+
+def test_several_seeds_of_a_camera_run_on_warp_are_refused_before_the_env_is_built():
+    """Warp renders the whole batch in one call (nworld = K x B), which the trainer's vmap
+    over K seeds would split: refused by name, without building the env."""
+    from mjmarl.algos.ppo.rollout import Runner
+
+    args = Args(algo="mappo", backend="warp", num_seeds=2, num_envs=2, num_steps=4)
+    with pytest.raises(ValueError, match="--num-seeds 2 with a camera on --backend warp"):
+        Runner("picking-2ag-camera-small", args, {})

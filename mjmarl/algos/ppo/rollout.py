@@ -107,7 +107,9 @@ class Runner:
 
     def __init__(self, preset: str, args: Args, overrides: dict, critic_task=None):
         """``critic_task``: see :meth:`Setup.make` (a curriculum stage passes its target's)."""
+        from mjmarl.backends import BACKENDS
         from mjmarl.engine import make_batch
+        from mjmarl.engine.registry import make_task
 
         self.args, self.preset, self.overrides = args, preset, overrides
         k, b = args.num_seeds, args.num_envs
@@ -115,6 +117,15 @@ class Runner:
         if md.resolve_devices(args.devices) > 1:  # Args allows it on device backends only
             self.mesh = md.make_mesh(args.devices)
             md.check_divisible(b, self.mesh.size, "--num-envs")
+        if k > 1 and BACKENDS[args.backend].renders_in_step:
+            if make_task(preset, **overrides).camera is not None:
+                # the device renderer draws the whole batch at once (warp: a render
+                # context of nworld = K x B), which a vmap over K seeds would split
+                raise ValueError(
+                    f"--num-seeds {k} with a camera on --backend {args.backend}: its "
+                    "renderer draws every env of the batch at once, so a camera run trains "
+                    "one seed per process there (--num-seeds 1, or the cpu backend)"
+                )
         self.env = make_batch(
             preset, k * b, backend=args.backend, threads=args.threads, **overrides
         )
