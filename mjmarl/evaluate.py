@@ -252,7 +252,7 @@ def evaluate(
     tracker = _Tracker(env.task, b)
     steps = np.zeros(b, np.int64)
     start = time.perf_counter()
-    groups = env.groups if len(env.groups) > 1 else ()
+    groups = env.groups if env.grouped else ()
     state, obs = env.reset(seed_key(seed))
     while np.any(played < quota):
         actions = act(state, obs)

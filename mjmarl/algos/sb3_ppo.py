@@ -527,7 +527,7 @@ def train(
 
     # a task of several agent groups trains one SB3 policy over the padded spaces
     # (every agent a slot; see mjmarl.wrappers.sb3); per-group policies: --algo mappo/ippo
-    base = MjMarlVecEnv(core, seed=cfg.seed, pad=len(core.groups) > 1)
+    base = MjMarlVecEnv(core, seed=cfg.seed, pad=core.grouped)
     venv = VecMonitor(base)
     normalizer = None
     if cfg.normalize_obs or cfg.normalize_reward:

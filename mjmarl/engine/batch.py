@@ -160,6 +160,8 @@ class BatchEnv:
         #: the task's agent groups (:mod:`mjmarl.tasks.groups`); one for most tasks
         self.groups = task.groups
         check_groups(self.groups, self.n_agents, self.discrete)
+        #: whether the team has several agent groups (per-group spaces, policies, returns)
+        self.grouped = len(self.groups) > 1
         #: every agent's name along the agent axis
         self.agent_names = task.agent_names
         #: ``{group name: (observation space, action space)}`` of its agents: the
@@ -168,7 +170,7 @@ class BatchEnv:
         self.group_spaces = {
             g.name: (
                 (self.observation_space, self.action_space)
-                if len(self.groups) == 1
+                if not self.grouped
                 else (
                     gymnasium.spaces.Box(g.obs_low, g.obs_high, dtype=np.float32),
                     gymnasium.spaces.Discrete(g.n_discrete)

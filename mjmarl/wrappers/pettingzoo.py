@@ -136,7 +136,7 @@ class MjMarlParallelEnv(ParallelEnv):
         groups = self.core.groups
         #: ``{group name: its agents}`` (one group unless the task declares several)
         self.group_map = {g.name: g.agents for g in groups}
-        self._grouped = len(groups) > 1
+        self._grouped = self.core.grouped
         self._obs_space = self.core.observation_space
         self._act_space = self.core.action_space
         if self._grouped:

@@ -283,7 +283,7 @@ class _SlotVecEnv:
                 raise ValueError("choose group=... (one group's agents) or pad=True, not both")
             if group not in names:
                 raise ValueError(f"unknown agent group {group!r}; this env's groups are {names}")
-        if len(groups) == 1:
+        if not core.grouped:
             if others is not None:
                 raise ValueError("others= needs a task of several agent groups")
             return core.observation_space, core.action_space

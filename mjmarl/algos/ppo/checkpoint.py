@@ -291,7 +291,7 @@ def load_policy(path, env, seed_index: int = 0):
         raise CheckpointError(f"{p}: the policy has {act['n']} actions; this env has {n_act}")
     args = args_from_dict(meta["args"])
     saved_groups = meta.get("groups")
-    env_groups = tuple(env.groups) if len(env.groups) > 1 else ()
+    env_groups = tuple(env.groups) if env.grouped else ()
     if (saved_groups or []) != (group_meta(env_groups) if env_groups else []):
         have = [g.name for g in env_groups] or "one group"
         want = [g["name"] for g in saved_groups] if saved_groups else "one group"

@@ -98,7 +98,7 @@ class Setup:
 
         ``critic_task``: the task whose observation columns an agent-specific critic
         input keeps (default the env's; a curriculum's stages take the target's)."""
-        groups = tuple(env.groups) if len(env.groups) > 1 else ()
+        groups = tuple(env.groups) if env.grouped else ()
         if groups:
             policy = GroupPolicy.for_groups(groups, args.hidden, args.init_log_std, args.recurrent)
         else:
