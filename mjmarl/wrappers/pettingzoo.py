@@ -346,14 +346,15 @@ class MjMarlParallelEnv(ParallelEnv):
         # convert to NumPy before indexing: indexing a jax.Array dispatches an op
         done = bool(info["done"][0])
         if self._images:
-            return self._step_dicts(info["final_obs"] if done else obs, rew, term, trunc, info)
+            observations = self._agent_dicts(info["final_obs"] if done else obs)
+            return self._step_out(observations, done, rew, term, trunc, info)
         obs = (info["final_obs"] if done else obs)[0].copy()
         if self._grouped:
             cols, idx = self._obs_cols, self._index
             observations = {a: obs[idx[a], : cols[a]] for a in self.agents}
         else:
             observations = {a: obs[self._index[a]] for a in self.agents}
-        return self._step_out(observations, rew, term, trunc, info)
+        return self._step_out(observations, done, rew, term, trunc, info)
 
     def _agent_dicts(self, obs) -> dict:
         """Each live agent's dict observation of a camera env's batched ``obs``
@@ -366,13 +367,10 @@ class MjMarlParallelEnv(ParallelEnv):
             a: {"state": state[idx[a]], **{k: v[idx[a]] for k, v in images}} for a in self.agents
         }
 
-    def _step_dicts(self, obs, rew, term, trunc, info):
-        return self._step_out(self._agent_dicts(obs), rew, term, trunc, info)
-
-    def _step_out(self, observations, rew, term, trunc, info):
+    def _step_out(self, observations, done: bool, rew, term, trunc, info):
         """The step's five dicts from the live agents' ``observations`` (and the
-        episode bookkeeping: agents that finished leave ``agents``)."""
-        done = bool(info["done"][0])
+        episode bookkeeping: agents that finished leave ``agents``; ``done``: the
+        episode ended in this step)."""
         rew, term, trunc = rew[0], term[0], bool(trunc[0])
         terms = {k: v[0] for k, v in info["reward_terms"].items()}
         agents = self.agents
