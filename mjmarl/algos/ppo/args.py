@@ -14,15 +14,26 @@ from mjmarl.engine import multidevice as md
 
 @dataclasses.dataclass(frozen=True)
 class CNNConfig:
-    """The image encoder of each camera image entry (the ``--cnn-*`` options; see
-    :class:`~mjmarl.algos.ppo.networks.ImageCNN`): conv layers of ``channels`` filters,
-    ``kernel`` x ``kernel``, stride ``stride``, padding SAME, ReLU; flattened; a dense
-    layer of ``features`` units, ReLU."""
+    """The encoders of the observation (:class:`~mjmarl.algos.ppo.networks.ObsEncoder`).
+
+    Each camera image entry (the ``--cnn-*`` options; :class:`~.networks.ImageCNN`):
+    conv layers of ``channels`` filters, ``kernel`` x ``kernel``, stride ``stride``,
+    padding SAME, ReLU; flattened; a dense layer of ``features`` units, ReLU.
+
+    The lidar with ``--lidar-encoder conv`` (the ``--lidar-*`` options;
+    :class:`~.networks.LidarCNN`): 1-D conv layers over the rays of ``lidar_channels``
+    filters, ``lidar_kernel`` rays wide, stride ``lidar_stride``, padding circular for
+    a full-circle fan (SAME otherwise), ReLU; flattened; a dense layer of
+    ``lidar_features`` units, ReLU."""
 
     channels: tuple[int, ...] = (16, 32)
     kernel: int = 3
     stride: int = 2
     features: int = 64
+    lidar_channels: tuple[int, ...] = (16, 16)
+    lidar_kernel: int = 5
+    lidar_stride: int = 2
+    lidar_features: int = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,6 +119,20 @@ class Args:
     cnn_features: int = 64
     """Camera envs: units of the dense layer after the convs (features per image entry,
     concatenated after the state vector)."""
+    lidar_encoder: Literal["mlp", "conv"] = "mlp"
+    """Envs with a lidar: mlp feeds its readings to the networks as columns of the state
+    vector (normalised like the rest); conv runs a 1-D CNN over the rays first (the
+    ranges and one-hot hit classes as channels, unnormalised; circular padding for a
+    360-degree fan) and feeds its features after the rest of the state vector, in the
+    actor and in ippo's critic (MAPPO's critic sees the global state)."""
+    lidar_channels: tuple[int, ...] = (16, 16)
+    """--lidar-encoder conv: filters of each 1-D conv layer over the rays."""
+    lidar_kernel: int = 5
+    """--lidar-encoder conv: rays each conv filter spans."""
+    lidar_stride: int = 2
+    """--lidar-encoder conv: stride of the conv layers, in rays."""
+    lidar_features: int = 64
+    """--lidar-encoder conv: units of the dense layer after the convs."""
     curriculum: str | None = None
     """Train through the stages of this curriculum (a TOML file, or the name of one in
     tasks/curricula/) before the preset itself: config overrides per stage, promoted by
@@ -167,7 +192,11 @@ class Args:
         if not self.cnn_channels or min(self.cnn_channels) < 1:
             raise ValueError(f"--cnn-channels needs positive filter counts, got "
                              f"{self.cnn_channels}")  # fmt: skip
-        for name in ("cnn_kernel", "cnn_stride", "cnn_features"):
+        if not self.lidar_channels or min(self.lidar_channels) < 1:
+            raise ValueError(f"--lidar-channels needs positive filter counts, got "
+                             f"{self.lidar_channels}")  # fmt: skip
+        for name in ("cnn_kernel", "cnn_stride", "cnn_features", "lidar_kernel",
+                     "lidar_stride", "lidar_features"):  # fmt: skip
             if getattr(self, name) < 1:
                 raise ValueError(f"--{_flag(name)} must be >= 1, got {getattr(self, name)}")
         if self.threads is not None and self.threads < 1:
@@ -196,8 +225,11 @@ class Args:
 
     @property
     def cnn(self) -> CNNConfig:
-        """The image encoder of a camera env's observations."""
-        return CNNConfig(self.cnn_channels, self.cnn_kernel, self.cnn_stride, self.cnn_features)
+        """The encoders of a camera env's images and (``--lidar-encoder conv``) the lidar."""
+        return CNNConfig(
+            self.cnn_channels, self.cnn_kernel, self.cnn_stride, self.cnn_features,
+            self.lidar_channels, self.lidar_kernel, self.lidar_stride, self.lidar_features,
+        )  # fmt: skip
 
     @property
     def num_updates(self) -> int:

@@ -278,8 +278,12 @@ def load_policy(path, env, seed_index: int = 0):
             f"size {meta['obs_dim']}; this env has {env.n_agents} agents and size {obs_dim} "
             f"(trained on preset {meta['preset']!r} with overrides {meta['overrides']})"
         )
+    args = args_from_dict(meta["args"])
     saved_layout = ObsLayout.from_dict(meta.get("obs_layout"), meta["obs_dim"])
-    layout = ObsLayout.for_env(env)
+    try:
+        layout = ObsLayout.for_env(env, lidar=saved_layout.lidar is not None)
+    except ValueError as e:  # a lidar-encoder policy, an env without that lidar
+        raise CheckpointError(f"{p}: the policy was trained with its lidar encoder: {e}") from None
     if saved_layout != layout:
         raise CheckpointError(
             f"{p}: the policy was trained on observations {saved_layout.describe()}; this "
@@ -289,7 +293,6 @@ def load_policy(path, env, seed_index: int = 0):
     n_act = int(env.action_space.n) if env.discrete else int(env.action_space.shape[0])
     if n_act != act["n"]:
         raise CheckpointError(f"{p}: the policy has {act['n']} actions; this env has {n_act}")
-    args = args_from_dict(meta["args"])
     saved_groups = meta.get("groups")
     env_groups = tuple(env.groups) if env.grouped else ()
     if (saved_groups or []) != (group_meta(env_groups) if env_groups else []):

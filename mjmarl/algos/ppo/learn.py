@@ -151,9 +151,13 @@ def learn(setup: Setup, ts: TrainState, traj: Transition, rnn0: RNNCarry | None 
     # values of every step and of every state reached, then GAE in real units
     obs_in = normalized_inputs(setup, ts.obs_stats, traj.obs)
     c_raw = critic_input(setup, traj.obs, traj.global_state)
-    c_in = normalized_inputs(setup, ts.critic_stats, c_raw)
+    local = a.algo == "ippo"  # the critic input is the agent's observation
+    c_in = normalized_inputs(setup, ts.critic_stats, c_raw, local)
     c_next = normalized_inputs(
-        setup, ts.critic_stats, critic_input(setup, traj.final_obs, traj.final_global_state)
+        setup,
+        ts.critic_stats,
+        critic_input(setup, traj.final_obs, traj.final_global_state),
+        local,
     )
     key = ts.key
     if setup.recurrent:

@@ -40,8 +40,13 @@ conv layers with ReLU, flattened, a ReLU dense layer of ``features`` units), the
 features concatenated after the (normalised) state vector.  IPPO's critic encodes
 its agent's observation the same way (its own CNNs); MAPPO's critic sees the
 global state vector, no images.  Lidar readings are columns of the state vector
-and go through the MLP like the rest of it.  Without images no encoder is built:
-the parameters are exactly those of a state-only run.
+and go through the MLP like the rest of it, unless ``--lidar-encoder conv``:
+then :class:`LidarCNN` turns the lidar block (unnormalised: ranges in [0, 1] and
+hit classes one-hot, one channel each, a row of ``rays`` positions; circular
+padding for a 360-degree fan, so that ray 0 and the last ray are neighbours) into
+``lidar_features`` features that replace the block before the MLP.  Without
+images and without the lidar encoder no encoder is built: the parameters are
+exactly those of a state-only run.
 """
 
 from __future__ import annotations
@@ -87,16 +92,53 @@ class ImageCNN(nn.Module):
         return nn.relu(_dense(self.cnn.features, math.sqrt(2.0))(x))
 
 
+class LidarCNN(nn.Module):
+    """(M, R) ranges in [0, 1] and (M, R) class ids (or None) -> (M, features): 1-D convs
+    over the R rays (see :class:`CNNConfig`'s ``lidar_*`` fields)."""
+
+    cnn: CNNConfig
+    n_classes: int
+    circular: bool
+
+    @nn.compact
+    def __call__(self, ranges, classes):
+        x = ranges[..., None]
+        if self.n_classes:
+            ids = jnp.round(classes).astype(jnp.int32)
+            x = jnp.concatenate([x, jax.nn.one_hot(ids, self.n_classes, dtype=x.dtype)], -1)
+        k, s = self.cnn.lidar_kernel, self.cnn.lidar_stride
+        for c in self.cnn.lidar_channels:
+            conv = nn.Conv(
+                c, (k,), strides=(s,), padding="CIRCULAR" if self.circular else "SAME",
+                kernel_init=nn.initializers.orthogonal(math.sqrt(2.0)),
+                bias_init=nn.initializers.zeros,
+            )  # fmt: skip
+            x = nn.relu(conv(x))
+        x = x.reshape(x.shape[0], -1)
+        return nn.relu(_dense(self.cnn.lidar_features, math.sqrt(2.0))(x))
+
+
 class ObsEncoder(nn.Module):
-    """A dict observation (leading shape L) -> (L, state_dim + features per image): the
-    state vector, then each image entry's :class:`ImageCNN` features (layout order)."""
+    """An observation (leading shape L) -> (L, features): the state vector (without its
+    lidar block when the layout has one: :class:`LidarCNN` features instead, after
+    it), then each image entry's :class:`ImageCNN` features (layout order)."""
 
     layout: ObsLayout
     cnn: CNNConfig
 
     @nn.compact
     def __call__(self, obs):
-        parts = [obs[STATE]]
+        state = obs[STATE] if isinstance(obs, dict) else obs
+        lid = self.layout.lidar
+        parts = [state]
+        if lid is not None:
+            lead = state.shape[:-1]
+            block = state[..., lid.start : lid.start + lid.width].reshape(-1, lid.width)
+            classes = block[:, lid.rays :] if lid.n_classes else None
+            f = LidarCNN(self.cnn, lid.n_classes, lid.circular, name="lidar_cnn")(
+                block[:, : lid.rays], classes
+            )
+            parts = [state[..., : lid.start], f.reshape(lead + f.shape[-1:])]
         for e in self.layout.images:
             x = obs[e.name]
             lead = x.shape[:-3]
@@ -109,8 +151,8 @@ class ObsEncoder(nn.Module):
 
 
 def _encoded(layout: ObsLayout | None, cnn: CNNConfig | None, obs):
-    """``obs`` through an :class:`ObsEncoder` of the calling module (a dict observation),
-    or ``obs`` itself (``layout`` None: a plain array, no encoder)."""
+    """``obs`` through an :class:`ObsEncoder` of the calling module (a dict observation,
+    or the lidar encoder), or ``obs`` itself (``layout`` None: no encoder)."""
     return obs if layout is None else ObsEncoder(layout, cnn)(obs)
 
 

@@ -59,28 +59,64 @@ class ImageEntry:
 
 
 @dataclasses.dataclass(frozen=True)
+class LidarEntry:
+    """Where a lidar's readings lie in the state vector, for the lidar encoder
+    (:class:`~.networks.LidarCNN`): the trailing block from column ``start``, ``rays``
+    ranges / max range in [0, 1], then with ``n_classes > 0`` the ``rays`` class ids
+    (0 = nothing, ``1 .. n_classes - 1`` the task's classes; :mod:`mjmarl.sensors.lidar`).
+    ``circular``: the fan is a full circle (ray 0 follows the last ray)."""
+
+    start: int
+    rays: int
+    n_classes: int  # 0: no class columns
+    circular: bool
+
+    @property
+    def width(self) -> int:
+        return self.rays * (2 if self.n_classes else 1)
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> LidarEntry:
+        return cls(int(d["start"]), int(d["rays"]), int(d["n_classes"]), bool(d["circular"]))
+
+
+@dataclasses.dataclass(frozen=True)
 class ObsLayout:
-    """The entries of a dict observation: the ``"state"`` width and the image entries
-    in the env's order.  ``images == ()`` is a plain array observation."""
+    """The entries of an observation: the ``"state"`` width, the image entries of a dict
+    observation in the env's order, and with the lidar encoder (``--lidar-encoder
+    conv``) where the lidar's readings lie in the state vector.  ``images == ()`` is a
+    plain array observation; no images and no ``lidar``: no encoder at all."""
 
     state_dim: int
     images: tuple[ImageEntry, ...] = ()
+    lidar: LidarEntry | None = None
 
     @property
     def has_images(self) -> bool:
         return bool(self.images)
 
+    @property
+    def encoded(self) -> bool:
+        """Whether the networks get an encoder (images, or the lidar encoder)."""
+        return self.has_images or self.lidar is not None
+
     @classmethod
-    def for_env(cls, env) -> ObsLayout:
-        """The layout of a :class:`~mjmarl.engine.BatchEnv` (its ``camera``'s spaces)."""
+    def for_env(cls, env, lidar: bool = False) -> ObsLayout:
+        """The layout of a :class:`~mjmarl.engine.BatchEnv` (its ``camera``'s spaces; with
+        ``lidar``, where its task's lidar block lies: ValueError naming the problem when
+        the task has no lidar)."""
         d = int(env.observation_space.shape[0])  # the "state" entry's Box
+        entry = lidar_entry(env, d) if lidar else None
         if env.camera is None:
-            return cls(d)
+            return cls(d, (), entry)
         images = tuple(
             ImageEntry(name, tuple(int(s) for s in shape), np.dtype(dtype).name, lo, hi)
             for name, (shape, dtype, lo, hi) in env.camera.spaces.items()
         )
-        return cls(d, images)
+        return cls(d, images, entry)
 
     def example(self, lead: tuple[int, ...] = (1,)):
         """Zero observations of leading shape ``lead`` (what a network's init sees)."""
@@ -94,19 +130,49 @@ class ObsLayout:
 
     def as_dict(self) -> dict:
         """What a checkpoint records (``meta["obs_layout"]``)."""
-        return {"state_dim": self.state_dim, "images": [e.as_dict() for e in self.images]}
+        out = {"state_dim": self.state_dim, "images": [e.as_dict() for e in self.images]}
+        if self.lidar is not None:
+            out["lidar"] = self.lidar.as_dict()
+        return out
 
     @classmethod
     def from_dict(cls, d: dict | None, state_dim: int) -> ObsLayout:
         """The layout of a checkpoint's ``meta["obs_layout"]`` (absent: a plain array)."""
         if d is None:
             return cls(int(state_dim))
-        return cls(int(d["state_dim"]), tuple(ImageEntry.from_dict(e) for e in d["images"]))
+        lidar = LidarEntry.from_dict(d["lidar"]) if d.get("lidar") else None
+        images = tuple(ImageEntry.from_dict(e) for e in d["images"])
+        return cls(int(d["state_dim"]), images, lidar)
 
     def describe(self) -> str:
         parts = [f"state ({self.state_dim},)"]
         parts += [f"{e.name} {e.dtype}{list(e.shape)}" for e in self.images]
+        if self.lidar is not None:
+            e = self.lidar
+            parts.append(
+                f"lidar {e.rays} rays from column {e.start}"
+                + (f" with {e.n_classes} classes" if e.n_classes else "")
+                + (" (circular)" if e.circular else "")
+            )
         return ", ".join(parts)
+
+
+def lidar_entry(env, state_dim: int) -> LidarEntry:
+    """The :class:`LidarEntry` of a BatchEnv's task lidar (the trailing block of the state
+    vector, as every task with a lidar appends it); ValueError when there is none."""
+    lidar = getattr(env.task, "lidar", None)
+    if lidar is None:
+        raise ValueError(
+            f"--lidar-encoder conv needs a lidar, and {env.task.name!r} has none here: set "
+            "lidar_rays > 0 (e.g. --set lidar_rays=16) or use --lidar-encoder mlp"
+        )
+    n_classes = len(lidar.class_names) if lidar.classes else 0
+    entry = LidarEntry(state_dim - lidar.dim, int(lidar.n_rays), n_classes,
+                       bool(lidar.fov >= 360.0))  # fmt: skip
+    if entry.start < 0 or entry.width != lidar.dim:
+        raise ValueError(f"the lidar block ({lidar.dim} columns) does not fit the state "
+                         f"vector of {state_dim} columns")  # fmt: skip
+    return entry
 
 
 def state_of(obs):

@@ -110,7 +110,7 @@ class Setup:
             from mjmarl.algos.ppo.critic_state import kept_columns
 
             cols = kept_columns(env.task if critic_task is None else critic_task)
-        layout = ObsLayout.for_env(env)
+        layout = ObsLayout.for_env(env, lidar=args.lidar_encoder == "conv")
         setup = cls.build(
             args, policy, env.n_agents, obs_dim, state_dim, mesh, cols, groups, layout
         )
@@ -139,12 +139,13 @@ class Setup:
         IPPO's critic, get an image encoder of ``args.cnn``)."""
         if groups:
             check_group_args(args, groups)
-        if layout is not None and not layout.has_images:
+        if layout is not None and not layout.encoded:
             layout = None
         if layout is not None:
             if groups:
+                what = "camera observations" if layout.has_images else "--lidar-encoder conv"
                 raise ValueError(
-                    f"camera observations ({layout.describe()}) are not supported with agent "
+                    f"{what} ({layout.describe()}) are not supported with agent "
                     f"groups ({[g.name for g in groups]}) by the PPO trainers"
                 )
             if layout.state_dim != obs_dim:
@@ -332,14 +333,23 @@ def critic_input(setup: Setup, obs, global_state):
     return jnp.concatenate([gs, ids], -1)
 
 
-def normalized_inputs(setup: Setup, stats, x):
+def normalized_inputs(setup: Setup, stats, x, obs: bool = True):
     """``x`` standardised by ``stats`` (with ``--norm-obs``): one RunningStats, or a dict
     of them per agent group, each over its group's agents and own columns of the padded
-    (..., N, D) ``x`` (the padding stays 0).  A dict observation: its state entry."""
+    (..., N, D) ``x`` (the padding stays 0).  A dict observation: its state entry.
+
+    ``obs``: ``x`` is an agent observation (not MAPPO's critic input): with the lidar
+    encoder its lidar block stays raw (ranges in [0, 1], class ids), as
+    :class:`~.networks.LidarCNN` takes it."""
     if not setup.args.norm_obs:
         return x
     if not isinstance(stats, dict):
-        return with_state(x, norm.normalize(stats, state_of(x), OBS_CLIP))
+        state = state_of(x)
+        y = norm.normalize(stats, state, OBS_CLIP)
+        lid = setup.layout.lidar if setup.layout is not None and obs else None
+        if lid is not None:
+            y = jnp.concatenate([y[..., : lid.start], state[..., lid.start :]], -1)
+        return with_state(x, y)
     d = x.shape[-1]
     parts = []
     for g in setup.groups:
@@ -377,7 +387,8 @@ def act_recurrent(setup: Setup, ts: TrainState, obs, global_state, rnn: RNNCarry
     x = normalized_inputs(setup, ts.obs_stats, obs)
     h_a, out = setup.policy.step(ts.params["actor"], rnn.actor, x, rnn.reset)
     raw = setup.policy.sample_from(out, sub)
-    c = normalized_inputs(setup, ts.critic_stats, critic_input(setup, obs, global_state))
+    c_raw = critic_input(setup, obs, global_state)
+    c = normalized_inputs(setup, ts.critic_stats, c_raw, setup.args.algo == "ippo")
     h_c, _ = setup.critic.apply(ts.params["critic"], rnn.critic, c, rnn.reset)
     return ts._replace(key=key), raw, setup.policy.to_env(raw), RNNCarry(h_a, h_c, rnn.reset)
 
