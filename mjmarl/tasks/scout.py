@@ -46,9 +46,11 @@ own                             7 (+1)  x, y (m), cos yaw, sin yaw, forward spee
                                         (m/s, clipped to +-2 max_speed), yaw rate
                                         (clipped to +-2 max_yaw_rate), level, (its
                                         speed limit, with ``speed_range``)
-items (``obs_items`` slots)     4 each  relative x, y in the robot frame (m),
-                                        level, mask: known present items, nearest
-                                        first
+items (``obs_items`` slots)     7 each  relative x, y in the robot frame (m),
+                                        level, mask, then (``item_bearing``, on by
+                                        default) distance (m) and cos / sin of the
+                                        bearing in the robot frame (4 each without):
+                                        known present items, nearest first
 robots (``obs_robots`` slots)   6 each  relative x, y in the robot frame, cos/sin
                                         of relative heading, level, mask (within
                                         sight; all with comm=positions)
@@ -192,6 +194,14 @@ class ScoutPickConfig(GroundConfig, ArenaConfig):
     obs_items: int = field(4, "Item slots in each observation (nearest first).", ge=0)
     obs_robots: int = field(3, "Robot slots in each observation (teammates for robots).", ge=0)
     obs_drones: int = field(1, "Drone-teammate slots in each drone's observation.", ge=0)
+    item_bearing: bool = field(
+        True,
+        "Each robot item slot also holds the item's distance (m) and the cos / sin of "
+        "its bearing in the robot frame (7 entries per slot; False: the 4 of picking). "
+        "Known items may lie across the arena: learners homing in on them need the "
+        "bearing, which raw offsets of metres give them only through a hard-to-fit "
+        "atan2 (MAPPO on scout-pick-2d4r: 3.49 with it, 1.81 without; docs/results.md).",
+    )
 
     def validate(self) -> None:
         name = "ScoutPickConfig"
@@ -277,6 +287,8 @@ class ScoutPick(Task):
         self.k_mates = min(cfg.obs_robots, r - 1)
         self.k_robots = min(cfg.obs_robots, r)
         self.k_drones = min(cfg.obs_drones, d - 1)
+        #: entries per robot item slot (x, y, level, mask [, distance, cos, sin bearing])
+        self.item_slot = 7 if cfg.item_bearing else 4
         self.grid = SpawnGrid.make(cfg.arena_size, cfg.spawn_clearance)
         self.model = self._build()
         self.robots = self.robot_kind.resolve(
@@ -342,16 +354,11 @@ class ScoutPick(Task):
         lmax, imax = float(cfg.max_agent_level), float(cfg.max_item_level)
         own_lo = [-hw, -hd, -1, -1, -vmax, -wmax, 0] + [0] * cfg.hetero_speed
         own_hi = [hw, hd, 1, 1, vmax, wmax, lmax] + [cfg.max_speed] * cfg.hetero_speed
-        lo = (
-            own_lo
-            + [-diag, -diag, 0, 0] * self.k_items
-            + [-diag, -diag, -1, -1, 0, 0] * self.k_mates
-        )
-        hi = (
-            own_hi
-            + [diag, diag, imax, 1] * self.k_items
-            + [diag, diag, 1, 1, lmax, 1] * self.k_mates
-        )
+        ilo, ihi = [-diag, -diag, 0, 0], [diag, diag, imax, 1]
+        if cfg.item_bearing:
+            ilo, ihi = ilo + [0, -1, -1], ihi + [diag, 1, 1]
+        lo = own_lo + ilo * self.k_items + [-diag, -diag, -1, -1, 0, 0] * self.k_mates
+        hi = own_hi + ihi * self.k_items + [diag, diag, 1, 1, lmax, 1] * self.k_mates
         lo += [0] * (r * cfg.agent_id_obs)
         hi += [1] * (r * cfg.agent_id_obs)
         dlo = [-hw, -hd, -v2, -v2, 0] + [-w, -dp, 0, 0] * self.k_items
@@ -492,6 +499,8 @@ class ScoutPick(Task):
             (self.k_items, self.k_mates),
             diag,
         )
+        if cfg.item_bearing:
+            parts[1] = _with_bearing(parts[1], r, self.k_items)
         if cfg.agent_id_obs:
             parts.append(jnp.eye(r, dtype=jnp.float32))
         g_r, g_d = self.groups
@@ -574,3 +583,13 @@ class ScoutPick(Task):
             for i in range(self.n_drones)
         )
         return Visual(rgba, markers)
+
+
+def _with_bearing(items, r: int, k: int):
+    """(R, k * 4) item slots (x, y, level, mask) -> (R, k * 7) with the distance and the
+    cos / sin of the bearing after each slot's four (zeros in empty slots)."""
+    slots = items.reshape(r, k, 4)
+    xy, mask = slots[..., :2], slots[..., 3:]
+    d = jnp.sqrt(jnp.sum(xy * xy, -1, keepdims=True))
+    unit = jnp.where(d > 1e-6, xy / jnp.maximum(d, 1e-6), jnp.array([1.0, 0.0]))
+    return jnp.concatenate([slots, d, unit * mask], -1).reshape(r, k * 7)

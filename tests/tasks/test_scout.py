@@ -61,7 +61,8 @@ def item_masks(env, obs):
     """(R, k) item-slot masks of the robots' observations."""
     t = env.task
     own = 7 + t.cfg.hetero_speed
-    slots = np.asarray(obs)[0, : t.n_robots, own : own + 4 * t.k_items].reshape(t.n_robots, -1, 4)
+    w = t.item_slot
+    slots = np.asarray(obs)[0, : t.n_robots, own : own + w * t.k_items].reshape(t.n_robots, -1, w)
     return slots[..., 3]
 
 
@@ -151,9 +152,32 @@ def test_robots_see_far_items_only_after_a_drone_saw_them_with_comm_on(comm):
     d = env.task.groups[1]
     assert np.asarray(obs)[0, d.start, 5 + 3] == 1.0
     # teammates 2.8 m apart: in each other's slots only with comm=positions
-    own = 7 + 1 + 4 * env.task.k_items
+    own = 7 + 1 + env.task.item_slot * env.task.k_items
     mate_mask = np.asarray(obs)[0, :2, own + 5]
     assert mate_mask.tolist() == [comm == "positions"] * 2
+
+
+def test_item_slots_hold_distance_and_bearing_in_the_robot_frame():
+    """Robot 0 at the origin facing +y; item 0 known 1.2 m to its right (world +x):
+    slot 0 reads x, y = (0, -1.2) in the robot frame, level, mask, then distance 1.2 and
+    bearing (cos, sin) = (0, -1).  An empty slot is all zeros.  ``item_bearing=False``
+    gives picking's four entries per slot."""
+    env, state = make()
+    robots = [(0.0, 0.0, np.pi / 2), (-1.4, 1.4, 0.0)]
+    s = place(env, state, robots=robots, items=[(1.2, 0.0), (1.4, -1.4)], item_level=[2, 1])
+    s = forget(put_drones(env, s, [(1.2, 0.3)]))  # the drone sees item 0 only
+    s, obs, *_ = env.step(s, actions(env))
+    t = env.task
+    assert t.item_slot == 7
+    own = 7 + t.cfg.hetero_speed
+    slots = np.asarray(obs)[0, 0, own : own + 7 * t.k_items].reshape(-1, 7)
+    np.testing.assert_allclose(slots[0], [0.0, -1.2, 2, 1, 1.2, 0.0, -1.0], atol=2e-3)
+    np.testing.assert_array_equal(slots[1:], 0.0)
+    lo, hi = t.groups[0].obs_low, t.groups[0].obs_high
+    assert (lo[own + 4 : own + 7] == [0, -1, -1]).all() and hi[own + 5] == 1.0
+    env4 = cached_batch(SMALL, 2, item_bearing=False)
+    assert env4.task.item_slot == 4
+    assert env4.task.groups[0].obs_dim == t.groups[0].obs_dim - 3 * t.k_items
 
 
 def test_heterogeneous_speed_limits_reach_observation_and_physics():
