@@ -20,6 +20,9 @@ the test compares what matters, with tolerances about 3-10x what was measured:
 at the first frame, at each step, and at an auto-reset (``max_steps = 2``): the
 new episode's first frame in ``obs`` and, in ``info["final_obs"]``, the frame the
 episode ended in.  One Warp scene is compiled (~70 s on 2 CPU cores): slow.
+The same tolerances hold for the drones' downward cameras (coverage-4ag-camera)
+and for ground robots among shelves (delivery-tiny-2ag): first frame and two
+steps each (91 s and 55 s here).
 """
 
 from __future__ import annotations
@@ -119,3 +122,26 @@ def test_warp_cameras_refuse_moving_cameras_and_lights():
     cam = types.SimpleNamespace(cam_ids=np.array([0]), geom_class=np.zeros(1, np.uint8))
     with pytest.raises(ValueError, match='mode="fixed" only; cameras \\[0\\] and lights \\[0\\]'):
         WarpCameras(mjx, m, cam, 1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["coverage-4ag-camera", "delivery-tiny-2ag"])
+def test_drone_and_warehouse_cameras_agree_across_backends(preset):
+    """The same agreement for the other kinds of camera: drones looking 45 degrees down
+    at the floor's target discs (coverage), and ground robots among shelves and the
+    station (delivery): the first frame and two steps, rgb + depth + segmentation."""
+    cam = dict(CAMERA, max_steps=50)
+    cpu = mjmarl.make_batch(preset, B, backend="cpu", **cam)
+    warp = mjmarl.make_batch(preset, B, backend="warp", **cam)
+    cs, co = cpu.reset(jax.random.PRNGKey(5))
+    ws, wo = warp.reset(jax.random.PRNGKey(5))
+    assert tuple(wo) == KEYS
+    shown = np.unique(np.asarray(co["segmentation"]))
+    assert len(shown) >= 2, shown  # more than one class in view: a scene, not a wall
+    assert_agree(wo, co, f"{preset} first frame")
+    rng = np.random.default_rng(1)
+    for i in range(2):
+        a = rng.uniform(-1, 1, warp.action_shape).astype(np.float32)
+        cs, co, *_ = cpu.step(cs, a)
+        ws, wo, *_ = warp.step(ws, a)
+        assert_agree(wo, co, f"{preset} step {i}")
