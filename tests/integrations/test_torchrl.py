@@ -46,6 +46,22 @@ def test_check_env_specs_and_groups(name):
     assert obs["state"].shape == env._env.state_space.shape
 
 
+def test_camera_dict_observations_pass_the_spec_check_and_keep_their_dtypes():
+    """A camera preset's Dict spaces (issue 36): TorchRL nests them under the group's
+    "observation" with each entry's own dtype and shape (uint8 HWC images, float32
+    state), and a rollout's frames are the ones the spec promises."""
+    env = wrap("picking-2ag-camera-small")
+    check_env_specs(env)
+    td = env.rollout(20, break_when_any_done=False)
+    obs = td["next", "robot", "observation"]
+    pz = env._env.observation_space("robot_0")
+    assert set(obs.keys()) == set(pz.spaces) == {"state", "rgb"}
+    assert obs["rgb"].dtype == torch.uint8 and obs["rgb"].shape == (20, 2, 16, 16, 3)
+    assert obs["state"].dtype == torch.float32
+    assert obs["state"].shape == (20, 2, pz["state"].shape[0])
+    assert obs["rgb"].float().std() > 0  # pictures, not zeros
+
+
 def test_whole_coverage_episodes_with_deaths_run_to_their_end():
     torch.manual_seed(0)  # the rollout's random actions
     max_steps = 100  # with many hazards: random drones die within the episode
