@@ -102,3 +102,46 @@ def assert_trees_equal(a, b) -> None:
 
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def train_bandit(setup, make_obs, updates: int = 12, seed: int = 0):
+    """PPO's learn step on a contextual bandit of one-step episodes, for the encoder tests.
+
+    ``make_obs(key, lead) -> (obs, right)``: observations of leading shape ``lead``
+    and where the discrete action 1 pays (else action 0 pays); every sample is a
+    live agent's whole episode.  Returns ``(accuracy before, accuracy after, train
+    state)``: the greedy policy's share of paying actions on 256 x 2 held-out
+    samples, before and after ``updates`` jitted updates."""
+
+    import jax
+    import jax.numpy as jnp
+
+    from mjmarl.algos.ppo.learn import learn
+    from mjmarl.algos.ppo.state import Transition, act, greedy_actions, init_train_state
+
+    def update(ts, key):
+        t, b, n = setup.args.num_steps, setup.args.num_envs, setup.n_agents
+        obs, right = make_obs(key, (t, b, n))
+        ts, raw, actions = act(setup, ts, obs)  # one draw for the (T, B, N) samples
+        reward = (actions == right.astype(jnp.int32)).astype(jnp.float32)
+        ones, zeros = jnp.ones((t, b, n), bool), jnp.zeros((t, b, 4))
+        traj = Transition(
+            obs, zeros, raw, reward, ones, jnp.ones((t, b), bool), obs, zeros, ones,
+            reward, reward,
+        )  # fmt: skip
+        return learn(setup, ts, traj)
+
+    test_obs, test_right = make_obs(jax.random.key(99), (256, 2))
+
+    def accuracy(ts):
+        a = greedy_actions(setup, ts.params["actor"], ts.obs_stats, test_obs)
+        return float(jnp.mean(a == test_right.astype(jnp.int32)))
+
+    ts = init_train_state(setup, jax.random.key(seed))
+    before = accuracy(ts)
+    step = jax.jit(update)
+    key = jax.random.key(seed + 1)
+    for _ in range(updates):
+        key, sub = jax.random.split(key)
+        ts, _ = step(ts, sub)
+    return before, accuracy(ts), ts

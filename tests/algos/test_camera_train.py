@@ -9,7 +9,6 @@ import dataclasses
 import json
 import runpy
 import sys
-from functools import partial
 from pathlib import Path
 
 import jax
@@ -19,14 +18,13 @@ import pytest
 
 from mjmarl.algos.ppo import checkpoint as ckpt
 from mjmarl.algos.ppo.args import Args, CNNConfig
-from mjmarl.algos.ppo.learn import learn
 from mjmarl.algos.ppo.networks import ObsEncoder, Policy
-from mjmarl.algos.ppo.obs import ImageEntry, ObsLayout
-from mjmarl.algos.ppo.state import Setup, Transition, act, greedy_actions, init_train_state
+from mjmarl.algos.ppo.obs import ImageEntry, LidarEntry, ObsLayout
+from mjmarl.algos.ppo.state import Setup, init_train_state
 from mjmarl.engine import make_batch
 from mjmarl.tools import cli
 
-from ..helpers import run_optimised
+from ..helpers import run_optimised, train_bandit
 
 RGB = ImageEntry("rgb", (16, 16, 3), "uint8", 0.0, 255.0)
 DEPTH = ImageEntry("depth", (16, 16, 1), "float32", 0.0, 1.0)
@@ -114,7 +112,7 @@ def test_args_validate_the_cnn_options():
     assert Args(cnn_channels=(4, 8), cnn_features=16).cnn == CNNConfig((4, 8), 3, 2, 16)
 
 
-def test_groups_with_images_are_refused():
+def test_groups_with_images_or_the_lidar_encoder_are_refused():
     args = Args(num_envs=2, num_steps=2, num_minibatches=1, total_timesteps=4)
 
     @dataclasses.dataclass
@@ -128,6 +126,9 @@ def test_groups_with_images_are_refused():
     pol = Policy(True, 3, (8,), -0.5)
     with pytest.raises(ValueError, match="camera observations .* agent groups"):
         Setup.build(args, pol, 2, 5, 4, groups=groups, layout=LAYOUT)
+    lidar = ObsLayout(5, lidar=LidarEntry(1, 4, 0, True))
+    with pytest.raises(ValueError, match="--lidar-encoder conv .* agent groups"):
+        Setup.build(args, pol, 2, 5, 4, groups=groups, layout=lidar)
 
 
 # ------------------------------------------------------------------ a bandit of pixels
@@ -154,19 +155,6 @@ def _bandit_obs(key, lead):
     return {"state": jax.random.normal(k3, lead + (3,)), "rgb": rgb}, bright
 
 
-def _bandit_update(setup: Setup, ts, key):
-    t, b, n = setup.args.num_steps, setup.args.num_envs, setup.n_agents
-    obs, bright = _bandit_obs(key, (t, b, n))
-    ts, raw, actions = act(setup, ts, obs)  # one draw for the (T, B, N) samples
-    reward = (actions == bright.astype(jnp.int32)).astype(jnp.float32)
-    ones, zeros = jnp.ones((t, b, n), bool), jnp.zeros((t, b, 4))
-    traj = Transition(
-        obs, zeros, raw, reward, ones, jnp.ones((t, b), bool), obs, zeros, ones,
-        reward, reward,
-    )  # fmt: skip
-    return learn(setup, ts, traj)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["mappo", "ippo"])
 def test_learn_solves_a_bandit_only_the_pixels_tell(algo):
@@ -176,19 +164,7 @@ def test_learn_solves_a_bandit_only_the_pixels_tell(algo):
     ts = init_train_state(setup, jax.random.key(0))
     assert ("ObsEncoder_0" in ts.params["critic"]["params"]) == (algo == "ippo")
     assert ts.obs_stats.mean.shape == (3,)  # statistics of the state entry only
-    test_obs, test_bright = _bandit_obs(jax.random.key(99), (256, 2))
-
-    def accuracy(ts):
-        a = greedy_actions(setup, ts.params["actor"], ts.obs_stats, test_obs)
-        return float(jnp.mean(a == test_bright.astype(jnp.int32)))
-
-    before = accuracy(ts)
-    step = jax.jit(partial(_bandit_update, setup))
-    key = jax.random.key(1)
-    for _ in range(12):
-        key, sub = jax.random.split(key)
-        ts, metrics = step(ts, sub)
-    after = accuracy(ts)
+    before, after, ts = train_bandit(setup, _bandit_obs)
     assert 0.3 < before < 0.7
     assert after > 0.95, (before, after)
     assert float(ts.obs_stats.count) == 12 * 4 * 16 * 2  # every live sample's state

@@ -5,9 +5,6 @@ tells, and a short training run whose checkpoint rebuilds the encoder."""
 
 from __future__ import annotations
 
-import dataclasses
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,18 +13,16 @@ import pytest
 from mjmarl.algos.ppo import checkpoint as ckpt
 from mjmarl.algos.ppo import normalize as norm
 from mjmarl.algos.ppo.args import Args, CNNConfig
-from mjmarl.algos.ppo.learn import learn
 from mjmarl.algos.ppo.networks import LidarCNN, ObsEncoder, Policy
 from mjmarl.algos.ppo.obs import LidarEntry, ObsLayout
 from mjmarl.algos.ppo.state import (
     Setup,
-    Transition,
-    act,
-    greedy_actions,
     init_train_state,
     normalized_inputs,
 )
 from mjmarl.engine import make_batch, seed_key
+
+from ..helpers import train_bandit
 
 CNN = CNNConfig(lidar_channels=(8, 8), lidar_kernel=3, lidar_stride=2, lidar_features=16)
 
@@ -131,22 +126,6 @@ def test_the_lidar_block_skips_normalisation_but_the_rest_does_not():
     np.testing.assert_allclose(normalized_inputs(plain, stats, x), (x - 3.0) / 2.0, rtol=1e-6)
 
 
-def test_groups_with_the_lidar_encoder_are_refused():
-    lay = ObsLayout(5, lidar=LidarEntry(1, 4, 0, True))
-    args = Args(num_envs=2, num_steps=2, num_minibatches=1, total_timesteps=4)
-
-    @dataclasses.dataclass
-    class G:
-        name: str
-        start: int
-        stop: int
-        obs_dim: int
-
-    groups = (G("a", 0, 1, 5), G("b", 1, 2, 5))
-    with pytest.raises(ValueError, match="--lidar-encoder conv .* agent groups"):
-        Setup.build(args, Policy(True, 3, (8,)), 2, 5, 4, groups=groups, layout=lay)
-
-
 def test_args_validate_the_lidar_options():
     with pytest.raises(ValueError, match="--lidar-channels"):
         Args(lidar_channels=(0,))
@@ -174,19 +153,6 @@ def _bandit_obs(key, lead):
     return jnp.concatenate([state, scan], -1), (where >= 2) & (where <= 5)
 
 
-def _bandit_update(setup: Setup, ts, key):
-    t, b, n = setup.args.num_steps, setup.args.num_envs, setup.n_agents
-    obs, ahead = _bandit_obs(key, (t, b, n))
-    ts, raw, actions = act(setup, ts, obs)
-    reward = (actions == ahead.astype(jnp.int32)).astype(jnp.float32)
-    ones, zeros = jnp.ones((t, b, n), bool), jnp.zeros((t, b, 4))
-    traj = Transition(
-        obs, zeros, raw, reward, ones, jnp.ones((t, b), bool), obs, zeros, ones,
-        reward, reward,
-    )  # fmt: skip
-    return learn(setup, ts, traj)
-
-
 @pytest.mark.parametrize("algo", ["mappo", "ippo"])
 def test_learn_solves_a_bandit_only_the_lidar_tells(algo):
     """Where the near obstacle lies decides which action pays; the state columns are
@@ -199,19 +165,7 @@ def test_learn_solves_a_bandit_only_the_lidar_tells(algo):
     setup = Setup.build(args, Policy(True, 2, (32,)), 2, 2 + RAYS, 4, layout=BANDIT)
     ts = init_train_state(setup, jax.random.key(0))
     assert ("ObsEncoder_0" in ts.params["critic"]["params"]) == (algo == "ippo")
-    test_obs, test_ahead = _bandit_obs(jax.random.key(99), (256, 2))
-
-    def accuracy(ts):
-        a = greedy_actions(setup, ts.params["actor"], ts.obs_stats, test_obs)
-        return float(jnp.mean(a == test_ahead.astype(jnp.int32)))
-
-    before = accuracy(ts)
-    step = jax.jit(partial(_bandit_update, setup))
-    key = jax.random.key(1)
-    for _ in range(12):
-        key, sub = jax.random.split(key)
-        ts, _ = step(ts, sub)
-    after = accuracy(ts)
+    before, after, _ = train_bandit(setup, _bandit_obs)
     assert 0.25 < before < 0.75
     assert after > 0.95, (before, after)
 

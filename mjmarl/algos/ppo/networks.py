@@ -73,6 +73,19 @@ def _dense(features: int, gain: float) -> nn.Dense:
     )
 
 
+def _convs(x, channels, kernel: tuple, strides: tuple, padding: str):
+    """ReLU conv layers of ``channels`` filters (called inside a compact module: the
+    layers are its ``Conv_0``, ``Conv_1``, ...)."""
+    for c in channels:
+        conv = nn.Conv(
+            c, kernel, strides=strides, padding=padding,
+            kernel_init=nn.initializers.orthogonal(math.sqrt(2.0)),
+            bias_init=nn.initializers.zeros,
+        )  # fmt: skip
+        x = nn.relu(conv(x))
+    return x
+
+
 class ImageCNN(nn.Module):
     """(M, H, W, C) float images in [0, 1] -> (M, features) (see :class:`CNNConfig`)."""
 
@@ -81,13 +94,7 @@ class ImageCNN(nn.Module):
     @nn.compact
     def __call__(self, x):
         k, s = self.cnn.kernel, self.cnn.stride
-        for c in self.cnn.channels:
-            conv = nn.Conv(
-                c, (k, k), strides=(s, s), padding="SAME",
-                kernel_init=nn.initializers.orthogonal(math.sqrt(2.0)),
-                bias_init=nn.initializers.zeros,
-            )  # fmt: skip
-            x = nn.relu(conv(x))
+        x = _convs(x, self.cnn.channels, (k, k), (s, s), "SAME")
         x = x.reshape(x.shape[0], -1)
         return nn.relu(_dense(self.cnn.features, math.sqrt(2.0))(x))
 
@@ -107,13 +114,7 @@ class LidarCNN(nn.Module):
             ids = jnp.round(classes).astype(jnp.int32)
             x = jnp.concatenate([x, jax.nn.one_hot(ids, self.n_classes, dtype=x.dtype)], -1)
         k, s = self.cnn.lidar_kernel, self.cnn.lidar_stride
-        for c in self.cnn.lidar_channels:
-            conv = nn.Conv(
-                c, (k,), strides=(s,), padding="CIRCULAR" if self.circular else "SAME",
-                kernel_init=nn.initializers.orthogonal(math.sqrt(2.0)),
-                bias_init=nn.initializers.zeros,
-            )  # fmt: skip
-            x = nn.relu(conv(x))
+        x = _convs(x, self.cnn.lidar_channels, (k,), (s,), "CIRCULAR" if self.circular else "SAME")
         x = x.reshape(x.shape[0], -1)
         return nn.relu(_dense(self.cnn.lidar_features, math.sqrt(2.0))(x))
 
