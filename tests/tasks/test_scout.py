@@ -269,7 +269,10 @@ def _first_obs(env, seed):
 
 
 @pytest.mark.slow
-def test_cpu_and_mjx_agree_on_a_scripted_episode():
+@pytest.mark.parametrize("backend", ["mjx", "warp"])
+def test_cpu_and_mjx_agree_on_a_scripted_episode(backend):
+    """CPU and MJX-JAX, and CPU and MuJoCo Warp: the same positions, events, rewards and
+    observations over 50 scripted steps of the mixed team."""
     from ..backends.test_mjx import run_both
 
     policies = {}
@@ -279,7 +282,7 @@ def test_cpu_and_mjx_agree_on_a_scripted_episode():
             policies["p"] = scripted_policy(env)
         return policies["p"](state, None)
 
-    events, worst = run_both(SMALL, 50, scripted)
+    events, worst = run_both(SMALL, 50, scripted, backend=backend)
     assert events["collected"] >= 1, events  # items were collected on both alike
 
 
