@@ -19,7 +19,7 @@ import torch
 from benchmarl.algorithms import MappoConfig, QmixConfig
 from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.experiment.callback import Callback
-from benchmarl.models import MlpConfig
+from benchmarl.models import CnnConfig, MlpConfig
 
 import mjmarl
 from mjmarl.integrations import benchmarl as mjb
@@ -323,3 +323,31 @@ def test_mappo_runs_coverage_episodes_through_deaths(tmp_path):
     # the evaluation episode also runs to its end
     ((rollout,),) = callback.evaluations
     assert rollout.batch_size[0] == overrides["max_steps"]
+
+
+def test_mappo_with_benchmarls_cnn_trains_on_camera_observations(tmp_path):
+    """A camera preset (issue 36): the group's observation is a nested entry of the
+    uint8 image and the float32 state; BenchMARL's Cnn model reads both (its in_keys)
+    and two MAPPO iterations move its conv and MLP weights."""
+    model = CnnConfig.get_from_yaml()
+    model.cnn_num_cells, model.mlp_num_cells = [8], [16]
+    cb = Batches()
+    exp = Experiment(
+        task=mjb.task("picking-2ag-camera-small", max_steps=12),
+        algorithm_config=MappoConfig.get_from_yaml(),
+        model_config=model,
+        critic_model_config=small_mlp(),
+        seed=0,
+        config=experiment_config(tmp_path, True),
+        callbacks=[cb],
+    )
+    assert set(exp.policy.in_keys) == {
+        ("robot", "observation", "state"),
+        ("robot", "observation", "rgb"),
+    }
+    before = {k: v.detach().clone() for k, v in exp.policy.named_parameters()}
+    exp.run()
+    rgb = cb.batches[0]["robot", "observation", "rgb"]
+    assert rgb.dtype == torch.uint8 and rgb.shape[-3:] == (16, 16, 3)
+    moved = {k for k, v in exp.policy.named_parameters() if not torch.equal(before[k], v)}
+    assert any(".cnn." in k for k in moved) and any(".mlp." in k for k in moved), moved
