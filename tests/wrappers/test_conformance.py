@@ -15,6 +15,21 @@ STEPS = 250  # x 8 envs = 2000 random steps of every agent
 #: observation elements that 2000 random steps leave constant, and why (dm_control's
 #: suite allows documented exceptions); indices follow each task's documented layout
 CONSTANT_OK = {
+    "scout-pick-2d4r": {
+        i: "second teammate slot: "
+        + "a teammate within the robots' 0.6 m sight: never in 2000 random steps"
+        for i in range(34, 40)
+    },
+    "scout-pick-2d4r-nocomm": {
+        i: "second teammate slot: "
+        + "a teammate within the robots' 0.6 m sight: never in 2000 random steps"
+        for i in range(34, 40)
+    },
+    "scout-pick-1d2r-nocomm": {
+        i: "teammate slot x, y, cos, sin: "
+        + "the one teammate seldom within 0.8 m sight in 2000 random steps"
+        for i in range(18, 22)
+    },
     "picking-2ag-easy": {
         6: "own level: max_agent_level = 1",
         9: "item slot 0 level: max_item_level = 1",
