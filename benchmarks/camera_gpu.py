@@ -9,6 +9,8 @@ Rows (picking-4ag by default: 4 agents), for each B of ``--num-envs``:
 - ``camera SxS``: ``--camera`` (default ``rgb``) images of S x S pixels for each
   size of ``--sizes``, one camera per agent, rendered by MuJoCo Warp inside the
   jitted step; ``camera_frames_per_s`` = B x N x steps/s;
+- ``camera SxS-nofinal``: the same env with ``final_images=False`` (no second render
+  of the batch for ``info["final_obs"]``: what a MAPPO run asks for);
 - ``state``: the preset as it is, the baseline step;
 - ``lidar``: the same with ``--lidar-rays`` rays and hit classes beside the state
   (``obs="state+sensors"``, as ``benchmarks/lidar.py``'s ``state+lidar``).
@@ -16,7 +18,8 @@ Rows (picking-4ag by default: 4 agents), for each B of ``--num-envs``:
 ``vs_state`` (camera and lidar rows) = rate / the state row's rate at the same B;
 ``step_cost`` = state / rate - 1, what the sensor adds to the step (the issue's
 target for the lidar: <= 0.25).  They run in the order of ``--variants``
-(default: the smallest camera, state, lidar, the other cameras), each over every
+(default: the smallest camera and its -nofinal, state, lidar, the other cameras),
+each over every
 B, so that a run cut by ``--budget-s`` keeps the most wanted rows.
 
 Every row is the fused step with the task logic and auto-reset (``BatchEnv.pure_step``
@@ -55,14 +58,16 @@ def variants(args) -> dict[str, dict]:
     """``{name: config overrides}`` of every variant a row can be."""
     out = {"state": {}, "lidar": lidar_overrides(args.lidar_rays)}
     for size in args.sizes:
-        out[f"camera{size}"] = dict(camera=args.camera, camera_width=size, camera_height=size)
+        cam = dict(camera=args.camera, camera_width=size, camera_height=size)
+        out[f"camera{size}"] = out[f"camera{size}-nofinal"] = cam
     return out
 
 
 def default_order(sizes: list[int]) -> list[str]:
-    """The smallest camera, state, lidar, then the other cameras."""
-    cams = [f"camera{s}" for s in sorted(sizes)]
-    return cams[:1] + ["state", "lidar"] + cams[1:]
+    """The smallest camera (with and without final images), state, lidar, then the
+    other cameras."""
+    cams = [[f"camera{s}", f"camera{s}-nofinal"] for s in sorted(sizes)]
+    return cams[0] + ["state", "lidar"] + [c for pair in cams[1:] for c in pair]
 
 
 def annotate(rows: list[dict]) -> None:
@@ -91,7 +96,10 @@ def measure(spec: dict) -> dict:
 
     warp.config.quiet = True  # no line per kernel module loaded
     overrides = {**spec["base"], **spec["overrides"]}
-    env = make_batch(spec["preset"], spec["num_envs"], backend="warp", **overrides)
+    final = spec.get("final_images", True)
+    env = make_batch(
+        spec["preset"], spec["num_envs"], backend="warp", final_images=final, **overrides
+    )
     policy = bench.jax_random_policy(env)
     rate, compile_s, compiles = bench.timed_steps(env, policy, spec["steps"], spec["min_seconds"])
     b, n = env.num_envs, env.n_agents
@@ -105,6 +113,7 @@ def measure(spec: dict) -> dict:
         agent_steps_per_s=agent_rate,
         compile_s=compile_s,
         compiles=compiles,
+        final_images=final,
         peak_gpu_mem_mb=bench.peak_mb(),
         device=f"{jax.devices()[0].platform}:{device_kind(jax.devices()[0])}",
         overrides=overrides,
@@ -206,6 +215,7 @@ def main(argv=None) -> int:
                 steps=args.steps,
                 min_seconds=args.min_seconds,
                 variant=name,
+                final_images=not name.endswith("-nofinal"),
             )
             print(f"# {what}: building, compiling, measuring ({left:.0f} s of budget left)")
             if args.in_process:

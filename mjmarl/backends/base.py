@@ -30,7 +30,9 @@ class Backend:
     device, without a copy to the host; ``renders_in_step`` (with capability
     ``camera``): ``reset`` / ``step`` / the pure functions / ``rollout`` return the
     camera dicts themselves (rendered inside the backend's jitted step), else the
-    engine adds :meth:`images` to the backend's plain outputs.
+    engine adds :meth:`images` to the backend's plain outputs.  ``final_images``
+    (the engine's option): False tells a backend that ``renders_in_step`` to leave
+    the images out of ``info["final_obs"]``; the others ignore it.
     """
 
     name: ClassVar[str]
@@ -40,7 +42,16 @@ class Backend:
     xp: ClassVar[Any] = np
     physics: Any
 
-    def __init__(self, core, num_envs: int, *, threads=None, autoreset=True, reuse_outputs=False):
+    def __init__(
+        self,
+        core,
+        num_envs: int,
+        *,
+        threads=None,
+        autoreset=True,
+        reuse_outputs=False,
+        final_images=True,
+    ):
         raise NotImplementedError
 
     def reset(self, keys):

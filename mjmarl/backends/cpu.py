@@ -268,7 +268,16 @@ class CpuBackend(Backend):
     name = "cpu"
     capabilities = frozenset({"no_autoreset", "reuse_outputs", "camera"})
 
-    def __init__(self, core, num_envs: int, *, threads=None, autoreset=True, reuse_outputs=False):
+    def __init__(
+        self,
+        core,
+        num_envs: int,
+        *,
+        threads=None,
+        autoreset=True,
+        reuse_outputs=False,
+        final_images=True,
+    ):
         task = core.task
         self.core, self.task, self.num_envs = core, task, num_envs
         self.lidar = task.lidar

@@ -153,7 +153,16 @@ class MjxBackend(Backend):
     device_actions = True
     xp = jnp
 
-    def __init__(self, core, num_envs: int, *, threads=None, autoreset=True, reuse_outputs=False):
+    def __init__(
+        self,
+        core,
+        num_envs: int,
+        *,
+        threads=None,
+        autoreset=True,
+        reuse_outputs=False,
+        final_images=True,
+    ):
         task = core.task
         if getattr(task.cfg, "robot", "planar") == "wheeled":
             raise ValueError(

@@ -43,7 +43,8 @@ context of ``nworld = B``, made with the backend) from the final data of the ste
 ``{"state": (B, N, D), "rgb": uint8 (B, N, H, W, 3), "depth": ..., ...}``;
 ``info["final_obs"]`` too, its images of an env that ended those of the pose it
 ended in (a second render of the whole batch in every step: the render context
-renders all B worlds or none).  The engine passes these through (:attr:`renders_in_step`).
+renders all B worlds or none; ``final_images=False`` leaves it out, and the images
+out of ``final_obs``).  The engine passes these through (:attr:`renders_in_step`).
 Without a camera nothing of this runs: the step is :class:`MjxBackend`'s.
 """
 
@@ -187,10 +188,22 @@ class WarpBackend(MjxBackend):
     #: themselves (rendered inside the jitted step), for the engine to pass through
     renders_in_step = True
 
-    def __init__(self, core, num_envs: int, *, threads=None, autoreset=True, reuse_outputs=False):
+    def __init__(
+        self,
+        core,
+        num_envs: int,
+        *,
+        threads=None,
+        autoreset=True,
+        reuse_outputs=False,
+        final_images=True,
+    ):
         super().__init__(
             core, num_envs, threads=threads, autoreset=autoreset, reuse_outputs=reuse_outputs
         )
+        #: whether ``info["final_obs"]`` holds the ended envs' final images (a second
+        #: render of the batch in each step) or the state entry only
+        self.final_images = bool(final_images)
         camera = self.task.camera
         #: the agents' cameras on Warp's renderer, or None (no camera: MJX's step as is)
         self.cameras = None
@@ -206,12 +219,17 @@ class WarpBackend(MjxBackend):
         """:class:`MjxBackend`'s step of the batch, then every agent's camera image of
         its final data: ``obs`` is ``{"state": ..., "rgb": ..., ...}``, and so is
         ``info["final_obs"]``, whose images of the envs that ended are a second
-        render of the data they ended in."""
+        render of the data they ended in (``final_images=False``: no second render,
+        ``final_obs`` is ``{"state": ...}``)."""
         in_axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
         fused = jax.vmap(partial(self._fused_one, keep_end=True), in_axes=in_axes)
         state, obs, rew, term, trunc, info, d_end = fused(m, data0, d, ts, t, key, ret, div, action)
         cams = self.cameras
         images, phys = cams.images(m, state.phys)
+        obs = {"state": obs, **images}
+        if not self.final_images:
+            info = {**info, "final_obs": {"state": info["final_obs"]}}
+            return state._replace(phys=phys), obs, rew, term, trunc, info
         # the frames the ended envs ended in: a second render of the batch, after the
         # first (its token orders Warp's BVH refits); not a lax.cond on any(done),
         # which fails under a vmap (MJX's kinematics batching rule inside the branch)
@@ -221,7 +239,7 @@ class WarpBackend(MjxBackend):
         done = info["done"]
         final_images = {k: jnp.where(_lead(done, v), last[k], v) for k, v in images.items()}
         info = {**info, "final_obs": {"state": info["final_obs"], **final_images}}
-        return state._replace(phys=phys), {"state": obs, **images}, rew, term, trunc, info
+        return state._replace(phys=phys), obs, rew, term, trunc, info
 
     def pure_step(self, sim, state, actions):
         if self.cameras is None:
@@ -241,8 +259,9 @@ class WarpBackend(MjxBackend):
 
     def _ordered(self, obs: dict) -> dict:
         """``obs`` with its keys in the contract's order ("state", then the images';
-        a jitted call returns a dict's keys sorted)."""
-        return {k: obs[k] for k in self.obs_keys}
+        a jitted call returns a dict's keys sorted; a ``final_obs`` without images
+        keeps its state entry only)."""
+        return {k: obs[k] for k in self.obs_keys if k in obs}
 
     def reset(self, keys):
         if self.cameras is None:

@@ -74,6 +74,14 @@ class BatchEnv:
     :class:`~mjmarl.backends.cpu.CpuBackend`); other backends raise
     :class:`UnsupportedError`.  ``threads``: the CPU backend's thread count
     (default: all CPUs).
+    ``final_images`` (default True; camera envs, every backend): whether
+    ``info["final_obs"]`` holds the camera images of the frame each ended env ended
+    in.  False leaves them out (``final_obs`` is ``{"state": ...}``) and saves their
+    render: on backend="warp" a second render of the whole batch in every step, on
+    the CPU one of the envs that ended.  For a consumer that bootstraps from the
+    final state only (MAPPO's critic sees the global state); one that needs the
+    final images (IPPO's critic on truncation, SB3's ``terminal_observation``)
+    keeps the default.
     """
 
     def __init__(
@@ -85,6 +93,7 @@ class BatchEnv:
         *,
         autoreset: bool = True,
         reuse_outputs: bool = False,
+        final_images: bool = True,
     ):
         check_not_forked()
         if (
@@ -117,6 +126,9 @@ class BatchEnv:
                 raise UnsupportedError(self._needs(cap, what))
         self.autoreset = bool(autoreset)
         self.reuse_outputs = bool(reuse_outputs)
+        if not isinstance(final_images, (bool, np.bool_)):
+            raise ValueError(f"final_images must be True or False, got {final_images!r}")
+        self.final_images = bool(final_images)
         #: the agents' cameras (:class:`mjmarl.sensors.Camera`), or None; with them,
         #: ``reset``/``step`` return observations as a dict (:meth:`step`)
         self.camera = task.camera
@@ -131,6 +143,7 @@ class BatchEnv:
             threads=threads,
             autoreset=self.autoreset,
             reuse_outputs=self.reuse_outputs,
+            final_images=self.final_images,
         )
         #: the backend's physics object (``to_mjdata``, ``qpos``, ``replace``, ...)
         self.physics = self.backend.physics
@@ -192,7 +205,7 @@ class BatchEnv:
         """Pickle (and ``copy.deepcopy``) as the recipe that builds this env: the
         preset name and config overrides (or the Task's class and Config when the
         env was built from a Task), backend, ``num_envs``, ``threads``,
-        ``autoreset`` and ``reuse_outputs``.  Unpickling builds a fresh env (a new
+        ``autoreset``, ``reuse_outputs`` and ``final_images``.  Unpickling builds a fresh env (a new
         MuJoCo batch or MJX model; jitted code compiles again).  A BatchEnv holds
         no episode: states are separate values (see :meth:`state_to_host`)."""
         return (
@@ -204,6 +217,7 @@ class BatchEnv:
                 self.threads,
                 self.autoreset,
                 self.reuse_outputs,
+                self.final_images,
             ),
         )
 
@@ -244,7 +258,7 @@ class BatchEnv:
         (B, N, D) float32 and the images of :attr:`mjmarl.sensors.Camera.spaces`
         with leading (B, N), rendered from the physics state that the returned state
         holds (after an auto-reset, the new episode's first pose) or, for
-        ``final_obs``, the one the episode ended in."""
+        ``final_obs``, the one the episode ended in (none with ``final_images=False``)."""
         if self._device_actions and isinstance(actions, jax.Array):
             out = self.backend.step(state, self._check_device_actions(actions))
         else:
@@ -263,6 +277,9 @@ class BatchEnv:
         """A step's outputs with the observations made dicts holding the images."""
         new, obs, reward, terminated, truncated, info = out
         images = self.backend.images(new.phys)
+        if not self.final_images:
+            info = {**info, "final_obs": {"state": info["final_obs"]}}
+            return new, {"state": obs, **images}, reward, terminated, truncated, info
         final = info["final_state"]
         final_images = images
         if final is not new:  # an auto-reset: the ended envs' final frames differ
@@ -492,17 +509,25 @@ def make_batch(
     threads: int | None = None,
     autoreset: bool = True,
     reuse_outputs: bool = False,
+    final_images: bool = True,
     **overrides,
 ) -> BatchEnv:
     """Batched env of preset ``name`` (see :func:`mjmarl.list_tasks`).
 
     ``overrides`` replace fields of the preset's Config (validated); ``threads``,
-    ``autoreset`` and ``reuse_outputs`` are :class:`BatchEnv`'s options.
+    ``autoreset``, ``reuse_outputs`` and ``final_images`` are :class:`BatchEnv`'s
+    options.
     """
     check_not_forked()
     task = make_task(name, **overrides)
     env = BatchEnv(
-        task, num_envs, backend, threads, autoreset=autoreset, reuse_outputs=reuse_outputs
+        task,
+        num_envs,
+        backend,
+        threads,
+        autoreset=autoreset,
+        reuse_outputs=reuse_outputs,
+        final_images=final_images,
     )
     # a relative .toml path is made absolute so that an unpickling process in
     # another working directory finds the same file
@@ -511,10 +536,14 @@ def make_batch(
     return env
 
 
-def _rebuild(recipe, num_envs, backend, threads, autoreset, reuse_outputs) -> BatchEnv:
-    """A BatchEnv from :meth:`BatchEnv.__reduce__`'s recipe."""
+def _rebuild(
+    recipe, num_envs, backend, threads, autoreset, reuse_outputs, final_images=True
+) -> BatchEnv:
+    """A BatchEnv from :meth:`BatchEnv.__reduce__`'s recipe (``final_images``'s
+    default: pickles of earlier versions hold no such field)."""
     kind, *args = recipe
-    opts = {"threads": threads, "autoreset": autoreset, "reuse_outputs": reuse_outputs}
+    opts = {"threads": threads, "autoreset": autoreset, "reuse_outputs": reuse_outputs,
+            "final_images": final_images}  # fmt: skip
     if kind == "preset":
         name, overrides = args
         return make_batch(name, num_envs, backend, **opts, **overrides)

@@ -263,3 +263,15 @@ def test_several_seeds_of_a_camera_run_on_warp_are_refused_before_the_env_is_bui
     args = Args(algo="mappo", backend="warp", num_seeds=2, num_envs=2, num_steps=4)
     with pytest.raises(ValueError, match="--num-seeds 2 with a camera on --backend warp"):
         Runner("picking-2ag-camera-small", args, {})
+
+
+@pytest.mark.parametrize("algo, final", [("mappo", False), ("ippo", True), ("cppo-cfb", True)])
+def test_only_learners_that_read_the_final_images_ask_the_env_for_them(algo, final):
+    """MAPPO's critic bootstraps from the global state: its env renders no final images
+    (on warp one render of the batch per step instead of two); IPPO's critic and
+    CPPO-CFB's policy at the state reached see the images of ``final_obs``."""
+    from mjmarl.algos.ppo.rollout import Runner
+
+    args = Args(algo=algo, num_seeds=1, num_envs=2, num_steps=4, threads=1)
+    runner = Runner(PRESET, args, {})
+    assert runner.env.final_images is final

@@ -19,7 +19,8 @@ the test compares what matters, with tolerances about 3-10x what was measured:
 
 at the first frame, at each step, and at an auto-reset (``max_steps = 2``): the
 new episode's first frame in ``obs`` and, in ``info["final_obs"]``, the frame the
-episode ended in.  One Warp scene is compiled (~70 s on 2 CPU cores): slow.
+episode ended in; and ``final_images=False`` (no second render) gives the same
+observations.  One Warp scene is compiled (~70 s on 2 CPU cores): slow.
 The same tolerances hold for the drones' downward cameras (coverage-4ag-camera)
 and for ground robots among shelves (delivery-tiny-2ag): first frame and two
 steps each (91 s and 55 s here).
@@ -90,11 +91,12 @@ def test_warp_images_agree_with_the_cpu_renderer_through_steps_and_resets():
     assert 0 < np.asarray(wo["segmentation"]).max() <= seg_max  # robots / items in view
     assert_agree(wo, co, "first frame")
     rng = np.random.default_rng(0)
-    ended = []
+    ended, seen = [], []
     for i in range(3):
         a = rng.uniform(-1, 1, warp.action_shape).astype(np.float32)
         cs, co, *_, ci = cpu.step(cs, a)
         ws, wo, *_, wi = warp.step(ws, a)
+        seen.append((a, wo, wi["final_obs"]["state"]))
         done = np.asarray(wi["done"])
         np.testing.assert_array_equal(done, ci["done"])
         ended.append(bool(done.all()))
@@ -104,6 +106,15 @@ def test_warp_images_agree_with_the_cpu_renderer_through_steps_and_resets():
             same = np.array_equal(wi["final_obs"][k], wo[k])
             assert same != done.all(), (k, i)
     assert ended == [False, True, False]  # max_steps = 2
+    # final_images=False: no second render, the same observations, final_obs's state only
+    lean = mjmarl.make_batch("picking-4ag", B, backend="warp", final_images=False, **CAMERA)
+    ls, _ = lean.reset(jax.random.PRNGKey(3))
+    for a, wo, final_state in seen:
+        ls, lo, *_, li = lean.step(ls, a)
+        assert tuple(lo) == KEYS and tuple(li["final_obs"]) == ("state",)
+        for k in KEYS:
+            np.testing.assert_array_equal(lo[k], wo[k], err_msg=k)
+        np.testing.assert_array_equal(li["final_obs"]["state"], final_state)
     # the render context is made for B worlds
     with pytest.raises(ValueError, match="nworld"):
         warp.pure_reset(warp.sim, warp.env_keys(jax.random.PRNGKey(3))[:1])

@@ -226,6 +226,41 @@ def test_autoreset_frame_is_the_new_episodes_and_final_obs_the_last():
     assert not np.array_equal(before.phys, state.phys)
 
 
+def test_final_images_false_leaves_only_the_final_frames_out():
+    """``final_images=False``: the same observations, rewards and final state vectors,
+    no images in ``final_obs`` (step and rollout); kept through pickling; a non-bool
+    is refused by name."""
+    import pickle
+
+    kw = dict(camera="rgb", max_steps=3, **SMALL)
+    full = make_batch("picking-4ag", 2, **kw)
+    lean = make_batch("picking-4ag", 2, final_images=False, **kw)
+    assert full.final_images and not lean.final_images
+    (fs, fo), (ls, lo) = full.reset(jax.random.PRNGKey(2)), lean.reset(jax.random.PRNGKey(2))
+    a = np.zeros(full.action_shape, np.float32)
+    a[..., 0] = 1.0
+    for _ in range(3):
+        fs, fo, fr, *_, fi = full.step(fs, a)
+        ls, lo, lr, *_, li = lean.step(ls, a)
+        assert list(lo) == list(fo) == ["state", "rgb"]
+        for k in fo:
+            np.testing.assert_array_equal(lo[k], fo[k])
+        np.testing.assert_array_equal(lr, fr)
+        assert list(li["final_obs"]) == ["state"]
+        np.testing.assert_array_equal(li["final_obs"]["state"], fi["final_obs"]["state"])
+    assert np.asarray(li["done"]).all()  # the auto-reset step: full renders final frames
+    assert not np.array_equal(fi["final_obs"]["rgb"], fo["rgb"])
+
+    def policy(obs, key):
+        return a
+
+    _, _, traj = lean.rollout(ls, lo, policy, 2, jax.random.PRNGKey(1))
+    assert list(traj["final_obs"]) == ["state"] and traj["obs"]["rgb"].shape[:2] == (2, 2)
+    assert pickle.loads(pickle.dumps(lean)).final_images is False
+    with pytest.raises(ValueError, match="final_images must be True or False, got 'no'"):
+        make_batch("picking-4ag", 1, final_images="no", **kw)
+
+
 def test_no_camera_step_returns_arrays_and_rollout_stacks_dicts():
     env = make_batch("picking-2ag-camera-small", 2)
     state, obs = env.reset(jax.random.PRNGKey(0))

@@ -96,6 +96,16 @@ def mjx_update(setup: Setup, env_step, sim, ts: TrainState, carry: EnvCarry):
     return ts, EnvCarry(state, obs, dead, task_ret, rnn), metrics
 
 
+def learner_sees_final_images(args: Args) -> bool:
+    """Whether the learn step reads the camera images of ``final_obs`` (the frames the
+    ended envs ended in): IPPO's critic takes the agent's observation, and CPPO-CFB
+    samples the policy at the state reached; MAPPO's critic sees the global state
+    (and the agent's state columns), so a MAPPO run asks its env for no final images
+    (``final_images=False``: on warp one render of the batch per step, not two, and
+    a rollout buffer of half the images)."""
+    return args.algo in ("ippo", "cppo-cfb")
+
+
 class Runner:
     """The env and the jitted functions of a run; :meth:`update` performs one update.
 
@@ -127,7 +137,12 @@ class Runner:
                     "one seed per process there (--num-seeds 1, or the cpu backend)"
                 )
         self.env = make_batch(
-            preset, k * b, backend=args.backend, threads=args.threads, **overrides
+            preset,
+            k * b,
+            backend=args.backend,
+            threads=args.threads,
+            final_images=learner_sees_final_images(args),
+            **overrides,
         )
         #: the whole update on the device (a backend with pure_step) or a host rollout loop
         self.on_device = self.env.supports("pure")
