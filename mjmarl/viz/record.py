@@ -87,6 +87,10 @@ def record(
     act = as_policy(policy, env, seed)
 
     from mjmarl.viz.render import CameraTiles, FrameRenderer
+    from mjmarl.viz.rerun_rec import check_final_images
+
+    if rerun is not None or camera_video is not None:  # they show the agents' images
+        check_final_images(env, "record")
 
     tiles = None
     if camera_video is not None:

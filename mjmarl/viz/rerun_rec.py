@@ -176,6 +176,19 @@ class RrdFile:
 # ------------------------------------------------------------------ names
 
 
+def check_final_images(env, what: str) -> None:
+    """ValueError unless ``env``'s steps give the images of the frame each step
+    reached: a camera env made with ``final_images=False`` has none in
+    ``info["final_obs"]``, so a recording of it would show an episode's last step as
+    the next episode's first frame."""
+    if getattr(env.task, "camera", None) is not None and not getattr(env, "final_images", True):
+        raise ValueError(
+            f"{what} needs the camera images of the frame each step reached "
+            '(info["final_obs"]), and this env was made with final_images=False; '
+            "record with an env made with final_images=True (the default)"
+        )
+
+
 def entity_part(name: str, fallback: str) -> str:
     """``name`` as one entity-path part: characters outside [A-Za-z0-9_.-] become ``_``."""
     part = re.sub(r"[^A-Za-z0-9_.\-]", "_", name or "") or fallback
@@ -551,6 +564,7 @@ class RerunSink:
         buffer_steps: int = 256,
     ):
         rr = import_rerun()
+        check_final_images(env, "RerunSink")
         if not isinstance(env_index, (int, np.integer)) or not 0 <= env_index < env.num_envs:
             raise ValueError(f"env_index must be in 0..{env.num_envs - 1}, got {env_index!r}")
         self.env = env

@@ -156,3 +156,46 @@ def test_drone_and_warehouse_cameras_agree_across_backends(preset):
         cs, co, *_ = cpu.step(cs, a)
         ws, wo, *_ = warp.step(ws, a)
         assert_agree(wo, co, f"{preset} step {i}")
+
+
+@pytest.mark.slow
+def test_mappo_trains_on_warp_cameras_and_a_recording_logs_their_images(tmp_path):
+    """The trainer's device path with cameras on warp: a MAPPO run of one seed (its env
+    made with final_images=False), its checkpoint's policy on a fresh warp env of one
+    world, and a Rerun recording of that env whose agent images are the observations
+    the policy was given (the last step: the frame the episode ended in).  ~3 min on 2
+    CPU cores (two Warp batches compile)."""
+    pytest.importorskip("rerun")
+    from mjmarl.algos.mappo import Args
+    from mjmarl.algos.ppo import checkpoint as ckpt
+    from mjmarl.tools.runs import train
+    from mjmarl.viz.record import record
+    from mjmarl.viz.rrd import read_rrd, rows
+
+    preset, run = "picking-2ag-camera-small", tmp_path / "run"
+    args = Args(
+        backend="warp", num_seeds=1, num_envs=4, num_steps=8, num_minibatches=2,
+        update_epochs=1, total_timesteps=64, eval_episodes=2, cnn_channels=(4, 8),
+        cnn_features=8, set=("max_steps=10",), out_dir=str(run), video=False,
+        progress=False, rerun=False,
+    )  # fmt: skip
+    r = train("mappo", preset, args)
+    assert r.finished and not r.result.runner.env.final_images
+    assert ckpt.read_meta(run / ckpt.CHECKPOINT_NAME)["update"] == 2
+    env = mjmarl.make_batch(preset, 1, backend="warp", max_steps=3)
+    policy = ckpt.load_policy(run, env)
+    seen = []
+
+    def watched(state, obs):
+        seen.append({k: np.asarray(v)[0] for k, v in obs.items()})
+        return policy(state, obs)
+
+    res = record(env, watched, 1, rerun=tmp_path / "warp.rrd", progress=False)
+    assert res.steps == 3 and len(seen) == 3  # the reset's and steps 1, 2's observations
+    rec = read_rrd(tmp_path / "warp.rrd")
+    for a, agent in enumerate(env.task.agent_names):
+        steps, bufs = rows(rec[f"/agents/{agent}/camera/rgb"], "Image:buffer")
+        assert steps == [0, 1, 2, 3]
+        for t in range(3):
+            img = np.frombuffer(bytes(bufs[t][0]), np.uint8).reshape(16, 16, 3)
+            np.testing.assert_array_equal(img, seen[t]["rgb"][a])

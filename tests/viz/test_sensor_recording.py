@@ -236,6 +236,23 @@ def test_record_writes_the_agents_tiled_camera_video(tmp_path):
                 assert err[k] < 12 and err[k] == min(err), (t, kind, k, err)
 
 
+def test_recording_refuses_an_env_without_final_images(tmp_path):
+    """An env made with final_images=False has no images of the frame an episode ended
+    in: Rerun recordings and the camera video refuse it by name (a plain video is fine)."""
+    pytest.importorskip("rerun")
+    from mjmarl.engine import make_batch
+    from mjmarl.viz.record import record
+    from mjmarl.viz.rerun_rec import RerunSink
+
+    env = make_batch("picking-2ag-camera-small", 1, final_images=False)
+    with pytest.raises(ValueError, match="RerunSink needs .* final_images=False"):
+        RerunSink(env, tmp_path / "a.rrd")
+    for out in (dict(rerun=tmp_path / "b.rrd"), dict(camera_video=tmp_path / "c.mp4")):
+        with pytest.raises(ValueError, match="record needs .* final_images=False"):
+            record(env, progress=False, **out)
+    assert not list(tmp_path.iterdir())  # nothing half-written
+
+
 def test_camera_video_needs_a_camera(tmp_path):
     from mjmarl.viz.record import record
 
