@@ -3,8 +3,11 @@
 # JAX MAPPO/IPPO runs on MJX, 3 seeds at once, each into $OUT/ALGO-PRESET
 # (summary.json, metrics.jsonl, checkpoint).
 #   bash benchmarks/gpu_train.sh "PRESET ALGO GAMMA TIME_LIMIT_S TIMEOUT_S TOTAL_STEPS [TRAIN_ARGS...]" ...
-# (TRAIN_ARGS: further train_mappo.py options, e.g. --ent-coef 0.01; a run with
-# --set shaping=W goes to $OUT/ALGO-PRESET-shaped)
+# (TRAIN_ARGS: further train_mappo.py options, e.g. --ent-coef 0.01; they come last,
+# so they override the defaults here: a camera run on MuJoCo Warp's renderer takes
+# "--backend warp --num-seeds 1 --seed N", one seed per process; a run with
+# --set shaping=W goes to $OUT/ALGO-PRESET-shaped, one with --seed N to ...-sN:
+# ingest_training.py's run_name)
 # An item starts only if its timeout still fits in ${BUDGET_S:-590} s of this call.
 # PARALLEL=1 starts every item at once on the one GPU, each with an equal share
 # of its memory: two long runs fit one call (at most 10 minutes).  It does not
@@ -19,18 +22,9 @@ if [ "${PARALLEL:-0}" = 1 ]; then
     XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.9 / $#, 3))")
     export XLA_PYTHON_CLIENT_MEM_FRACTION
 fi
-run_name() {  # the folder of an item: ALGO[-as][-gru][-cur]-PRESET[-shaped] (agent-specific
-    # critic input, --recurrent, --curriculum, --set shaping=W), so variants of one
-    # algorithm and preset in a call get folders of their own
-    local preset algo gamma limit tmo total extra name
-    read -r preset algo gamma limit tmo total extra <<< "$1"
-    name=$algo
-    case " ${extra:-} " in *agent-specific*) name="$name-as" ;; esac
-    case " ${extra:-} " in *" --recurrent "*) name="$name-gru" ;; esac
-    case " ${extra:-} " in *" --curriculum "*) name="$name-cur" ;; esac
-    name="$name-$preset"
-    case "${extra:-}" in *shaping=*) name="$name-shaped" ;; esac
-    echo "$name"
+run_name() {  # the folder of an item (benchmarks/ingest_training.py's run_name: variants
+    # of one algorithm and preset in a call, e.g. --recurrent or --seed N, get folders of their own)
+    python3 benchmarks/ingest_training.py --name "$1"
 }
 run_item() {  # ITEM NAME (its run_name)
     local preset algo gamma limit tmo total extra name=$2 rc

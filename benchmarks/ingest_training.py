@@ -4,11 +4,11 @@
         "coverage-16ag-hazards ippo 0.99 80 160 15000000 --ent-coef 0.01" ...
 
 SRC is the fetched ``$OUT`` folder of the call; each ITEM is one of the strings given to
-gpu_train.sh, so the run's folder name (ALGO-PRESET, ``-shaped`` with ``--set shaping=W``)
-and its command line are rebuilt the way the script built them. For each run it copies
-``summary.json`` and ``metrics.jsonl`` and writes ``log.txt``: the command line, the card
-and date (and, for a ``PARALLEL=1`` call, that its runs shared the card), and the tail
-of the run's console log. A run without a ``summary.json`` (killed
+gpu_train.sh, so the run's folder name (:func:`run_name`, which the script asks for with
+``--name ITEM``) and its command line are rebuilt the way the script built them.
+For each run it copies ``summary.json`` and ``metrics.jsonl`` and writes ``log.txt``:
+the command line, the card and date (and, for a ``PARALLEL=1`` call, that its runs
+shared the card), and the tail of the run's console log. A run without a ``summary.json`` (killed
 by its timeout, or skipped) is reported and left out, never half copied.
 Then ``training/results.py`` rebuilds docs/results.md from the folders.
 """
@@ -24,16 +24,24 @@ DEST = Path(__file__).resolve().parent / "results" / "training"
 
 
 def run_name(item: str) -> tuple[str, list[str]]:
-    """(folder name, fields) of a gpu_train.sh item, named as the script names it."""
+    """(folder name, fields) of a gpu_train.sh item: ALGO[-as][-gru][-cur]-PRESET[-shaped]
+    [-sSEED] (agent-specific critic input, --recurrent, --curriculum, --set shaping=W,
+    --seed), so that variants of one algorithm and preset in a call get folders of
+    their own.  gpu_train.sh names its folders with this (``--name ITEM``)."""
     fields = item.split()
     if len(fields) < 6:
         raise SystemExit(
             f"item {item!r}: expected PRESET ALGO GAMMA TIME_LIMIT_S TIMEOUT_S TOTAL [ARGS]"
         )
-    preset, algo = fields[0], fields[1]
-    name = f"{algo}-{preset}"
-    if any("shaping=" in f for f in fields[6:]):
-        name += "-shaped"
+    preset, algo, extra = fields[0], fields[1], fields[6:]
+    name = algo
+    name += "-as" if any("agent-specific" in f for f in extra) else ""
+    name += "-gru" if "--recurrent" in extra else ""
+    name += "-cur" if "--curriculum" in extra else ""
+    name += f"-{preset}"
+    name += "-shaped" if any("shaping=" in f for f in extra) else ""
+    seeds = [extra[i + 1] for i, f in enumerate(extra[:-1]) if f == "--seed"]
+    name += f"-s{seeds[-1]}" if seeds else ""
     return name, fields
 
 
@@ -83,6 +91,11 @@ def ingest(
 
 
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv[:1] == ["--name"]:  # gpu_train.sh: the folder of an item
+        print(run_name(" ".join(argv[1:]))[0])
+        return 0
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("src", type=Path, help="the fetched $OUT folder of a gpu_train.sh call")
     p.add_argument("items", nargs="+", help="the item strings given to gpu_train.sh")

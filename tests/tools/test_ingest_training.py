@@ -57,9 +57,24 @@ def test_runs_of_a_parallel_call_say_they_shared_the_card(tmp_path):
     )
 
 
-def test_shaped_runs_are_named_as_gpu_train_names_them():
+def test_variants_are_named_as_gpu_train_names_them():
     assert ingest.run_name(SHAPED)[0] == "ippo-picking-4ag-shaped"
     assert ingest.run_name(ITEM)[0] == "mappo-delivery-tiny-2ag"
+    agru = "coverage-4ag mappo 0.99 80 160 1 --critic-input agent-specific --recurrent"
+    assert ingest.run_name(agru)[0] == "mappo-as-gru-coverage-4ag"
+    cam = "picking-4ag-camera mappo 0.99 400 540 1 --backend warp --num-seeds 1 --seed 2"
+    assert ingest.run_name(cam)[0] == "mappo-picking-4ag-camera-s2"
+    assert ingest.run_name("picking-4ag ippo 0.99 80 160 1 --curriculum c.toml")[0] == (
+        "ippo-cur-picking-4ag"
+    )
+
+
+def test_gpu_train_asks_ingest_for_its_folder_names(capsys):
+    """One source of the naming rules: gpu_train.sh calls ``ingest_training.py --name``."""
+    script = (ROOT / "benchmarks" / "gpu_train.sh").read_text()
+    assert 'python3 benchmarks/ingest_training.py --name "$1"' in script
+    assert ingest.main(["--name", "picking-4ag", "mappo", "0.99", "80", "160", "1"]) == 0
+    assert capsys.readouterr().out == "mappo-picking-4ag\n"
 
 
 def test_command_line_has_the_options_gpu_train_passes():
