@@ -5,7 +5,8 @@ steps of fixed random actions (see its docstring).  Flags, events and the
 PettingZoo wrapper's episode restarts must match exactly; rewards, observations,
 global states and checksums within ``ATOL`` (the CPU backend's physics is MuJoCo
 C in float64 and matches bit for bit in practice; the tolerance absorbs XLA
-rounding a float32 result of the task logic differently).
+rounding a float32 result of the task logic differently), MJX's within
+``MJX_ATOL`` (float32 physics that XLA compiles differently per processor).
 """
 
 from __future__ import annotations
@@ -30,6 +31,11 @@ MJX_GOLDEN_PRESETS = ("picking-4ag-coop", "delivery-small-4ag-twostage", "covera
 #: absolute tolerance of float results (per element; checksums relative, RTOL)
 ATOL = 1e-4
 RTOL = 1e-5
+#: MJX's: its physics runs in float32, and XLA's CPU code differs between processors
+#: (the goldens were recorded on an Intel Xeon; on an AMD EPYC, 2026-12-21, one
+#: global-state entry of delivery-small-4ag-twostage was 1.03e-4 off at step 162,
+#: every flag and event the same)
+MJX_ATOL = 1e-3
 
 
 def _load(preset, backend):
@@ -40,7 +46,7 @@ def _load(preset, backend):
         return {k: d[k] for k in d.files}
 
 
-def _compare(got, want):
+def _compare(got, want, atol=ATOL):
     assert sorted(got) == sorted(want), "the recorded arrays differ in name"
     for k in sorted(want):
         if want[k].dtype.kind in "biu":  # flags, events, restarts
@@ -48,7 +54,7 @@ def _compare(got, want):
         elif k.endswith("sum") or k.endswith("sums"):
             np.testing.assert_allclose(got[k], want[k], rtol=RTOL, err_msg=k)
         else:
-            np.testing.assert_allclose(got[k], want[k], atol=ATOL, rtol=0, err_msg=k)
+            np.testing.assert_allclose(got[k], want[k], atol=atol, rtol=0, err_msg=k)
 
 
 @pytest.mark.parametrize("preset", preset_params(golden_presets()))
@@ -63,4 +69,4 @@ def test_cpu_backend_matches_golden(preset):
 def test_mjx_backend_matches_golden(preset, request):
     if preset not in MJX_GOLDEN_PRESETS and not request.config.getoption("--all-presets"):
         pytest.skip("MJX golden of the other presets: pytest --all-presets")
-    _compare(batch_trajectory(preset, "mjx"), _load(preset, "mjx"))
+    _compare(batch_trajectory(preset, "mjx"), _load(preset, "mjx"), MJX_ATOL)
