@@ -42,16 +42,11 @@ class Backend:
     xp: ClassVar[Any] = np
     physics: Any
 
-    def __init__(
-        self,
-        core,
-        num_envs: int,
-        *,
-        threads=None,
-        autoreset=True,
-        reuse_outputs=False,
-        final_images=True,
-    ):
+    def __init__(self, core, num_envs: int, **options):
+        """B = ``num_envs`` envs of ``core``'s task.  ``options`` are the engine's
+        (:class:`~mjmarl.engine.BatchEnv`): ``threads``, ``autoreset``,
+        ``reuse_outputs`` and ``final_images``; a backend without the capability an
+        option's non-default needs is never given it (the engine refuses first)."""
         raise NotImplementedError
 
     def reset(self, keys):

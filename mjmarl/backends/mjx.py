@@ -153,16 +153,9 @@ class MjxBackend(Backend):
     device_actions = True
     xp = jnp
 
-    def __init__(
-        self,
-        core,
-        num_envs: int,
-        *,
-        threads=None,
-        autoreset=True,
-        reuse_outputs=False,
-        final_images=True,
-    ):
+    def __init__(self, core, num_envs: int, **options):
+        # options: the engine's defaults only (MJX has neither no_autoreset nor
+        # reuse_outputs, threads is the CPU's, final_images concerns cameras)
         task = core.task
         if getattr(task.cfg, "robot", "planar") == "wheeled":
             raise ValueError(

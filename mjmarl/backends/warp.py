@@ -188,19 +188,8 @@ class WarpBackend(MjxBackend):
     #: themselves (rendered inside the jitted step), for the engine to pass through
     renders_in_step = True
 
-    def __init__(
-        self,
-        core,
-        num_envs: int,
-        *,
-        threads=None,
-        autoreset=True,
-        reuse_outputs=False,
-        final_images=True,
-    ):
-        super().__init__(
-            core, num_envs, threads=threads, autoreset=autoreset, reuse_outputs=reuse_outputs
-        )
+    def __init__(self, core, num_envs: int, *, final_images=True, **options):
+        super().__init__(core, num_envs, **options)
         #: whether ``info["final_obs"]`` holds the ended envs' final images (a second
         #: render of the batch in each step) or the state entry only
         self.final_images = bool(final_images)
