@@ -215,20 +215,18 @@ class WarpBackend(MjxBackend):
         state, obs, rew, term, trunc, info, d_end = fused(m, data0, d, ts, t, key, ret, div, action)
         cams = self.cameras
         images, phys = cams.images(m, state.phys)
-        obs = {"state": obs, **images}
-        if not self.final_images:
-            info = {**info, "final_obs": {"state": info["final_obs"]}}
-            return state._replace(phys=phys), obs, rew, term, trunc, info
-        # the frames the ended envs ended in: a second render of the batch, after the
-        # first (its token orders Warp's BVH refits); not a lax.cond on any(done),
-        # which fails under a vmap (MJX's kinematics batching rule inside the branch)
-        end = d_end.replace(_impl=d_end._impl.replace(_jax_token=phys._impl._jax_token))
-        last, end = cams.images(m, end)
-        phys = phys.replace(_impl=phys._impl.replace(_jax_token=end._impl._jax_token))
-        done = info["done"]
-        final_images = {k: jnp.where(_lead(done, v), last[k], v) for k, v in images.items()}
+        final_images = {}  # final_images=False: final_obs holds the state entry only
+        if self.final_images:
+            # the frames the ended envs ended in: a second render of the batch, after the
+            # first (its token orders Warp's BVH refits); not a lax.cond on any(done),
+            # which fails under a vmap (MJX's kinematics batching rule inside the branch)
+            end = d_end.replace(_impl=d_end._impl.replace(_jax_token=phys._impl._jax_token))
+            last, end = cams.images(m, end)
+            phys = phys.replace(_impl=phys._impl.replace(_jax_token=end._impl._jax_token))
+            done = info["done"]
+            final_images = {k: jnp.where(_lead(done, v), last[k], v) for k, v in images.items()}
         info = {**info, "final_obs": {"state": info["final_obs"], **final_images}}
-        return state._replace(phys=phys), obs, rew, term, trunc, info
+        return state._replace(phys=phys), {"state": obs, **images}, rew, term, trunc, info
 
     def pure_step(self, sim, state, actions):
         if self.cameras is None:

@@ -277,16 +277,15 @@ class BatchEnv:
         """A step's outputs with the observations made dicts holding the images."""
         new, obs, reward, terminated, truncated, info = out
         images = self.backend.images(new.phys)
-        if not self.final_images:
-            info = {**info, "final_obs": {"state": info["final_obs"]}}
-            return new, {"state": obs, **images}, reward, terminated, truncated, info
-        final = info["final_state"]
-        final_images = images
-        if final is not new:  # an auto-reset: the ended envs' final frames differ
-            ended = np.flatnonzero(np.asarray(info["done"]))
-            final_images = {k: v.copy() for k, v in images.items()}
-            for k, v in self.backend.images(final.phys, ended).items():
-                final_images[k][ended] = v
+        final_images = {}  # final_images=False: final_obs holds the state entry only
+        if self.final_images:
+            final = info["final_state"]
+            final_images = images
+            if final is not new:  # an auto-reset: the ended envs' final frames differ
+                ended = np.flatnonzero(np.asarray(info["done"]))
+                final_images = {k: v.copy() for k, v in images.items()}
+                for k, v in self.backend.images(final.phys, ended).items():
+                    final_images[k][ended] = v
         info = {**info, "final_obs": {"state": info["final_obs"], **final_images}}
         return new, {"state": obs, **images}, reward, terminated, truncated, info
 

@@ -12,19 +12,16 @@ from ..conftest import cached_batch, camera_presets, key, random_actions, state_
 
 STEPS = 250  # x 8 envs = 2000 random steps of every agent
 
+#: the scout-pick-2d4r presets' second teammate slot (both presets' robots see 0.6 m)
+_SCOUT_2D4R_TEAMMATE = {
+    i: "second teammate slot: a teammate within the robots' 0.6 m sight: never in 2000 random steps"
+    for i in range(34, 40)
+}
 #: observation elements that 2000 random steps leave constant, and why (dm_control's
 #: suite allows documented exceptions); indices follow each task's documented layout
 CONSTANT_OK = {
-    "scout-pick-2d4r": {
-        i: "second teammate slot: "
-        + "a teammate within the robots' 0.6 m sight: never in 2000 random steps"
-        for i in range(34, 40)
-    },
-    "scout-pick-2d4r-nocomm": {
-        i: "second teammate slot: "
-        + "a teammate within the robots' 0.6 m sight: never in 2000 random steps"
-        for i in range(34, 40)
-    },
+    "scout-pick-2d4r": _SCOUT_2D4R_TEAMMATE,
+    "scout-pick-2d4r-nocomm": _SCOUT_2D4R_TEAMMATE,
     "scout-pick-1d2r-nocomm": {
         i: "teammate slot x, y, cos, sin: "
         + "the one teammate seldom within 0.8 m sight in 2000 random steps"
