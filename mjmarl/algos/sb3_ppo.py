@@ -32,6 +32,7 @@ from mjmarl.algos import common
 from mjmarl.wrappers.sb3 import require_sb3
 
 FORMAT = "mjmarl-sb3-checkpoint/1"
+STATE = "state"  # the state vector's entry of a camera env's dict observations
 META_NAME = "mjmarl.json"
 CHECKPOINT_NAME = "checkpoint.zip"
 BEST_NAME = "best.zip"
@@ -85,6 +86,14 @@ class SB3PPOConfig:
     """Gradient clipping norm."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the policy and value MLPs, e.g. 64,64 (or 64 64)."""
+    cnn_channels: tuple[int, ...] = (16, 32)
+    """Camera envs: filters of each conv layer of the CNN per image entry."""
+    cnn_kernel: int = 3
+    """Camera envs: conv kernel size (odd)."""
+    cnn_stride: int = 2
+    """Camera envs: conv stride."""
+    cnn_features: int = 64
+    """Camera envs: features of each image entry's CNN (a ReLU linear layer)."""
     normalize_obs: bool = True
     """VecNormalize observations (the statistics are stored in the checkpoint)."""
     normalize_reward: bool = True
@@ -110,6 +119,7 @@ class SB3PPOConfig:
 
     def __post_init__(self):
         ints_pos = ("num_envs", "total_timesteps", "n_steps", "n_minibatches", "n_epochs")
+        ints_pos += ("cnn_kernel", "cnn_stride", "cnn_features")
         for name in ints_pos + ("eval_episodes", "torch_threads"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -133,16 +143,21 @@ class SB3PPOConfig:
                 raise ValueError(f"{name} must be a finite number, got {v!r}")
             if not ok(v):
                 raise ValueError(f"{name}={v!r} is out of range")
-        arch = tuple(self.net_arch)
-        if not arch or any(not isinstance(h, int) or isinstance(h, bool) or h < 1 for h in arch):
-            raise ValueError(f"net_arch must be positive layer sizes, got {self.net_arch!r}")
+        for name in ("net_arch", "cnn_channels"):
+            arch = tuple(getattr(self, name))
+            if not arch or any(
+                not isinstance(h, int) or isinstance(h, bool) or h < 1 for h in arch
+            ):
+                raise ValueError(f"{name} must be positive layer sizes, got {arch!r}")
+            object.__setattr__(self, name, arch)
+        if self.cnn_kernel % 2 == 0:
+            raise ValueError(f"cnn_kernel must be odd (padding kernel // 2), got {self.cnn_kernel}")
         if not isinstance(self.seed, int) or isinstance(self.seed, bool):
             raise ValueError(f"seed must be an int in 0..2**31-1, got {self.seed!r}")
         if not 0 <= self.seed < 2**31:
             raise ValueError(f"seed must be an int in 0..2**31-1, got {self.seed!r}")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
-        object.__setattr__(self, "net_arch", arch)
         object.__setattr__(self, "set", tuple(self.set))
 
     def validate(self) -> SB3PPOConfig:
@@ -169,14 +184,18 @@ def default_config(preset: str) -> SB3PPOConfig:
 # ----------------------------------------------------------------- policies
 @dataclasses.dataclass(frozen=True)
 class ObsNorm:
-    """VecNormalize's observation transform with frozen statistics."""
+    """VecNormalize's observation transform with frozen statistics (of the state
+    vector; a camera env's dict observation has its ``"state"`` entry normalised and
+    its images passed through, as ``VecNormalize(norm_obs_keys=["state"])`` does)."""
 
     mean: np.ndarray
     var: np.ndarray
     epsilon: float
     clip_obs: float
 
-    def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
+    def normalize_obs(self, obs):
+        if isinstance(obs, dict):
+            return {**obs, STATE: self.normalize_obs(obs[STATE])}
         return np.clip(
             (obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip_obs, self.clip_obs
         ).astype(np.float32)
@@ -200,9 +219,10 @@ class ObsNorm:
 
     @staticmethod
     def from_vecnormalize(vn) -> ObsNorm:
+        rms = vn.obs_rms[STATE] if isinstance(vn.obs_rms, dict) else vn.obs_rms
         return ObsNorm(
-            np.array(vn.obs_rms.mean, np.float64),
-            np.array(vn.obs_rms.var, np.float64),
+            np.array(rms.mean, np.float64),
+            np.array(rms.var, np.float64),
             float(vn.epsilon),
             float(vn.clip_obs),
         )
@@ -214,8 +234,9 @@ class SB3Policy:
     ``obs`` (B, N, D) is flattened to the model's B * N slots (env-major, as in
     :mod:`mjmarl.wrappers.sb3`), normalized by ``obs_norm`` (an :class:`ObsNorm`
     or a live ``VecNormalize``; None: raw) and mapped to actions (B, N, A)
-    float32, or (B, N) int32 for discrete presets.  ``deterministic`` takes the
-    distribution's mode.
+    float32, or (B, N) int32 for discrete presets.  A camera env's ``obs`` is its
+    dict (``"state"`` (B, N, D) and the images (B, N, H, W, C)), the model's a
+    ``MultiInputPolicy``.  ``deterministic`` takes the distribution's mode.
     """
 
     def __init__(self, model, obs_norm=None, deterministic: bool = True):
@@ -225,20 +246,44 @@ class SB3Policy:
         self.obs_norm = obs_norm
         self.deterministic = deterministic
         self.discrete = isinstance(model.action_space, spaces.Discrete)
-        self.obs_dim = int(model.observation_space.shape[0])
+        space = model.observation_space
+        #: the image entries of the model's dict observations (empty: a vector)
+        self.image_keys = tuple(k for k in space.spaces if k != STATE) if _is_dict(space) else ()
+        vec = space[STATE] if self.image_keys else space
+        self.obs_dim = int(vec.shape[0])
 
     def __call__(self, state, obs) -> np.ndarray:
+        if self.image_keys and not isinstance(obs, dict):
+            raise ValueError(
+                f"this policy reads camera images {list(self.image_keys)}: obs must be the "
+                f"camera env's dict, got {type(obs).__name__}"
+            )
+        images = {}
+        if isinstance(obs, dict):
+            missing = [k for k in (STATE, *self.image_keys) if k not in obs]
+            if missing:
+                raise ValueError(f"obs lacks the entries {missing} this policy reads")
+            images = {k: np.asarray(obs[k]) for k in self.image_keys}
+            obs = obs[STATE]
         o = np.asarray(obs, np.float32)
         if o.ndim != 3 or o.shape[-1] != self.obs_dim:
             raise ValueError(f"obs must have shape (B, N, {self.obs_dim}), got {o.shape}")
         b, n, d = o.shape
         flat = o.reshape(b * n, d)
+        if images:
+            flat = {STATE: flat} | {k: v.reshape((b * n,) + v.shape[2:]) for k, v in images.items()}
         if self.obs_norm is not None:
             flat = self.obs_norm.normalize_obs(flat)
         actions, _ = self.model.predict(flat, deterministic=self.deterministic)
         if self.discrete:
             return np.asarray(actions).reshape(b, n).astype(np.int32)
         return np.asarray(actions).reshape(b, n, -1).astype(np.float32)
+
+
+def _is_dict(space) -> bool:
+    from gymnasium import spaces
+
+    return isinstance(space, spaces.Dict)
 
 
 # --------------------------------------------------------------- checkpoints
@@ -266,6 +311,7 @@ def task_signature(env) -> dict[str, Any]:
         "task": task.name,
         "n_agents": int(env.n_agents),
         "obs_shape": list(env.observation_space.shape),
+        "images": {k: list(sp.shape) for k, sp in env.image_spaces.items()},
         "action_space": action,
         "config": _jsonable(dataclasses.asdict(task.cfg)),
     }
@@ -381,6 +427,12 @@ def check_compatible(
             f"{what} expects observations of shape {tuple(meta['obs_shape'])}, but the env's "
             f"are {tuple(sig['obs_shape'])}: a different preset or config"
         )
+    if meta.get("images", {}) != sig["images"]:
+        have = sig["images"] or "none (no camera)"
+        raise ValueError(
+            f"{what} was trained on camera images {meta.get('images') or 'none (no camera)'} "
+            f"(entry: shape), but the env gives {have}: a different camera config"
+        )
     if meta["n_agents"] != sig["n_agents"]:
         raise ValueError(f"{what} has {meta['n_agents']} agents, the env {sig['n_agents']}")
     if meta["action_space"] != sig["action_space"]:
@@ -436,10 +488,12 @@ def load_sb3_policy(
         model = getattr(stable_baselines3, algo).load(os.fspath(path), device="cpu")
     except (zipfile.BadZipFile, EOFError, RuntimeError, KeyError, ValueError) as e:
         raise ValueError(f"checkpoint {os.fspath(path)!r} could not be loaded: {e}") from None
-    if tuple(model.observation_space.shape) != tuple(meta["obs_shape"]):
+    space = model.observation_space
+    vec = space[STATE] if _is_dict(space) else space
+    if tuple(vec.shape) != tuple(meta["obs_shape"]):
         raise ValueError(
             f"checkpoint {os.fspath(path)!r}: model observation shape "
-            f"{model.observation_space.shape} disagrees with its metadata {meta['obs_shape']}"
+            f"{vec.shape} disagrees with its metadata {meta['obs_shape']}"
         )
     norm = None if meta.get("obs_norm") is None else ObsNorm.from_dict(meta["obs_norm"])
     return SB3Policy(model, norm, deterministic=deterministic)
@@ -530,12 +584,28 @@ def train(
     base = MjMarlVecEnv(core, seed=cfg.seed, pad=core.grouped)
     venv = VecMonitor(base)
     normalizer = None
+    cameras = bool(base.image_keys)
     if cfg.normalize_obs or cfg.normalize_reward:
         venv = normalizer = VecNormalize(
-            venv, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward, gamma=cfg.gamma
+            venv,
+            norm_obs=cfg.normalize_obs,
+            norm_reward=cfg.normalize_reward,
+            gamma=cfg.gamma,
+            norm_obs_keys=[STATE] if cameras else None,  # images pass through
         )
+    policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch)}
+    if cameras:  # a MultiInputPolicy with a CNN per image entry (mjmarl.algos.sb3_extractor)
+        from mjmarl.algos.sb3_extractor import CameraExtractor
+
+        policy_kwargs["features_extractor_class"] = CameraExtractor
+        policy_kwargs["features_extractor_kwargs"] = {
+            "channels": list(cfg.cnn_channels),
+            "kernel": cfg.cnn_kernel,
+            "stride": cfg.cnn_stride,
+            "features": cfg.cnn_features,
+        }
     model = PPO(
-        "MlpPolicy",
+        "MultiInputPolicy" if cameras else "MlpPolicy",
         venv,
         learning_rate=cfg.learning_rate,
         n_steps=cfg.n_steps,
@@ -547,7 +617,7 @@ def train(
         ent_coef=cfg.ent_coef,
         vf_coef=cfg.vf_coef,
         max_grad_norm=cfg.max_grad_norm,
-        policy_kwargs={"net_arch": list(cfg.net_arch)},
+        policy_kwargs=policy_kwargs,
         seed=cfg.seed,
         device="cpu",
         verbose=0,

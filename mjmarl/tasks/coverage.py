@@ -50,7 +50,9 @@ lidar classes                   R       with ``lidar_classes``: what each ray
                                         hit, 0 nothing, 1 wall, 2 drone
 ==============================  ======  =========================================
 
-A dead drone's observation is all zeros.  With ``obs="sensors"`` the target,
+A dead drone's observation (the state vector) is all zeros; with a camera its
+images are still rendered, from where it fell (its ``terminated`` flag says it is
+dead; the SB3 VecEnv zeroes them after the death step).  With ``obs="sensors"`` the target,
 hazard and teammate slots are left out (own state, agent id and lidar); with
 ``obs="state+sensors"`` every slice is there.  The lidar lies in the drone's
 flight plane: it sees the walls (``cruise_altitude + 0.6`` m tall) and the other

@@ -15,6 +15,18 @@ too).  ``num_envs`` (SB3's name) is the number of slots; the number of batched
 envs is :attr:`MjMarlVecEnv.num_batch_envs`, the agents per env that have slots
 :attr:`MjMarlVecEnv.n_agents`.
 
+**Cameras.**  On a camera env (``camera="rgb"`` etc.; :attr:`MjMarlVecEnv.image_keys`)
+the observation space is a ``Dict`` of ``"state"`` (``(D,)`` float32) and the
+camera's image entries (``"rgb"`` ``(H, W, 3)`` uint8, ``"depth"`` ``(H, W, 1)``
+float32, ``"segmentation"`` ``(H, W, 1)`` uint8), the layout of the PettingZoo
+env's; observations are dicts of ``(B * N, ...)`` arrays and a
+``terminal_observation`` is a dict of one slot's entries (so the BatchEnv must keep
+``final_images=True``).  Train them with SB3's ``MultiInputPolicy``: SB3 wraps the
+env in ``VecTransposeImage`` for the RGB entry by itself, and ``VecNormalize`` takes
+``norm_obs_keys=["state"]``; ``mjmarl train PRESET --algo sb3-ppo`` uses
+:class:`mjmarl.algos.sb3_extractor.CameraExtractor`, a small CNN per image entry.
+A task of several agent groups has no camera.
+
 **Agent groups** (:mod:`mjmarl.tasks.groups`).  One SB3 policy has one
 observation and one action space, so a task with several agent groups (a team
 of robots and drones) needs one of two choices, else ``ValueError`` naming the
@@ -127,6 +139,7 @@ first used, not when this module (or :mod:`mjmarl`) is imported.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -240,17 +253,20 @@ class _SlotVecEnv:
             self.preset = env
         else:
             raise ValueError(f"env must be a preset name or a BatchEnv, got {type(env).__name__}")
-        if core.camera is not None:
+        if core.camera is not None and not core.final_images:
             raise ValueError(
-                "the SB3 adapter takes vector observations only, and this env has cameras "
-                f"(camera={core.task.cfg.camera!r}: dict observations with images); use "
-                "mjmarl.parallel_env or the batched env, or camera='none'"
+                "MjMarlVecEnv needs the camera images of the frames episodes end in (SB3's "
+                "terminal_observation), and this BatchEnv was made with final_images=False"
             )
         self.core = core
         self.overrides = dict(overrides)
         self.num_batch_envs = core.num_envs
         self.discrete = core.discrete
         obs_space, act_space = self._served(group, others, pad)
+        #: the image entries of a camera env's dict observations (empty: vectors)
+        self.image_keys = tuple(core.image_spaces)
+        if self.image_keys:  # a task of agent groups has no camera (its config refuses one)
+            obs_space = spaces.Dict(OrderedDict([("state", obs_space), *core.image_spaces.items()]))
         #: agents per env that have slots (the served group's, else the task's)
         self.n_agents = self._stop - self._first
         self._render_mode = render_mode
@@ -375,7 +391,7 @@ class _SlotVecEnv:
         self._reset_seeds()
         self._reset_options()
         self.state, obs = self.core.reset(seed_key(seed))
-        obs = np.array(obs, np.float32)
+        obs = _host(obs)
         self._dead = np.zeros((self.num_batch_envs, self.core.n_agents), bool)
         self._actions = None
         self._frames.clear()
@@ -385,9 +401,11 @@ class _SlotVecEnv:
         ]
         return self._slot_obs(obs)
 
-    def _slot_obs(self, obs: np.ndarray) -> np.ndarray:
+    def _slot_obs(self, obs):
         """The slots' (num_slots, D) observations of the (B, N, D) padded ones (the
-        other groups' kept for ``others``)."""
+        other groups' kept for ``others``); a camera env's dicts entry by entry."""
+        if isinstance(obs, dict):
+            return {k: v.reshape((self.num_envs,) + v.shape[2:]) for k, v in obs.items()}
         if self.group is None:
             return obs.reshape(self.num_envs, -1)
         self._obs = obs
@@ -435,7 +453,7 @@ class _SlotVecEnv:
         state, obs, rew, term, trunc, info = self.core.step_unchecked(self.state, acts)
         self.state = state
         self._frames.clear()
-        obs = np.array(obs, np.float32)
+        obs = _host(obs)
         rew = np.array(rew, np.float32)
         term = np.asarray(term, bool)
         trunc = np.asarray(trunc, bool)
@@ -444,7 +462,8 @@ class _SlotVecEnv:
         done = (term | env_done[:, None]) & ~was_dead
         rew[was_dead] = 0.0
         dead = (was_dead | term) & ~env_done[:, None]
-        obs[dead] = 0.0
+        for v in obs.values() if isinstance(obs, dict) else (obs,):
+            v[dead] = 0
         self._dead = dead
         first, stop, cols = self._first, self._stop, self._obs_cols
         if self.group is not None:  # the served group's agents only
@@ -452,7 +471,19 @@ class _SlotVecEnv:
             dead = dead[:, first:stop]
         infos: list[dict[str, Any]] = [{"alive": not d} for d in dead.reshape(-1)]
         if done.any() or env_done.any():
-            final_obs = np.asarray(info["final_obs"], np.float32)[:, first:stop, :cols]
+            final_obs = info["final_obs"]
+            if isinstance(final_obs, dict):  # a camera env (no agent groups)
+                final = {k: np.asarray(v) for k, v in final_obs.items()}
+                final["state"] = final["state"].astype(np.float32, copy=False)
+
+                def terminal(b, n):
+                    return {k: v[b, n].copy() for k, v in final.items()}
+            else:
+                final = np.asarray(final_obs, np.float32)[:, first:stop, :cols]
+
+                def terminal(b, n):
+                    return final[b, n].copy()
+
             ret = np.asarray(info["episode_return"], np.float32)
             team = ret.sum(-1)
             ret = ret[:, first:stop]
@@ -462,7 +493,7 @@ class _SlotVecEnv:
                     infos[b * n_ag + n].update(env_done=True, team_return=float(team[b]))
             for b, n in np.argwhere(done):
                 infos[b * n_ag + n].update(
-                    terminal_observation=final_obs[b, n].copy(),
+                    terminal_observation=terminal(b, n),
                     **{"TimeLimit.truncated": bool(trunc[b] and not term[b, n])},
                     agent_return=float(ret[b, n]),
                 )
@@ -597,6 +628,14 @@ class _SlotVecEnv:
         """(B, S) global state of the current step (for centralized critics)."""
         self._need_reset()
         return np.asarray(self.state.global_state)
+
+
+def _host(obs):
+    """A step's observations as fresh host arrays (written to: dead agents' are
+    zeroed): float32 vectors, or a camera env's dict (images keep their dtypes)."""
+    if isinstance(obs, dict):
+        return {k: np.array(v, np.float32 if k == "state" else None) for k, v in obs.items()}
+    return np.array(obs, np.float32)
 
 
 _CLASS: type | None = None

@@ -301,7 +301,6 @@ def test_pettingzoo_dict_spaces_api_test_and_copies():
 
 
 def test_vector_only_adapters_refuse_camera_envs():
-    with pytest.raises(ValueError, match="camera"):
-        mjmarl.sb3_vec_env("picking-2ag-camera-small")
+    # (the SB3 VecEnv takes camera envs: tests/algos/test_sb3_camera.py)
     with pytest.raises(ValueError, match="camera"):
         mjmarl.gym_env("picking-2ag-camera-small")
