@@ -6,7 +6,8 @@ agents; ``VecMonitor`` and ``VecNormalize`` wrap it.  A task of several agent
 groups (robots and drones) trains that one policy over the padded spaces
 (``pad=True`` of the VecEnv: an agent sees its own entries then zeros, and only its
 own action channels act); one policy per group is ``--algo mappo`` / ``ippo``.
-:func:`train` evaluates through an ``eval_fn`` callback every ``eval_every`` agent-steps, reports
+:func:`train` evaluates through an ``eval_fn`` callback every ``eval_every`` agent-steps
+(during rollouts, with the policy that collects them) and once on the final model, reports
 metrics to ``progress_fn`` and writes ``checkpoint.zip`` (periodic and final)
 and ``best.zip`` (best evaluation), SB3 zips with ``mjmarl.json`` inside.
 Outputs, defaults per preset and checkpoints: ``docs/training.md``.
@@ -666,7 +667,9 @@ def train(
     due = {"eval": cfg.eval_every, "ckpt": cfg.checkpoint_every}
 
     def on_step(t: int) -> None:
-        if eval_fn is not None and t >= due["eval"]:
+        # (an evaluation in the last rollout would see the policy before its final
+        # update: the one after learn() evaluates the final model instead)
+        if eval_fn is not None and due["eval"] <= t < cfg.total_timesteps:
             while due["eval"] <= t:
                 due["eval"] += cfg.eval_every
             evaluate(t)
@@ -680,7 +683,7 @@ def train(
         model.learn(
             cfg.total_timesteps, callback=_make_callback(on_step), progress_bar=cfg.progress
         )
-        if eval_fn is not None and (not evals or evals[-1][0] != model.num_timesteps):
+        if eval_fn is not None:  # the final model (after the last rollout's update)
             evaluate(model.num_timesteps)
         save(out / CHECKPOINT_NAME)
     finally:
