@@ -26,20 +26,13 @@ from mjmarl.algos import sb3_ppo  # noqa: E402
 from mjmarl.algos.common import EVAL_SEED_OFFSET  # noqa: E402
 from mjmarl.algos.sb3_extractor import CameraExtractor  # noqa: E402
 from mjmarl.tools import runs  # noqa: E402
+from mjmarl.viz.record import record  # noqa: E402
 from mjmarl.wrappers.sb3 import MjMarlVecEnv  # noqa: E402
 
 from ..conftest import cached_batch  # noqa: E402
-from .test_sb3 import _kill, rand_actions  # noqa: E402
+from .test_sb3 import _kill, _one_torch_thread, rand_actions  # noqa: E402, F401 (autouse)
 
 CAM = "picking-2ag-camera-small"  # 2 robots, 16x16 RGB each, obs="sensors"
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def _flat(x):
@@ -217,6 +210,11 @@ def test_sb3_trains_and_checkpoints_a_camera_policy(trained_camera):
         loaded(state, obs["state"])
     with pytest.raises(ValueError, match=r"lacks the entries \['depth'\]"):
         loaded(state, {k: v for k, v in obs.items() if k != "depth"})
+    # the recorder drives it with the camera env's dicts (mjmarl record / the trainer's end)
+    one = mjmarl.make_batch(CAM, 1, camera="rgb+depth", camera_segmentation=True, max_steps=6)
+    out = path.parent / "cam.mp4"
+    res = record(one, loaded, 1, rerun=path.parent / "cam.rrd", camera_video=out, progress=False)
+    assert res.steps == 6 and res.episode_returns.shape == (1, 2) and out.stat().st_size > 0
 
 
 def test_vector_checkpoint_refuses_a_camera_env(tmp_path):
