@@ -32,7 +32,7 @@ from stable_baselines3.common.preprocessing import is_image_space, is_image_spac
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-STATE = "state"
+from mjmarl.engine.batch import STATE
 
 
 class _ImageCNN(nn.Module):

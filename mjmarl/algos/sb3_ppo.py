@@ -28,12 +28,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from mjmarl.algos import common
+from mjmarl.engine.batch import STATE
 from mjmarl.wrappers.sb3 import require_sb3
 
 FORMAT = "mjmarl-sb3-checkpoint/1"
-STATE = "state"  # the state vector's entry of a camera env's dict observations
 META_NAME = "mjmarl.json"
 CHECKPOINT_NAME = "checkpoint.zip"
 BEST_NAME = "best.zip"
@@ -241,15 +242,14 @@ class SB3Policy:
     """
 
     def __init__(self, model, obs_norm=None, deterministic: bool = True):
-        from gymnasium import spaces
-
         self.model = model
         self.obs_norm = obs_norm
         self.deterministic = deterministic
         self.discrete = isinstance(model.action_space, spaces.Discrete)
         space = model.observation_space
         #: the image entries of the model's dict observations (empty: a vector)
-        self.image_keys = tuple(k for k in space.spaces if k != STATE) if _is_dict(space) else ()
+        dict_obs = isinstance(space, spaces.Dict)
+        self.image_keys = tuple(k for k in space.spaces if k != STATE) if dict_obs else ()
         vec = space[STATE] if self.image_keys else space
         self.obs_dim = int(vec.shape[0])
 
@@ -279,12 +279,6 @@ class SB3Policy:
         if self.discrete:
             return np.asarray(actions).reshape(b, n).astype(np.int32)
         return np.asarray(actions).reshape(b, n, -1).astype(np.float32)
-
-
-def _is_dict(space) -> bool:
-    from gymnasium import spaces
-
-    return isinstance(space, spaces.Dict)
 
 
 # --------------------------------------------------------------- checkpoints
@@ -490,7 +484,7 @@ def load_sb3_policy(
     except (zipfile.BadZipFile, EOFError, RuntimeError, KeyError, ValueError) as e:
         raise ValueError(f"checkpoint {os.fspath(path)!r} could not be loaded: {e}") from None
     space = model.observation_space
-    vec = space[STATE] if _is_dict(space) else space
+    vec = space[STATE] if isinstance(space, spaces.Dict) else space
     if tuple(vec.shape) != tuple(meta["obs_shape"]):
         raise ValueError(
             f"checkpoint {os.fspath(path)!r}: model observation shape "

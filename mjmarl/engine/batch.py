@@ -7,6 +7,7 @@ it never branches on the backend's name.  See :mod:`mjmarl.engine` for the API.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from pathlib import Path
 
 import gymnasium
@@ -22,6 +23,9 @@ from mjmarl.tasks import Task
 from mjmarl.tasks.groups import check_groups
 from mjmarl.util.arrays import pad_last
 from mjmarl.util.forking import check_not_forked
+
+#: the entry of the state vector in a camera env's dict observations
+STATE = "state"
 
 
 class UnsupportedError(ValueError, NotImplementedError):
@@ -170,6 +174,16 @@ class BatchEnv:
             k: gymnasium.spaces.Box(lo, hi, shape, dtype)
             for k, (shape, dtype, lo, hi) in (self.camera.spaces if self.camera else {}).items()
         }
+        #: one agent's observation space as wrappers show it: ``observation_space``, or
+        #: with a camera the ``Dict`` of :data:`STATE` (first: an OrderedDict, as
+        #: gymnasium sorts a plain dict's keys) and :attr:`image_spaces`
+        self.agent_observation_space = (
+            gymnasium.spaces.Dict(
+                OrderedDict([(STATE, self.observation_space), *self.image_spaces.items()])
+            )
+            if self.image_spaces
+            else self.observation_space
+        )
         #: the task's agent groups (:mod:`mjmarl.tasks.groups`); one for most tasks
         self.groups = task.groups
         check_groups(self.groups, self.n_agents, self.discrete)
@@ -248,7 +262,7 @@ class BatchEnv:
         if not self._host_images:
             return out
         state, obs = out
-        return state, {"state": obs, **self.backend.images(state.phys)}
+        return state, {STATE: obs, **self.backend.images(state.phys)}
 
     def step(self, state: EnvState, actions):
         """Validated step: raises ValueError on a bad action array.
@@ -286,8 +300,8 @@ class BatchEnv:
                 final_images = {k: v.copy() for k, v in images.items()}
                 for k, v in self.backend.images(final.phys, ended).items():
                     final_images[k][ended] = v
-        info = {**info, "final_obs": {"state": info["final_obs"], **final_images}}
-        return new, {"state": obs, **images}, reward, terminated, truncated, info
+        info = {**info, "final_obs": {STATE: info["final_obs"], **final_images}}
+        return new, {STATE: obs, **images}, reward, terminated, truncated, info
 
     def controls(self, state: EnvState, actions):
         """Controls (B, nu) that ``actions`` give at ``state`` (the task's act; on

@@ -62,10 +62,8 @@ wrappers and SB3's ``SubprocVecEnv`` rely on this.
 from __future__ import annotations
 
 import warnings
-from collections import OrderedDict
 from collections.abc import Mapping
 
-import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
@@ -152,10 +150,7 @@ class MjMarlParallelEnv(ParallelEnv):
         #: the image keys of a camera env (empty without a camera)
         self._images = tuple(self.core.image_spaces)
         if self._images:
-            # (an OrderedDict keeps "state" first: gymnasium sorts a plain dict's keys)
-            space = gymnasium.spaces.Dict(
-                OrderedDict([("state", self._obs_space), *self.core.image_spaces.items()])
-            )
+            space = self.core.agent_observation_space
             self._obs_spaces = dict.fromkeys(self.possible_agents, space)
         self.state_space = self.core.global_state_space
         self._act_shape = self._act_space.shape

@@ -139,7 +139,6 @@ first used, not when this module (or :mod:`mjmarl`) is imported.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -147,6 +146,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mjmarl.engine import BatchEnv, EnvState, check_seed, make_batch, seed_key
+from mjmarl.engine.batch import STATE
 
 # MjMarlVecEnv is defined on first access (module __getattr__, below)
 __all__ = ["MjMarlVecEnv", "sb3_vec_env"]  # noqa: F822
@@ -266,7 +266,7 @@ class _SlotVecEnv:
         #: the image entries of a camera env's dict observations (empty: vectors)
         self.image_keys = tuple(core.image_spaces)
         if self.image_keys:  # a task of agent groups has no camera (its config refuses one)
-            obs_space = spaces.Dict(OrderedDict([("state", obs_space), *core.image_spaces.items()]))
+            obs_space = core.agent_observation_space
         #: agents per env that have slots (the served group's, else the task's)
         self.n_agents = self._stop - self._first
         self._render_mode = render_mode
@@ -471,18 +471,12 @@ class _SlotVecEnv:
             dead = dead[:, first:stop]
         infos: list[dict[str, Any]] = [{"alive": not d} for d in dead.reshape(-1)]
         if done.any() or env_done.any():
-            final_obs = info["final_obs"]
-            if isinstance(final_obs, dict):  # a camera env (no agent groups)
-                final = {k: np.asarray(v) for k, v in final_obs.items()}
-                final["state"] = final["state"].astype(np.float32, copy=False)
-
-                def terminal(b, n):
-                    return {k: v[b, n].copy() for k, v in final.items()}
+            final = info["final_obs"]
+            if isinstance(final, dict):  # a camera env (no agent groups)
+                final = {k: np.asarray(v) for k, v in final.items()}
+                final[STATE] = final[STATE].astype(np.float32, copy=False)
             else:
-                final = np.asarray(final_obs, np.float32)[:, first:stop, :cols]
-
-                def terminal(b, n):
-                    return final[b, n].copy()
+                final = np.asarray(final, np.float32)[:, first:stop, :cols]
 
             ret = np.asarray(info["episode_return"], np.float32)
             team = ret.sum(-1)
@@ -493,7 +487,7 @@ class _SlotVecEnv:
                     infos[b * n_ag + n].update(env_done=True, team_return=float(team[b]))
             for b, n in np.argwhere(done):
                 infos[b * n_ag + n].update(
-                    terminal_observation=terminal(b, n),
+                    terminal_observation=_slot_entry(final, b, n),
                     **{"TimeLimit.truncated": bool(trunc[b] and not term[b, n])},
                     agent_return=float(ret[b, n]),
                 )
@@ -634,8 +628,15 @@ def _host(obs):
     """A step's observations as fresh host arrays (written to: dead agents' are
     zeroed): float32 vectors, or a camera env's dict (images keep their dtypes)."""
     if isinstance(obs, dict):
-        return {k: np.array(v, np.float32 if k == "state" else None) for k, v in obs.items()}
+        return {k: np.array(v, np.float32 if k == STATE else None) for k, v in obs.items()}
     return np.array(obs, np.float32)
+
+
+def _slot_entry(obs, b: int, n: int):
+    """A copy of agent ``n`` of env ``b`` in (B, N, ...) observations (or a dict of them)."""
+    if isinstance(obs, dict):
+        return {k: v[b, n].copy() for k, v in obs.items()}
+    return obs[b, n].copy()
 
 
 _CLASS: type | None = None

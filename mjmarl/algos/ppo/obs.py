@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-STATE = "state"  # the dict entry of the state vector (the one normalised)
+from mjmarl.engine.batch import STATE  # the dict entry of the state vector (the one normalised)
 
 
 @dataclasses.dataclass(frozen=True)
