@@ -6,6 +6,7 @@ training, checkpoints and the CLI."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import runpy
 import sys
@@ -275,3 +276,40 @@ def test_only_learners_that_read_the_final_images_ask_the_env_for_them(algo, fin
     args = Args(algo=algo, num_seeds=1, num_envs=2, num_steps=4, threads=1)
     runner = Runner(PRESET, args, {})
     assert runner.env.final_images is final
+
+
+@pytest.mark.parametrize(
+    "algo", ["mappo", "ippo", pytest.param("cppo-cfb", marks=pytest.mark.slow)]
+)
+def test_the_learn_step_encodes_the_images_a_chunk_of_the_rollout_at_a_time(algo):
+    """The passes over the whole rollout (old log probabilities, IPPO's values,
+    cppo-cfb's baselines) run in chunks of about one minibatch (learn.over_steps), so
+    the compiled learn step's temporary memory grows with the rollout by the copies of
+    its images the shuffle makes, not by the encoder's activations of every sample.
+    One pass over all samples made it 4.0x (mappo, ippo) from T = 16 to 64 at the
+    same minibatch size; chunked 1.5x.  On a GPU (B = 1,024, T = 64, 4 agents, 64x64
+    RGB) that one pass asked XLA for 94 GiB."""
+    from mjmarl.algos.ppo.learn import learn, over_steps
+    from mjmarl.algos.ppo.rollout import Runner
+    from mjmarl.algos.ppo.state import normalized_inputs
+
+    args = Args(algo=algo, num_seeds=1, num_envs=4, num_steps=16, num_minibatches=4, threads=1)
+    runner = Runner(PRESET, args, {})
+    ts, carry = runner.init()
+    _, _, traj16 = runner._rollout_cpu(ts, carry)
+    # in chunks (4 of 4 steps) what one pass gives
+    one = jax.tree.map(lambda x: x[0], (ts, traj16))
+    obs_in = normalized_inputs(runner.setup, one[0].obs_stats, one[1].obs)
+    logp = functools.partial(runner.setup.policy.log_prob_entropy, one[0].params["actor"])
+    whole = logp(obs_in, one[1].raw_action)
+    chunked = over_steps(runner.setup, True, logp, obs_in, one[1].raw_action)
+    np.testing.assert_allclose(chunked[0], whole[0], rtol=1e-5, atol=1e-5)
+    # the same rollout 4 times over (K, T, ...): T = 64, minibatches of the same size
+    traj64 = jax.tree.map(lambda x: np.concatenate([x] * 4, axis=1), traj16)
+    temp = {}
+    for steps, traj in ((16, traj16), (64, traj64)):
+        a = dataclasses.replace(args, num_steps=steps, num_minibatches=steps // 4)
+        setup = dataclasses.replace(runner.setup, args=a)
+        fn = jax.jit(jax.vmap(functools.partial(learn, setup)))
+        temp[steps] = fn.lower(ts, traj, None).compile().memory_analysis().temp_size_in_bytes
+    assert temp[64] < 2.5 * temp[16], temp

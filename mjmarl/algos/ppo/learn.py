@@ -3,7 +3,13 @@
 
 Recurrent runs unroll the GRUs over the rollout from its first hidden states and
 shuffle whole agent sequences (:func:`~.losses.recurrent_ppo_loss`); cppo-cfb
-values the steps with its Q critic and counterfactual baselines (:mod:`.cfb`)."""
+values the steps with its Q critic and counterfactual baselines (:mod:`.cfb`).
+
+With camera images the networks' passes over the whole rollout (the old log
+probabilities, IPPO's values, cppo-cfb's baselines) run in chunks of
+``T // num_minibatches`` steps (:func:`over_steps`), so that the image encoder's
+activations are live for about one minibatch of samples at a time, as in the
+minibatch updates, never for the whole rollout."""
 
 from __future__ import annotations
 
@@ -44,6 +50,23 @@ def _split_samples(setup: Setup, mbs: Minibatch) -> Minibatch:
     if mesh is None or mbs.mask.shape[1] % mesh.size:
         return mbs
     return jax.lax.with_sharding_constraint(mbs, md.env_sharding(mesh, 1))
+
+
+def over_steps(setup: Setup, images: bool, fn, *xs):
+    """``fn(*xs)`` of rollout inputs with a leading T axis (pytrees: dict observations,
+    a Transition).  With ``images`` (the inputs hold camera images that ``fn`` encodes),
+    ``fn`` runs on chunks of ``T // num_minibatches`` steps in turn (``lax.map``): about
+    one minibatch of samples each.  One pass over the whole rollout would hold the
+    first conv layer's float32 output of every sample at once: at B = 1,024, T = 64,
+    4 agents and 64x64 RGB that is 16 GiB, and 3 such runs did not fit one 80 GB card
+    (``tests/algos/test_camera_train.py`` checks the compiled learn step's temporary
+    memory).  ``fn`` must treat steps independently (every caller's does).  Without
+    images: one call, as before."""
+    t = jax.tree.leaves(xs)[0].shape[0]
+    chunk = max(1, t // setup.args.num_minibatches)
+    if not images or chunk >= t:
+        return fn(*xs)
+    return jax.lax.map(lambda x: fn(*x), xs, batch_size=chunk)
 
 
 def _recurrent_values(setup: Setup, ts: TrainState, traj: Transition, obs_in, c_in, c_next, rnn0):
@@ -160,18 +183,32 @@ def learn(setup: Setup, ts: TrainState, traj: Transition, rnn0: RNNCarry | None 
         local,
     )
     key = ts.key
+    images = setup.layout is not None and setup.layout.has_images
     if setup.recurrent:
         values, next_values, old_logp = _recurrent_values(
             setup, ts, traj, obs_in, c_in, c_next, rnn0
         )
     elif setup.cfb:  # Q(s, u) and the counterfactual baselines (mjmarl.algos.ppo.cfb)
         key, sub = jax.random.split(key)
-        values, base, next_values, c_in = cfb.values_and_baselines(
-            setup, ts, traj, c_in, c_next, obs_in, sub
-        )
+
+        def q_values(traj, c_in, c_next, obs_in, k):
+            return cfb.values_and_baselines(setup, ts, traj, c_in, c_next, obs_in, k)
+
+        # with images a key per step (the chunks sample apart); else the one key
+        sub = jax.random.split(sub, traj.reward.shape[0]) if images else sub
+        if images:
+            values, base, next_values, c_in = over_steps(
+                setup, True, q_values, traj, c_in, c_next, obs_in, sub
+            )
+        else:
+            values, base, next_values, c_in = q_values(traj, c_in, c_next, obs_in, sub)
     else:
-        values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_in))
-        next_values = norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, c_next))
+
+        def value(x):
+            return norm.denormalize(ts.value_stats, setup.critic.apply(critic_p, x))
+
+        values = over_steps(setup, images and local, value, c_in)
+        next_values = over_steps(setup, images and local, value, c_next)
     ended = traj.terminated | traj.done[..., None]
     advantages, returns = gae(
         traj.reward, values, next_values, traj.terminated, ended, a.gamma, a.gae_lambda
@@ -179,7 +216,13 @@ def learn(setup: Setup, ts: TrainState, traj: Transition, rnn0: RNNCarry | None 
     if setup.cfb:
         advantages = (returns if a.cfb_advantage == "return" else values) - base
     if not setup.recurrent:
-        old_logp, _ = setup.policy.log_prob_entropy(actor_p, obs_in, traj.raw_action)
+        old_logp, _ = over_steps(
+            setup,
+            images,
+            lambda o, u: setup.policy.log_prob_entropy(actor_p, o, u),
+            obs_in,
+            traj.raw_action,
+        )
 
     # value normalisation: targets in the units of the updated return statistics
     value_stats = norm.update(ts.value_stats, returns, mask) if a.norm_value else ts.value_stats
