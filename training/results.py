@@ -168,9 +168,40 @@ def _expected(expect) -> list[tuple[str, str]]:
     return [tuple(e.split("@", 1)) if "@" in e else (e, "") for e in expect]
 
 
+def _needs(preset: str) -> frozenset[str]:
+    """The backend capabilities a preset's config needs (``{"camera"}`` for a camera
+    preset); empty for a name that is not a registered preset (an old results folder)."""
+    from mjmarl.engine.registry import get_preset
+
+    try:
+        cfg = get_preset(preset).config
+    except ValueError:
+        return frozenset()
+    return frozenset({"camera"}) if cfg.get("camera", "none") != "none" else frozenset()
+
+
+def _device_for(preset: str, dev: str) -> str:
+    """The device an expected ``METHOD@dev`` run of ``preset`` is asked on: ``dev``, or,
+    when ``dev`` is a backend without a capability the preset needs (cameras on
+    ``mjx``), the first GPU backend that has them (``warp``): the table asks for a run
+    that can exist, never one the backend refuses."""
+    from mjmarl.backends import BACKENDS
+
+    cls = BACKENDS.get(dev)
+    missing = _needs(preset) - cls.capabilities if cls is not None else frozenset()
+    if not missing:
+        return dev
+    able = [
+        n for n, c in BACKENDS.items() if missing <= c.capabilities and "pure" in c.capabilities
+    ]
+    return able[0] if able else dev
+
+
 def table(runs: dict[Key, Run], baselines: dict, expect=()) -> str:
     """The Markdown table; an expected method (``"mappo"``, or ``"mappo@mjx"`` for one
-    device) that has no run of a preset gets a "not run yet" row."""
+    device) that has no run of a preset gets a "not run yet" row.  A preset that the
+    expected device's backend cannot run (a camera preset on ``mjx``) is expected on
+    one that can (:func:`_device_for`)."""
     wanted = _expected(expect)
     presets = {p for p, _, _ in runs} | {p for p, _ in baselines}
     presets = sorted(presets, key=lambda p: (p.split("-")[0], p))
@@ -200,7 +231,7 @@ def table(runs: dict[Key, Run], baselines: dict, expect=()) -> str:
                     f"| {int(mean_std(r.env_steps)[0]):,} | {mean_std(r.env_steps_per_s)[0]:,.0f} "
                     f"| {mean_std(r.wall_s)[0]:.0f} | {r.device} |"
                 )
-            for dev in sorted({d for m, d in wanted if m == method}):
+            for dev in sorted({_device_for(p, d) for m, d in wanted if m == method}):
                 ran = any(d == dev for d, _ in mine) if dev else bool(mine)
                 if not ran:
                     lines.append(

@@ -103,6 +103,24 @@ def test_runs_on_different_devices_are_separate_rows(tmp_path):
     assert len(only_cpu) == 2 and "not run yet" in only_cpu[1] and "cpu" in only_cpu[0]
 
 
+def test_a_camera_preset_is_expected_on_a_backend_with_cameras(tmp_path):
+    # MJX has no cameras: a camera preset's mappo@mjx is asked for on warp, and a
+    # warp run meets it (no "not run yet" row for a run the backend would refuse)
+    warp = _mappo_dir(tmp_path, "warp", finals=(0.479,))
+    s = json.loads((warp / "summary.json").read_text())
+    (warp / "summary.json").write_text(
+        json.dumps(s | {"backend": "warp", "preset": "picking-4ag-camera"})
+    )
+    rows = results.table(results.pool([warp]), {}, expect=["ippo@mjx", "mappo@mjx"])
+    cells = [[c.strip() for c in r.split("|")[1:-1]] for r in rows.splitlines()[2:]]
+    assert [(c[0], c[1], c[2], c[-1]) for c in cells] == [
+        ("picking-4ag-camera", "ippo", "not run yet", "warp"),
+        ("picking-4ag-camera", "mappo", "0.479 ± 0.000", "warp"),
+    ]
+    assert results._device_for("picking-4ag", "mjx") == "mjx"  # no camera: unchanged
+    assert results._device_for("no-such-preset", "mjx") == "mjx"  # an old folder's name
+
+
 def test_a_shaped_run_is_its_own_method_with_its_task_return_curve(tmp_path):
     plain = _mappo_dir(tmp_path, "plain", finals=(0.1, 0.2, 0.3))
     shaped = _mappo_dir(tmp_path, "shaped", finals=(0.5, 0.6, 0.7))
