@@ -278,17 +278,15 @@ def test_only_learners_that_read_the_final_images_ask_the_env_for_them(algo, fin
     assert runner.env.final_images is final
 
 
-@pytest.mark.parametrize(
-    "algo", ["mappo", "ippo", pytest.param("cppo-cfb", marks=pytest.mark.slow)]
-)
+@pytest.mark.parametrize("algo", ["ippo", pytest.param("cppo-cfb", marks=pytest.mark.slow)])
 def test_the_learn_step_encodes_the_images_a_chunk_of_the_rollout_at_a_time(algo):
     """The passes over the whole rollout (old log probabilities, IPPO's values,
-    cppo-cfb's baselines) run in chunks of about one minibatch (learn.over_steps), so
-    the compiled learn step's temporary memory grows with the rollout by the copies of
-    its images the shuffle makes, not by the encoder's activations of every sample.
-    One pass over all samples made it 4.0x (mappo, ippo) from T = 16 to 64 at the
-    same minibatch size; chunked 1.5x.  On a GPU (B = 1,024, T = 64, 4 agents, 64x64
-    RGB) that one pass asked XLA for 94 GiB."""
+    cppo-cfb's baselines; MAPPO has the first alone) run in chunks of about one
+    minibatch (learn.over_steps), so the compiled learn step's temporary memory grows
+    with the rollout by the copies of its images the shuffle makes, not by the
+    encoder's activations of every sample.  One pass over all samples made it 4.0x
+    from T = 16 to 64 at the same minibatch size; chunked 1.5x.  On a GPU (B = 1,024,
+    T = 64, 4 agents, 64x64 RGB) that one pass asked XLA for 94 GiB."""
     from mjmarl.algos.ppo.learn import learn, over_steps
     from mjmarl.algos.ppo.rollout import Runner
     from mjmarl.algos.ppo.state import normalized_inputs
