@@ -5,7 +5,11 @@ single agent that controls every robot, so any single-agent library runs on it
 (SB3's ``DummyVecEnv`` / ``SubprocVecEnv``, gymnasium's vector envs, wrappers):
 
 - **Observation** ``Box((N * D,), float32)``: the agents' observations
-  concatenated in agent order; a finished (dead) agent's block is zeros.
+  concatenated in agent order; a finished (dead) agent's block is zeros.  With
+  a camera (``camera != "none"``) a ``Dict``: ``"state"`` that ``Box((N * D,),
+  float32)`` and each image entry of the agents' cameras stacked in agent order,
+  ``"rgb"`` ``Box((N, H, W, 3), uint8)``, ``"depth"`` ``Box((N, H, W, 1),
+  float32)``, ...; a finished agent's images are zeros too.
 - **Action** ``Box((N * A,), float32)`` for continuous tasks (agent ``i``'s
   command is ``action[i * A:(i + 1) * A]``), ``MultiDiscrete([k] * N)`` for
   ``action_mode="discrete"`` presets.  Finished agents' parts are ignored.
@@ -24,9 +28,12 @@ parameter-shared per-agent policies use :func:`mjmarl.sb3_vec_env` instead.
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import gymnasium
 import numpy as np
 
+from mjmarl.engine.batch import STATE
 from mjmarl.wrappers.pettingzoo import MjMarlParallelEnv
 
 
@@ -39,12 +46,6 @@ class TeamEnv(gymnasium.Env):
     def __init__(self, name: str, render_mode: str | None = None, **overrides):
         self.parallel = MjMarlParallelEnv(name, render_mode=render_mode, **overrides)
         par = self.parallel
-        if par.core.camera is not None:
-            raise ValueError(
-                "TeamEnv concatenates vector observations, and this env has cameras "
-                f"(camera={par.core.task.cfg.camera!r}: dict observations with images); use "
-                "mjmarl.parallel_env or the batched env, or camera='none'"
-            )
         self.metadata = par.metadata
         self.render_mode = par.render_mode
         self.agents = list(par.possible_agents)
@@ -52,10 +53,23 @@ class TeamEnv(gymnasium.Env):
         n = len(self.agents)
         obs = par.observation_space(self.agents[0])
         act = par.action_space(self.agents[0])
+        #: a camera env's image entries ``{key: Box}`` of one agent (empty without)
+        self._images: dict[str, gymnasium.spaces.Box] = {}
+        if isinstance(obs, gymnasium.spaces.Dict):
+            self._images = {k: v for k, v in obs.spaces.items() if k != STATE}
+            obs = obs[STATE]
         self._obs_dim = int(np.prod(obs.shape))
-        self.observation_space = gymnasium.spaces.Box(
+        state = gymnasium.spaces.Box(
             np.tile(obs.low.reshape(-1), n), np.tile(obs.high.reshape(-1), n), dtype=np.float32
         )
+        self.observation_space = state
+        if self._images:  # state first (an OrderedDict: gymnasium sorts a dict's keys)
+            entries = [(STATE, state)]
+            for k, b in self._images.items():
+                shape = (n,) + b.shape
+                lo, hi = (np.broadcast_to(x, shape).copy() for x in (b.low, b.high))
+                entries.append((k, gymnasium.spaces.Box(lo, hi, dtype=b.dtype)))
+            self.observation_space = gymnasium.spaces.Dict(OrderedDict(entries))
         if isinstance(act, gymnasium.spaces.Discrete):
             self.action_space = gymnasium.spaces.MultiDiscrete([int(act.n)] * n)
             self._act_shape: tuple[int, ...] = (n,)
@@ -65,12 +79,21 @@ class TeamEnv(gymnasium.Env):
             )
             self._act_shape = (n,) + act.shape
 
-    def _joint(self, obs: dict) -> np.ndarray:
-        out = np.zeros((len(self.agents), self._obs_dim), np.float32)
+    def _joint(self, obs: dict, dead=()):
+        """The team's observation of the agents' ``obs``; zeros for the agents not in
+        ``obs`` (finished) and for ``dead`` (those that died in this step)."""
+        n = len(self.agents)
+        out = np.zeros((n, self._obs_dim), np.float32)
+        images = {k: np.zeros((n,) + b.shape, b.dtype) for k, b in self._images.items()}
         for i, a in enumerate(self.agents):
-            if a in obs:
-                out[i] = obs[a]
-        return out.reshape(-1)
+            if a in obs and a not in dead:
+                if images:
+                    out[i] = obs[a][STATE]
+                    for k, v in images.items():
+                        v[i] = obs[a][k]
+                else:
+                    out[i] = obs[a]
+        return {STATE: out.reshape(-1), **images} if images else out.reshape(-1)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -88,7 +111,9 @@ class TeamEnv(gymnasium.Env):
             )
         a = a.reshape(self._act_shape)
         index = self._index
-        obs, rew, _, trunc, _ = self.parallel.step({x: a[index[x]] for x in self.parallel.agents})
+        obs, rew, term, trunc, _ = self.parallel.step(
+            {x: a[index[x]] for x in self.parallel.agents}
+        )
         agent_rewards = np.zeros(len(self.agents), np.float32)
         for x, r in rew.items():
             agent_rewards[index[x]] = r
@@ -102,7 +127,12 @@ class TeamEnv(gymnasium.Env):
             truncated = any(trunc.values())
             terminated = not truncated
             info["episode_return"] = self._return.copy()
-        return self._joint(obs), float(agent_rewards.sum()), terminated, truncated, info
+        # an agent that died while the episode goes on (a coverage drone over a hazard)
+        # gets PettingZoo's last observation of it: its state is zeros, but its camera
+        # still renders from where it fell; the team view shows zeros for it from here
+        dead = () if ended else {x for x, t in term.items() if t}
+        obs = self._joint(obs, dead)
+        return obs, float(agent_rewards.sum()), terminated, truncated, info
 
     def render(self):
         return self.parallel.render()

@@ -298,9 +298,3 @@ def test_pettingzoo_dict_spaces_api_test_and_copies():
             for a in want:
                 for k in want[a]:
                     np.testing.assert_array_equal(got[a][k], want[a][k])
-
-
-def test_vector_only_adapters_refuse_camera_envs():
-    # (the SB3 VecEnv takes camera envs: tests/algos/test_sb3_camera.py)
-    with pytest.raises(ValueError, match="camera"):
-        mjmarl.gym_env("picking-2ag-camera-small")

@@ -70,3 +70,56 @@ def test_sb3_subproc_vec_env_over_pickled_envs():
                 o, _ = e.reset()
             np.testing.assert_array_equal(obs[i], o)
     vec.close()
+
+
+def test_camera_team_env_stacks_the_agents_images_and_passes_the_checkers():
+    """A camera preset: a Dict of the concatenated state vectors (first) and each image
+    entry stacked in agent order, equal to the PettingZoo env's per-agent dicts."""
+    team = mjmarl.gym_env("picking-2ag-camera-small")
+    par = mjmarl.parallel_env("picking-2ag-camera-small")
+    space = team.observation_space
+    assert list(space) == ["state", "rgb"]
+    assert space["rgb"].shape == (2, 16, 16, 3) and space["rgb"].dtype == np.uint8
+    assert space["state"].shape == (2 * par.observation_space("robot_0")["state"].shape[0],)
+    check_env(team, skip_render_check=True)
+    sb3_check_env(team, warn=True)
+
+    def joint(pobs):
+        return {
+            "state": np.concatenate([pobs[a]["state"] for a in par.possible_agents]),
+            "rgb": np.stack([pobs[a]["rgb"] for a in par.possible_agents]),
+        }
+
+    obs, _ = team.reset(seed=3)
+    pobs, _ = par.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        for k, v in joint(pobs).items():
+            np.testing.assert_array_equal(obs[k], v)
+        assert space.contains(obs)
+        a = rng.uniform(-1, 1, team.action_space.shape).astype(np.float32)
+        obs, *_ = team.step(a)
+        per = a.reshape(2, -1)
+        pobs, *_ = par.step({x: per[i] for i, x in enumerate(par.agents)})
+    assert obs["rgb"].any()
+
+
+def test_a_dead_drones_images_and_state_are_zeros_in_the_team_view():
+    team = mjmarl.gym_env("coverage-16ag-hazards", camera="rgb", camera_width=8, camera_height=8)
+    rng = np.random.default_rng(0)
+    team.reset(seed=0)
+    for _ in range(400):
+        obs, _, term, trunc, info = team.step(
+            rng.uniform(-1, 1, team.action_space.shape).astype(np.float32)
+        )
+        if term or trunc:
+            team.reset()
+        elif not info["alive"].all():
+            break
+    else:
+        raise AssertionError("no drone died")
+    dead = np.flatnonzero(~info["alive"])
+    d = team.observation_space["state"].shape[0] // 16
+    for i in dead:
+        assert not obs["rgb"][i].any() and not obs["state"][i * d : (i + 1) * d].any()
+    assert all(obs["rgb"][i].any() for i in np.flatnonzero(info["alive"]))
