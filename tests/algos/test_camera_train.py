@@ -311,3 +311,23 @@ def test_the_learn_step_encodes_the_images_a_chunk_of_the_rollout_at_a_time(algo
         fn = jax.jit(jax.vmap(functools.partial(learn, setup)))
         temp[steps] = fn.lower(ts, traj, None).compile().memory_analysis().temp_size_in_bytes
     assert temp[64] < 2.5 * temp[16], temp
+
+
+def test_one_minibatch_still_maps_the_camera_passes_step_by_step():
+    """num_minibatches=1 makes one chunk of the whole rollout: over_steps still hands
+    ``fn`` one step at a time (cppo-cfb's per-step keys need it; a single pass gave its
+    baseline the (T,) key array and the update raised)."""
+    from types import SimpleNamespace
+
+    from mjmarl.algos.ppo.learn import over_steps
+    from mjmarl.algos.ppo.rollout import Runner
+
+    setup = SimpleNamespace(args=SimpleNamespace(num_minibatches=1))
+    seen = []
+    out = over_steps(setup, True, lambda x: (seen.append(x.shape), x * 2)[1], jnp.ones((4, 3)))
+    assert seen == [(3,)] and out.shape == (4, 3)
+    args = Args(algo="cppo-cfb", num_seeds=1, num_envs=2, num_steps=4, num_minibatches=1, threads=1)
+    runner = Runner(PRESET, args, {})
+    ts, carry = runner.init()
+    _, _, metrics = runner.update(ts, carry)
+    assert all(np.isfinite(np.asarray(v)).all() for v in metrics.values())

@@ -60,12 +60,14 @@ def over_steps(setup: Setup, images: bool, fn, *xs):
     first conv layer's float32 output of every sample at once: at B = 1,024, T = 64,
     4 agents and 64x64 RGB that is 16 GiB, and 3 such runs did not fit one 80 GB card
     (``tests/algos/test_camera_train.py`` checks the compiled learn step's temporary
-    memory).  ``fn`` must treat steps independently (every caller's does).  Without
-    images: one call, as before."""
-    t = jax.tree.leaves(xs)[0].shape[0]
-    chunk = max(1, t // setup.args.num_minibatches)
-    if not images or chunk >= t:
+    memory).  ``fn`` must treat steps independently (every caller's does); with
+    ``images`` it always sees one step's inputs (vmapped), also when one chunk holds
+    the whole rollout (``num_minibatches=1``).  Without images: one call of the
+    whole rollout, as before."""
+    if not images:
         return fn(*xs)
+    t = jax.tree.leaves(xs)[0].shape[0]
+    chunk = min(t, max(1, t // setup.args.num_minibatches))
     return jax.lax.map(lambda x: fn(*x), xs, batch_size=chunk)
 
 
@@ -194,14 +196,11 @@ def learn(setup: Setup, ts: TrainState, traj: Transition, rnn0: RNNCarry | None 
         def q_values(traj, c_in, c_next, obs_in, k):
             return cfb.values_and_baselines(setup, ts, traj, c_in, c_next, obs_in, k)
 
-        # with images a key per step (the chunks sample apart); else the one key
+        # with images a key per step (over_steps maps the steps); else the one key
         sub = jax.random.split(sub, traj.reward.shape[0]) if images else sub
-        if images:
-            values, base, next_values, c_in = over_steps(
-                setup, True, q_values, traj, c_in, c_next, obs_in, sub
-            )
-        else:
-            values, base, next_values, c_in = q_values(traj, c_in, c_next, obs_in, sub)
+        values, base, next_values, c_in = over_steps(
+            setup, images, q_values, traj, c_in, c_next, obs_in, sub
+        )
     else:
 
         def value(x):
